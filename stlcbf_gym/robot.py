@@ -1,0 +1,90 @@
+"""Three-wheeled omnidirectional robot (Lindemann & Dimarogonas 2018; METHOD.md §1).
+
+State ``x = [p_x, p_y, theta]`` (m, m, rad), input ``u`` = the three wheel angular
+speeds (rad/s), dynamics ``xdot = g(theta) u`` with ``f = 0`` and
+
+    g(theta) = R * inv(B(theta).T),
+    B(theta) = [[-sin th, -sin(pi/3 - th),  sin(pi/3 + th)],
+                [ cos th, -cos(pi/3 - th), -cos(pi/3 + th)],
+                [ L,       L,               L            ]].
+
+Because the three wheels sit 120 degrees apart, ``g(theta) = Rot(theta) g(0)`` with
+``Rot`` the planar rotation acting on ``(v_x, v_y)``, and ``g^-1(theta) = B(theta).T / R``
+in closed form. Under a zero-order hold the body-frame twist is constant over a
+step, so the pose is integrated exactly (the path is an arc, not a chord).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_PI_3 = np.pi / 3.0
+
+
+@dataclass(frozen=True)
+class OmniRobot:
+    """Kinematic parameters.
+
+    Attributes:
+        wheel_radius: R, m.
+        body_radius: L, m (wheel distance from the centre; also the collision radius).
+        u_max: wheel-speed bound, |u_i| <= u_max, rad/s.
+    """
+
+    wheel_radius: float = 0.02
+    body_radius: float = 0.2
+    u_max: float = 200.0
+
+    def B(self, theta: float) -> np.ndarray:
+        """The wheel geometry matrix ``B(theta)``, shape (3, 3)."""
+        s, c = np.sin(theta), np.cos(theta)
+        s1, c1 = np.sin(_PI_3 - theta), np.cos(_PI_3 - theta)
+        s2, c2 = np.sin(_PI_3 + theta), np.cos(_PI_3 + theta)
+        L = self.body_radius
+        return np.array([[-s, -s1, s2], [c, -c1, -c2], [L, L, L]])
+
+    def g(self, theta: float) -> np.ndarray:
+        """Input matrix, shape (3, 3): world twist ``[v_x, v_y, omega]`` = ``g @ u``."""
+        return self.wheel_radius * np.linalg.inv(self.B(theta).T)
+
+    def wheel_speeds(self, theta: float, twist: np.ndarray) -> np.ndarray:
+        """Inverse map: wheel speeds (3,) rad/s for a world twist (3,) in m/s, m/s, rad/s."""
+        return self.B(theta).T @ np.asarray(twist, dtype=float) / self.wheel_radius
+
+    def max_planar_speed(self) -> float:
+        """Largest planar speed (m/s) reachable in every direction with omega = 0.
+
+        A row of ``B.T`` has planar norm 1, so ``|u_i| <= |v| / R``: speed ``R u_max``
+        is reachable whatever the heading.
+        """
+        return self.wheel_radius * self.u_max
+
+    def step(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """Exact zero-order-hold integration of ``xdot = g(theta) u`` over ``dt`` seconds.
+
+        Args:
+            state: ``[p_x, p_y, theta]``, shape (3,).
+            u: wheel speeds, shape (3,), rad/s (held constant over the step).
+            dt: step, s.
+        Returns:
+            The next state, shape (3,), theta wrapped to [-pi, pi).
+        """
+        x, y, th = state
+        v_body = self.g(0.0) @ u  # body-frame twist, constant under ZOH
+        vx, vy, w = v_body
+        wdt = w * dt
+        if abs(wdt) < 1e-9:
+            # sin(wdt)/w and (1 - cos wdt)/w to second order.
+            a = dt * (1.0 - wdt * wdt / 6.0)
+            b = dt * wdt / 2.0
+        else:
+            a = np.sin(wdt) / w
+            b = (1.0 - np.cos(wdt)) / w
+        # Integral of Rot(th + w s) over s in [0, dt] = Rot(th) @ [[a, -b], [b, a]].
+        dx_b = a * vx - b * vy
+        dy_b = b * vx + a * vy
+        c, s = np.cos(th), np.sin(th)
+        th_next = th + wdt
+        th_next = (th_next + np.pi) % (2.0 * np.pi) - np.pi
+        return np.array([x + c * dx_b - s * dy_b, y + s * dx_b + c * dy_b, th_next])

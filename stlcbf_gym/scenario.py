@@ -1,0 +1,352 @@
+"""Scenario: typed, validated description of one navigation problem, loaded from YAML.
+
+A scenario holds the named places, the STL mission as text, the robot, the speed
+zones, the obstacles, the filter parameters, ``dt`` and the horizon. Files are read
+with ``yaml.safe_load`` only and validated on load: every bad value raises
+:class:`ScenarioError`, whose message names the field, the value given and what is
+allowed. Validation is done with pydantic models (``extra="forbid"``, so unknown keys
+are errors too), plus cross-field checks that pydantic cannot express (the formula
+parses, its places exist, the horizon covers it, goals are clear of obstacles, ...).
+
+Units: metres, seconds, radians; speeds m/s; wheel speeds rad/s.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
+
+from .stl import Formula, STLParseError, parse, tasks
+
+Point = tuple[float, float]
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dict is invalid; the message names the field and the allowed range."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Interval(_Model):
+    """A closed interval ``[low, high]`` with ``low < high``."""
+
+    low: float
+    high: float
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_pair(cls, value):
+        if isinstance(value, (list, tuple)):
+            if len(value) != 2:
+                raise ValueError(f"an interval is a pair [low, high], got {len(value)} numbers")
+            return {"low": value[0], "high": value[1]}
+        return value
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.low < self.high:
+            raise ValueError(f"interval [{self.low}, {self.high}] must have low < high")
+        return self
+
+    def contains(self, v: float) -> bool:
+        return self.low <= v <= self.high
+
+
+class MapSpec(_Model):
+    """Rectangular map; its four sides are walls the robot may not cross.
+
+    Attributes:
+        x, y: extent along each axis, m.
+    """
+
+    x: Interval
+    y: Interval
+
+    def contains(self, p, margin: float = 0.0) -> bool:
+        return self.x.low + margin <= p[0] <= self.x.high - margin and self.y.low + margin <= p[1] <= self.y.high - margin
+
+
+class RobotSpec(_Model):
+    """Robot parameters (METHOD.md §1).
+
+    Attributes:
+        wheel_radius: R, m. body_radius: L, m. u_max: wheel-speed bound, rad/s.
+        start_place: the place the robot starts at. start_heading: initial theta, rad.
+        start_perturbation: half-width of a uniform box (m) around the start position,
+            drawn on reset from the env's seeded generator (0 = none).
+        twist_scale: scale of the normalised action ``[-1, 1]^3`` to a world twist
+            ``(v_x, v_y, omega)`` in (m/s, m/s, rad/s).
+    """
+
+    wheel_radius: PositiveFloat = 0.02
+    body_radius: PositiveFloat = 0.2
+    u_max: PositiveFloat = 200.0
+    start_place: str
+    start_heading: float = 0.0
+    start_perturbation: NonNegativeFloat = 0.0
+    twist_scale: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (3.0, 3.0, 1.0)
+
+
+class Region(_Model):
+    """A polygonal speed zone (e.g. the corridor).
+
+    Attributes:
+        name: label. polygon: vertices (>= 3), m, in order. limit: v_max inside, m/s.
+        obstacle_free: random placement keeps obstacles (and their crowd) out of it.
+    """
+
+    name: str
+    polygon: Annotated[list[Point], Field(min_length=3)]
+    limit: PositiveFloat
+    obstacle_free: bool = True
+
+
+class Crowd(_Model):
+    """Crowded area: within ``radius`` (m, from an obstacle's centre) the limit is ``limit`` m/s."""
+
+    radius: PositiveFloat
+    limit: PositiveFloat
+
+
+class ZonesSpec(_Model):
+    """Speed zones (METHOD.md §6). Regions override the default; the crowd and
+    overlapping regions combine by the minimum."""
+
+    default_limit: PositiveFloat
+    crowd: Crowd | None = None
+    regions: list[Region] = []
+
+
+class StaticObstacle(_Model):
+    """A circle. centre: m. radius: m."""
+
+    center: Point
+    radius: PositiveFloat
+
+
+class MovingObstacle(_Model):
+    """A person on a rhodonea curve: with ``s = angular_speed * t + phase``,
+    ``p(t) = center + amplitude * cos(petals * s) * [cos s, sin s]`` (METHOD.md §7).
+
+    Attributes:
+        center: m. amplitude: m. petals: k (>0). angular_speed: rad/s. phase: rad. radius: m.
+    """
+
+    center: Point
+    amplitude: NonNegativeFloat
+    petals: PositiveFloat
+    angular_speed: float
+    phase: float = 0.0
+    radius: PositiveFloat
+
+
+class RandomPlacement(_Model):
+    """Bounds of the seeded random placement drawn on every ``reset``.
+
+    Centres are uniform in ``region``; radius, amplitude and angular speed uniform in
+    their intervals, petals uniform among ``petals``, phases uniform in [0, 2 pi).
+    A draw is rejected (and redrawn) when the obstacle's whole sweep, plus the crowd
+    radius for obstacle-free regions and ``clearance``, would reach a place or an
+    obstacle-free region.
+    """
+
+    region: MapSpec
+    n_static: Annotated[int, Field(ge=0)] = 3
+    n_moving: Annotated[int, Field(ge=0)] = 3
+    radius: Interval = Interval(low=0.25, high=0.35)
+    amplitude: Interval = Interval(low=0.8, high=1.5)
+    petals: Annotated[list[PositiveFloat], Field(min_length=1)] = [2.0, 3.0, 4.0]
+    angular_speed: Interval = Interval(low=0.1, high=0.3)
+    clearance: NonNegativeFloat = 0.5
+
+
+class ObstaclesSpec(_Model):
+    """Obstacles: the listed ones (``placement: fixed``) or seeded draws (``random``)."""
+
+    placement: Literal["fixed", "random"] = "fixed"
+    static: list[StaticObstacle] = []
+    moving: list[MovingObstacle] = []
+    random: RandomPlacement | None = None
+
+
+class FilterSpec(_Model):
+    """Safety-filter parameters (METHOD.md §3-5).
+
+    Attributes:
+        k_alpha: alpha(b) = k_alpha * b, 1/s.
+        eta: smooth-minimum sharpness, 1/m.
+        b0: barrier margin at each (re)build, gamma_0 = h(x(t_k)) - b0, m.
+        P_i: initial percentage, [0.5, 1). P_r: reduction percentage, (0, 0.2).
+        P_c_floor: P_i - P_r * P_c never goes below this, (0, P_i].
+        polygon_sides: sides of the polygon inscribed in the speed circle, >= 4.
+        k_obstacle: obstacle CBF gain, 1/s. obstacle_margin: extra clearance, m.
+        k_wall: wall CBF gain, 1/s.
+        tightening: every hard constraint is tightened by this much (in its own units,
+            m/s after row normalisation) so that an accepted solution holds with room.
+        feasibility_tol: a solution counts only if no hard constraint is violated by more.
+        slack_weight: weight of the STL slack when the STL constraint is relaxed.
+    """
+
+    k_alpha: PositiveFloat = 1.0
+    eta: PositiveFloat = 20.0
+    b0: PositiveFloat = 0.5
+    P_i: Annotated[float, Field(ge=0.5, lt=1.0)] = 0.9
+    P_r: Annotated[float, Field(gt=0.0, lt=0.2)] = 0.025
+    P_c_floor: PositiveFloat = 0.5
+    polygon_sides: Annotated[int, Field(ge=4)] = 32
+    k_obstacle: PositiveFloat = 2.0
+    obstacle_margin: NonNegativeFloat = 0.05
+    k_wall: PositiveFloat = 2.0
+    tightening: NonNegativeFloat = 1e-5
+    feasibility_tol: PositiveFloat = 1e-6
+    slack_weight: PositiveFloat = 1e4
+
+    @model_validator(mode="after")
+    def _floor(self):
+        if self.P_c_floor > self.P_i:
+            raise ValueError(f"field 'P_c_floor' = {self.P_c_floor} must lie in (0, P_i = {self.P_i}]")
+        return self
+
+
+class ObservationSpec(_Model):
+    """k_nearest: how many nearest obstacles the observation lists."""
+
+    k_nearest: Annotated[int, Field(ge=0, le=16)] = 3
+
+
+class Scenario(_Model):
+    """One navigation problem. See the module docstring and ``configs/train_station.yaml``.
+
+    Attributes:
+        name: label. dt: control step, s. horizon: episode length, s (>= the formula's).
+        map, robot, places (name -> (x, y) m), formula (STL text), zones, obstacles,
+        filter, observation.
+    """
+
+    name: str
+    dt: Annotated[float, Field(gt=0, le=0.5)]
+    horizon: PositiveFloat
+    map: MapSpec
+    robot: RobotSpec
+    places: Annotated[dict[str, Point], Field(min_length=1)]
+    formula: str
+    zones: ZonesSpec
+    obstacles: ObstaclesSpec = ObstaclesSpec()
+    filter: FilterSpec = FilterSpec()
+    observation: ObservationSpec = ObservationSpec()
+
+    _formula: Formula = PrivateAttr()
+
+    @model_validator(mode="after")
+    def _cross_checks(self):
+        try:
+            formula = parse(self.formula)
+        except STLParseError as err:
+            raise ValueError(f"field 'formula': {err}") from None
+        unknown = sorted(formula.places() - set(self.places))
+        if unknown:
+            raise ValueError(
+                f"field 'formula' uses place(s) {unknown} that 'places' does not define (defined: {sorted(self.places)})"
+            )
+        if self.horizon < formula.horizon:
+            raise ValueError(
+                f"field 'horizon' = {self.horizon} s is shorter than the formula's horizon {formula.horizon} s"
+            )
+        if self.robot.start_place not in self.places:
+            raise ValueError(
+                f"field 'robot.start_place' = {self.robot.start_place!r} is not in 'places' ({sorted(self.places)})"
+            )
+        L = self.robot.body_radius
+        for name, p in self.places.items():
+            if not self.map.contains(p, margin=L):
+                raise ValueError(
+                    f"field 'places.{name}' = {list(p)} lies outside the map x in [{self.map.x.low + L}, "
+                    f"{self.map.x.high - L}], y in [{self.map.y.low + L}, {self.map.y.high - L}] (map less body radius)"
+                )
+        for kind, obstacles in (("static", self.obstacles.static), ("moving", self.obstacles.moving)):
+            for i, ob in enumerate(obstacles):
+                reach = ob.radius + getattr(ob, "amplitude", 0.0) + L
+                for name, p in self.places.items():
+                    if math.dist(p, ob.center) <= reach:
+                        raise ValueError(
+                            f"field 'obstacles.{kind}[{i}]' (centre {list(ob.center)}, reach {reach:.3g} m incl. "
+                            f"body radius) covers the goal 'places.{name}' = {list(p)}"
+                        )
+        if self.obstacles.placement == "random" and self.obstacles.random is None:
+            raise ValueError("field 'obstacles.random' is required when 'obstacles.placement' is 'random'")
+        if self.robot.wheel_radius * self.robot.u_max < max(
+            [self.zones.default_limit] + [r.limit for r in self.zones.regions]
+        ):
+            raise ValueError(
+                f"field 'robot.u_max' = {self.robot.u_max} rad/s cannot reach the highest speed limit in every "
+                f"direction: need u_max >= limit / wheel_radius"
+            )
+        object.__setattr__(self, "_formula", formula)
+        return self
+
+    @property
+    def stl(self) -> Formula:
+        """The parsed mission formula."""
+        return self._formula
+
+    @property
+    def tasks(self) -> tuple[Formula, ...]:
+        """The temporal tasks of the top-level conjunction."""
+        return tasks(self._formula)
+
+    def place(self, name: str) -> np.ndarray:
+        """Position of a named place, shape (2,), m."""
+        return np.asarray(self.places[name], dtype=float)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<dict>") -> "Scenario":
+        """Validate a plain dict (as read from YAML); raise :class:`ScenarioError`."""
+        if not isinstance(data, dict):
+            raise ScenarioError(f"scenario {source}: expected a mapping at the top level, got {type(data).__name__}")
+        try:
+            return cls.model_validate(data)
+        except ValidationError as err:
+            raise ScenarioError(f"scenario {source}:\n" + _format_errors(err)) from None
+
+
+def _format_errors(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        field = ".".join(str(part) for part in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        if field:
+            lines.append(f"  field '{field}' = {e['input']!r}: {msg}")
+        else:
+            lines.append(f"  {msg}")
+    return "\n".join(lines)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario YAML file (``yaml.safe_load`` only).
+
+    Raises:
+        ScenarioError: missing or empty file, YAML syntax error (with its line), or any
+            invalid field.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {str(path)!r} does not exist")
+    text = path.read_text()
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err)
+        raise ScenarioError(f"scenario file {str(path)!r}: YAML syntax error{where}: {problem}") from None
+    if data is None:
+        raise ScenarioError(f"scenario file {str(path)!r} is empty")
+    return Scenario.from_dict(data, source=repr(str(path)))

@@ -1,0 +1,104 @@
+"""Rows and bounds of the safety QP (METHOD.md §5), in physical units.
+
+Every constraint except the wheel bounds acts on the planar velocity
+``v = G(theta) u`` (``G`` = first two rows of ``g``, m/s per rad/s), so the top block of
+``A`` is ``N @ G`` with one unit-free 2-vector per row in ``N``:
+
+=============  =====================================  =========================================
+rows           N row                                  bounds (on ``N_row . v``)
+=============  =====================================  =========================================
+STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt``
+speed (n)      ``[cos 2pi k/n, sin 2pi k/n]``         ``<= v_max cos(pi/n)`` (inscribed polygon)
+obstacle (M)   ``(p - p_o) / |p - p_o|``              ``>= n . v_o - k_o h_o / (2 |p - p_o|)``
+wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L)``
+wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
+=============  =====================================  =========================================
+
+The obstacle row is ``dh_o/dx g u + dh_o/dt >= -k_o h_o`` with
+``h_o = |p - p_o|^2 - (L + r_o + margin)^2`` divided by ``2 |p - p_o|`` so that it is in
+m/s like the others (the same half-space). Units of the rows: m/s, wheel rows rad/s.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..robot import OmniRobot
+
+
+class ConstraintSet:
+    """Preallocated rows ``A`` (m, 3) and hard bounds ``l, u`` (m,) of the QP in ``u``.
+
+    Args:
+        robot: kinematics and wheel bound. n_sides: polygon sides. n_obstacles: M.
+        map_bounds: ``(x_low, x_high, y_low, y_high)``, m.
+        k_alpha, k_obstacle, k_wall: CBF gains, 1/s. margin: obstacle margin, m.
+    """
+
+    def __init__(self, robot: OmniRobot, n_sides: int, n_obstacles: int, map_bounds: tuple[float, float, float, float],
+                 k_alpha: float, k_obstacle: float, k_wall: float, margin: float):
+        self.robot = robot
+        self.k_alpha, self.k_obstacle, self.k_wall, self.margin = k_alpha, k_obstacle, k_wall, margin
+        self.n_sides, self.n_obstacles = n_sides, n_obstacles
+        self.stl = 0
+        self.speed = slice(1, 1 + n_sides)
+        self.obstacle = slice(self.speed.stop, self.speed.stop + n_obstacles)
+        self.wall = slice(self.obstacle.stop, self.obstacle.stop + 4)
+        self.n_planar = self.wall.stop
+        self.wheel = slice(self.n_planar, self.n_planar + 3)
+        self.m = self.wheel.stop
+
+        angles = 2.0 * np.pi * np.arange(n_sides) / n_sides
+        self.N = np.zeros((self.n_planar, 2))
+        self.N[self.speed] = np.column_stack([np.cos(angles), np.sin(angles)])
+        self.N[self.wall] = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]
+        self.speed_scale = np.cos(np.pi / n_sides)
+        L = robot.body_radius
+        x0, x1, y0, y1 = map_bounds
+        self._wall_offset = np.array([-(x0 + L), x1 - L, -(y0 + L), y1 - L])
+        self._wall_sign = np.array([1.0, -1.0, 1.0, -1.0])
+
+        self.A = np.zeros((self.m, 3))
+        self.A[self.wheel] = np.eye(3)
+        self.lower = np.full(self.m, -np.inf)
+        self.upper = np.full(self.m, np.inf)
+        self.lower[self.wheel] = -robot.u_max
+        self.upper[self.wheel] = robot.u_max
+        self._G0 = robot.g(0.0)[:2]
+        self.G = self._G0.copy()
+        self.h_obstacles = np.zeros(n_obstacles)
+
+    def update(self, p: np.ndarray, theta: float, b: float, db_dp: np.ndarray, db_dt: float, v_max: float,
+               obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray) -> None:
+        """Fill ``A``, ``lower``, ``upper`` for the robot at (p (2,), theta rad).
+
+        ``b`` = +inf (no active task) disables the STL row. Obstacle arrays: (M, 2) m,
+        (M, 2) m/s, (M,) m.
+        """
+        c, s = np.cos(theta), np.sin(theta)
+        G = self.G
+        G[0] = c * self._G0[0] - s * self._G0[1]  # G(theta) = Rot(theta) G(0)
+        G[1] = s * self._G0[0] + c * self._G0[1]
+        N = self.N
+        if np.isfinite(b):
+            N[0] = db_dp
+            self.lower[0] = -self.k_alpha * b - db_dt
+        else:
+            N[0] = 0.0
+            self.lower[0] = -np.inf
+        self.upper[self.speed] = v_max * self.speed_scale
+        if self.n_obstacles:
+            d = p - obs_pos
+            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            n = d / dist[:, None]
+            N[self.obstacle] = n
+            h = dist * dist - (self.robot.body_radius + obs_radius + self.margin) ** 2
+            self.h_obstacles[:] = h
+            self.lower[self.obstacle] = np.einsum("ij,ij->i", n, obs_vel) - self.k_obstacle * h / (2.0 * dist)
+        self.lower[self.wall] = -self.k_wall * (self._wall_sign * p[[0, 0, 1, 1]] + self._wall_offset)
+        np.matmul(N, G, out=self.A[: self.n_planar])
+
+    def violation(self, u: np.ndarray, rows: slice | None = None) -> float:
+        """Largest violation (>= 0) of the hard bounds by input u (3,), over ``rows``."""
+        rows = rows if rows is not None else slice(0, self.m)
+        Au = self.A[rows] @ u
+        return float(max(0.0, np.max(self.lower[rows] - Au), np.max(Au - self.upper[rows])))

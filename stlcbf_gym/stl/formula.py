@@ -1,0 +1,358 @@
+"""STL formula trees for planar robot navigation.
+
+A formula is an immutable tree of frozen dataclasses.  Predicates compare the
+distance between the robot position ``p`` (metres, shape (2,)) and a named
+place ``q`` with a threshold ``c`` (metres); their predicate function is
+``h = c - ||p - q||`` for ``dist(q) <= c`` and ``h = ||p - q|| - c`` for
+``dist(q) >= c`` (strict ``<`` / ``>`` give the same ``h``).
+
+The control synthesis (paper eq. (9), METHOD.md section 2) handles only the
+fragment::
+
+    psi ::= true | mu | !mu | psi & psi
+    phi ::= G[a,b] psi | F[a,b] psi | psi U[a,b] psi | phi & phi
+
+so a formula in the fragment is a conjunction of *tasks*, each a single
+temporal operator over temporal-free formulas.  The tree itself (and the
+robustness monitor) accept full STL with arbitrary nesting;
+:func:`check_fragment` rejects what the barrier construction cannot handle.
+Time bounds ``a``, ``b`` are seconds, relative to the time the enclosing
+formula is evaluated at.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+COMPARISONS = ("<=", "<", ">=", ">")
+
+
+class STLFragmentError(ValueError):
+    """A formula is outside the fragment; ``node`` is the offending sub-formula."""
+
+    def __init__(self, node: Formula, reason: str):
+        super().__init__(f"{reason}: {node}")
+        self.node = node
+        self.reason = reason
+
+
+def format_number(x: float) -> str:
+    """Shortest text that reads back as exactly ``x`` (``10.0`` -> ``'10'``)."""
+    if x.is_integer() and abs(x) < 1e16:
+        return str(int(x))
+    return repr(x)
+
+
+def _check_interval(a: float, b: float, symbol: str) -> tuple[float, float]:
+    a, b = float(a) + 0.0, float(b) + 0.0  # + 0.0 turns -0.0 into 0.0
+    if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a <= b):
+        raise ValueError(
+            f"invalid interval [{a!r}, {b!r}] for {symbol}: need finite 0 <= a <= b"
+        )
+    return a, b
+
+
+class Formula(ABC):
+    """Base class of all STL formulas."""
+
+    @property
+    @abstractmethod
+    def horizon(self) -> float:
+        """Seconds of signal after the evaluation time needed to decide the formula."""
+
+    @abstractmethod
+    def places(self) -> frozenset[str]:
+        """Names of the places the formula's predicates refer to."""
+
+    def __and__(self, other: Formula) -> And:
+        return And((self, other))
+
+    def __invert__(self) -> Not:
+        return Not(self)
+
+
+# Printing: operands of unary operators are bare only if they are unary
+# themselves or `true`; operands of & and U are parenthesised unless unary or
+# atomic.  This is stricter than the parser needs, for readability.
+def _unary_operand(f: Formula) -> str:
+    if isinstance(f, (TrueFormula, Not, Eventually, Always)):
+        return str(f)
+    return f"({f})"
+
+
+def _binary_operand(f: Formula) -> str:
+    if isinstance(f, (And, Until)):
+        return f"({f})"
+    return str(f)
+
+
+@dataclass(frozen=True)
+class TrueFormula(Formula):
+    """The constant ``true`` (robustness +inf)."""
+
+    @property
+    def horizon(self) -> float:
+        return 0.0
+
+    def places(self) -> frozenset[str]:
+        return frozenset()
+
+    def __str__(self) -> str:
+        return "true"
+
+
+@dataclass(frozen=True)
+class Predicate(Formula):
+    """``dist(place) op threshold``: op in ``<=, <, >=, >``, threshold in metres (>= 0)."""
+
+    place: str
+    op: str
+    threshold: float
+
+    def __post_init__(self):
+        if not isinstance(self.place, str) or not NAME_RE.fullmatch(self.place):
+            raise ValueError(
+                f"invalid place name {self.place!r}: must match [A-Za-z_][A-Za-z0-9_]*"
+            )
+        if self.op not in COMPARISONS:
+            raise ValueError(f"invalid comparison {self.op!r}: expected one of {COMPARISONS}")
+        threshold = float(self.threshold) + 0.0
+        if not (math.isfinite(threshold) and threshold >= 0.0):
+            raise ValueError(f"invalid threshold {self.threshold!r}: need a finite distance >= 0")
+        object.__setattr__(self, "threshold", threshold)
+
+    @property
+    def horizon(self) -> float:
+        return 0.0
+
+    def places(self) -> frozenset[str]:
+        return frozenset((self.place,))
+
+    @property
+    def is_upper_bound(self) -> bool:
+        """True for ``dist <= c`` / ``dist < c`` (stay close), False for ``>=`` / ``>``."""
+        return self.op in ("<=", "<")
+
+    @property
+    def h_opt(self) -> float:
+        """sup of h over the plane (metres): ``c`` for ``<=``/``<``, +inf for ``>=``/``>``."""
+        return self.threshold if self.is_upper_bound else math.inf
+
+    def place_position(self, places: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Position of this predicate's place from ``places`` (raises ValueError if unknown)."""
+        if self.place not in places:
+            raise ValueError(
+                f"unknown place {self.place!r} in places; known places: {sorted(places)}"
+            )
+        return np.asarray(places[self.place], dtype=float)
+
+    def h(self, positions: np.ndarray, places: Mapping[str, np.ndarray]) -> np.ndarray | float:
+        """Predicate function (metres) at robot positions (N, 2) -> (N,), or (2,) -> float.
+
+        ``places[place]`` has shape (2,), or (N, 2) for a place moving with the samples.
+        """
+        positions = np.asarray(positions, dtype=float)
+        if positions.shape[-1:] != (2,) or positions.ndim > 2:
+            raise ValueError(f"positions must have shape (2,) or (N, 2), got {positions.shape}")
+        dist = np.linalg.norm(positions - self.place_position(places), axis=-1)
+        h = self.threshold - dist if self.is_upper_bound else dist - self.threshold
+        return float(h) if h.ndim == 0 else h
+
+    def grad_h(self, position: np.ndarray, places: Mapping[str, np.ndarray]) -> np.ndarray:
+        """dh/dp (dimensionless), shape (2,) for position (2,) or (N, 2) for (N, 2).
+
+        ``-(p - q)/||p - q||`` for ``<=``/``<``, ``+(p - q)/||p - q||`` for ``>=``/``>``;
+        defined as zero where ``p == q``.
+        """
+        diff = np.asarray(position, dtype=float) - self.place_position(places)
+        dist = np.linalg.norm(diff, axis=-1, keepdims=True)
+        unit = np.divide(diff, dist, out=np.zeros_like(diff), where=dist > 0)
+        return -unit if self.is_upper_bound else unit
+
+    def __str__(self) -> str:
+        return f"dist({self.place}) {self.op} {format_number(self.threshold)}"
+
+
+@dataclass(frozen=True)
+class Not(Formula):
+    """Negation ``!child``."""
+
+    child: Formula
+
+    @property
+    def horizon(self) -> float:
+        return self.child.horizon
+
+    def places(self) -> frozenset[str]:
+        return self.child.places()
+
+    def __str__(self) -> str:
+        return "!" + _unary_operand(self.child)
+
+
+@dataclass(frozen=True)
+class And(Formula):
+    """n-ary conjunction; nested ``And`` children are flattened, at least 2 children."""
+
+    children: tuple[Formula, ...]
+
+    def __post_init__(self):
+        flat: list[Formula] = []
+        for child in self.children:
+            if not isinstance(child, Formula):
+                raise TypeError(f"And children must be Formula, got {type(child).__name__}")
+            flat.extend(child.children if isinstance(child, And) else (child,))
+        if len(flat) < 2:
+            raise ValueError(f"And needs at least 2 children, got {len(flat)}")
+        object.__setattr__(self, "children", tuple(flat))
+
+    @property
+    def horizon(self) -> float:
+        return max(child.horizon for child in self.children)
+
+    def places(self) -> frozenset[str]:
+        return frozenset().union(*(child.places() for child in self.children))
+
+    def __str__(self) -> str:
+        return " & ".join(_binary_operand(child) for child in self.children)
+
+
+@dataclass(frozen=True)
+class Eventually(Formula):
+    """``F[a,b] child``: child holds at some time in [t+a, t+b] (seconds)."""
+
+    a: float
+    b: float
+    child: Formula
+
+    def __post_init__(self):
+        a, b = _check_interval(self.a, self.b, "F")
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
+
+    @property
+    def horizon(self) -> float:
+        return self.b + self.child.horizon
+
+    def places(self) -> frozenset[str]:
+        return self.child.places()
+
+    def __str__(self) -> str:
+        return f"F[{format_number(self.a)},{format_number(self.b)}]" + _spaced(self.child)
+
+
+@dataclass(frozen=True)
+class Always(Formula):
+    """``G[a,b] child``: child holds at every time in [t+a, t+b] (seconds)."""
+
+    a: float
+    b: float
+    child: Formula
+
+    def __post_init__(self):
+        a, b = _check_interval(self.a, self.b, "G")
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
+
+    @property
+    def horizon(self) -> float:
+        return self.b + self.child.horizon
+
+    def places(self) -> frozenset[str]:
+        return self.child.places()
+
+    def __str__(self) -> str:
+        return f"G[{format_number(self.a)},{format_number(self.b)}]" + _spaced(self.child)
+
+
+@dataclass(frozen=True)
+class Until(Formula):
+    """``left U[a,b] right``: right holds at some t1 in [t+a, t+b], left on all of [t, t1]."""
+
+    a: float
+    b: float
+    left: Formula
+    right: Formula
+
+    def __post_init__(self):
+        a, b = _check_interval(self.a, self.b, "U")
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "b", b)
+
+    @property
+    def horizon(self) -> float:
+        return self.b + max(self.left.horizon, self.right.horizon)
+
+    def places(self) -> frozenset[str]:
+        return self.left.places() | self.right.places()
+
+    def __str__(self) -> str:
+        interval = f"U[{format_number(self.a)},{format_number(self.b)}]"
+        return f"{_binary_operand(self.left)} {interval} {_binary_operand(self.right)}"
+
+
+def _spaced(child: Formula) -> str:
+    text = _unary_operand(child)
+    return text if text.startswith("(") else " " + text
+
+
+_SYMBOLS = {Eventually: "F", Always: "G", Until: "U"}
+
+
+def _check_state_formula(f: Formula, outer: Formula) -> None:
+    """Check that ``f`` is a psi (temporal-free) formula inside the task ``outer``."""
+    if isinstance(f, (TrueFormula, Predicate)):
+        return
+    if isinstance(f, Not):
+        if isinstance(f.child, Predicate):
+            return
+        raise STLFragmentError(f, "negation of a non-predicate (only !(dist(...) op c) is allowed)")
+    if isinstance(f, And):
+        for child in f.children:
+            _check_state_formula(child, outer)
+        return
+    raise STLFragmentError(f, f"{_SYMBOLS[type(f)]} nested inside {_SYMBOLS[type(outer)]}")
+
+
+def _top_level_reason(f: Formula) -> str:
+    if isinstance(f, Predicate):
+        return "predicate outside a temporal operator at top level"
+    if isinstance(f, TrueFormula):
+        return "'true' outside a temporal operator at top level"
+    if isinstance(f.child, Predicate):
+        return "negated predicate outside a temporal operator at top level"
+    return "negation of a non-predicate at top level"
+
+
+def check_fragment(formula: Formula) -> None:
+    """Raise :class:`STLFragmentError` if ``formula`` is outside the paper's fragment."""
+    for task in formula.children if isinstance(formula, And) else (formula,):
+        if isinstance(task, (Eventually, Always)):
+            _check_state_formula(task.child, task)
+        elif isinstance(task, Until):
+            _check_state_formula(task.left, task)
+            _check_state_formula(task.right, task)
+        else:
+            raise STLFragmentError(task, _top_level_reason(task))
+
+
+def in_fragment(formula: Formula) -> bool:
+    """True if ``formula`` is in the paper's fragment (see module docstring)."""
+    try:
+        check_fragment(formula)
+    except STLFragmentError:
+        return False
+    return True
+
+
+def tasks(formula: Formula) -> tuple[Eventually | Always | Until, ...]:
+    """The temporal tasks of a fragment formula, in written order (checks the fragment)."""
+    check_fragment(formula)
+    return formula.children if isinstance(formula, And) else (formula,)

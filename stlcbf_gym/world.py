@@ -1,0 +1,200 @@
+"""The world over time: obstacles (static circles, rhodonea movers) and speed zones.
+
+Obstacles (METHOD.md §7): static circles, and people on rose curves
+``p(t) = c + a cos(k s) [cos s, sin s]`` with ``s = w t + phase`` and the analytic
+velocity ``dp/dt = a w [-k sin(ks) cos s - cos(ks) sin s, -k sin(ks) sin s + cos(ks) cos s]``.
+
+Speed zones (METHOD.md §6): the default limit applies everywhere except inside a
+region (e.g. the corridor), which overrides it; near an obstacle (within the crowd
+radius of its centre) the crowd limit applies; where several apply, the lowest.
+:meth:`World.speed_limit` with ``reach > 0`` returns the lowest limit of any place
+within ``reach`` of the robot, so a step that moves at most ``reach`` metres never
+enters a zone whose limit it exceeds (the look-ahead at zone edges).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .scenario import MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, ZonesSpec
+
+
+class Polygon:
+    """A simple polygon, vertices shape (n, 2) in m, with vectorised geometry."""
+
+    def __init__(self, vertices):
+        self.vertices = np.asarray(vertices, dtype=float)
+        self._a = self.vertices
+        self._b = np.roll(self.vertices, -1, axis=0)
+        self._d = self._b - self._a
+        self._dd = np.einsum("ij,ij->i", self._d, self._d)
+
+    def contains(self, p: np.ndarray) -> bool:
+        """Point-in-polygon by ray casting; p shape (2,)."""
+        a, b = self._a, self._b
+        crosses = (a[:, 1] > p[1]) != (b[:, 1] > p[1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = a[:, 0] + (p[1] - a[:, 1]) * self._d[:, 0] / self._d[:, 1]
+        return bool(np.count_nonzero(crosses & (p[0] < x_at)) % 2)
+
+    def boundary_distance(self, p: np.ndarray) -> float:
+        """Distance (m) from p (2,) to the polygon's boundary."""
+        s = np.clip(np.einsum("ij,ij->i", p - self._a, self._d) / self._dd, 0.0, 1.0)
+        q = self._a + s[:, None] * self._d
+        return float(np.sqrt(np.min(np.einsum("ij,ij->i", p - q, p - q))))
+
+    def signed_distance(self, p: np.ndarray) -> float:
+        """Signed distance (m): negative inside, positive outside."""
+        d = self.boundary_distance(p)
+        return -d if self.contains(p) else d
+
+
+class World:
+    """Obstacles and zones, with the seeded placement of the current episode.
+
+    Args:
+        zones: the speed zones. obstacles: the obstacle list or random-placement bounds.
+        places: name -> (x, y) m; random placement keeps clear of them.
+        body_radius: robot radius L, m (random placement keeps L clear of the places).
+        rng: generator for random placement (``obstacles.placement: random``); ignored
+            for fixed placement. Call :meth:`reset` to redraw.
+    """
+
+    def __init__(self, zones: ZonesSpec, obstacles: ObstaclesSpec, places: dict | None = None,
+                 body_radius: float = 0.2, rng: np.random.Generator | None = None):
+        self.zones, self.obstacle_spec = zones, obstacles
+        self.places = dict(places or {})
+        self.body_radius = body_radius
+        self.default_limit = zones.default_limit
+        self.crowd_radius = zones.crowd.radius if zones.crowd else 0.0
+        self.crowd_limit = zones.crowd.limit if zones.crowd else np.inf
+        self.regions = [Polygon(r.polygon) for r in zones.regions]
+        self.region_limits = [r.limit for r in zones.regions]
+        self.highest_limit = max([self.default_limit] + self.region_limits)
+        self.reset(rng)
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, rng: np.random.Generator | None = None) -> "World":
+        return cls(scenario.zones, scenario.obstacles, scenario.places, scenario.robot.body_radius, rng)
+
+    # ----------------------------------------------------------------- placement
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Set the obstacles: the scenario's list, or a fresh seeded draw."""
+        spec = self.obstacle_spec
+        if spec.placement == "random":
+            static, moving = self._draw(rng if rng is not None else np.random.default_rng(0))
+        else:
+            static, moving = spec.static, spec.moving
+        self._set(static, moving)
+
+    def _set(self, static: list[StaticObstacle], moving: list[MovingObstacle]) -> None:
+        self.static_centers = np.array([o.center for o in static], dtype=float).reshape(-1, 2)
+        m = np.array(
+            [[*o.center, o.amplitude, o.petals, o.angular_speed, o.phase] for o in moving], dtype=float
+        ).reshape(-1, 6)
+        self.mov_center, self.mov_amp, self.mov_k, self.mov_w, self.mov_phase = (
+            m[:, 0:2], m[:, 2], m[:, 3], m[:, 4], m[:, 5]
+        )
+        self.radii = np.array([o.radius for o in static] + [o.radius for o in moving], dtype=float)
+        self.n_static, self.n_moving = len(static), len(moving)
+        self.static_obstacles, self.moving_obstacles = list(static), list(moving)
+        self._positions = np.zeros((self.n_obstacles, 2))
+        self._positions[: self.n_static] = self.static_centers
+        self._velocities = np.zeros((self.n_obstacles, 2))
+
+    @property
+    def n_obstacles(self) -> int:
+        return self.n_static + self.n_moving
+
+    def _draw(self, rng: np.random.Generator) -> tuple[list[StaticObstacle], list[MovingObstacle]]:
+        """Rejection-sample the obstacles within ``obstacles.random`` (see RandomPlacement)."""
+        spec = self.obstacle_spec.random
+        places = np.array(list(self.places.values()), dtype=float).reshape(-1, 2)
+        keep_out = [poly for poly, r in zip(self.regions, self.zones.regions) if r.obstacle_free]
+        L = self.body_radius
+        placed: list[tuple[np.ndarray, float]] = []
+
+        def sample(extent: float, radius: float) -> np.ndarray:
+            for _ in range(10_000):
+                c = np.array([rng.uniform(spec.region.x.low, spec.region.x.high),
+                              rng.uniform(spec.region.y.low, spec.region.y.high)])
+                reach = extent + radius
+                if np.any(np.linalg.norm(places - c, axis=1) <= reach + L + spec.clearance):
+                    continue
+                if any(poly.contains(c) or poly.boundary_distance(c) <= reach + self.crowd_radius + spec.clearance
+                       for poly in keep_out):
+                    continue
+                if any(np.linalg.norm(c - c2) <= reach + r2 + spec.clearance for c2, r2 in placed):
+                    continue
+                placed.append((c, reach))
+                return c
+            raise RuntimeError(
+                "random obstacle placement found no free spot in 10000 draws: widen 'obstacles.random.region' "
+                "or lower 'clearance', 'amplitude' or the obstacle counts"
+            )
+
+        static, moving = [], []
+        for _ in range(spec.n_static):
+            r = rng.uniform(spec.radius.low, spec.radius.high)
+            static.append(StaticObstacle(center=tuple(sample(0.0, r)), radius=r))
+        for _ in range(spec.n_moving):
+            r = rng.uniform(spec.radius.low, spec.radius.high)
+            a = rng.uniform(spec.amplitude.low, spec.amplitude.high)
+            moving.append(MovingObstacle(
+                center=tuple(sample(a, r)), amplitude=a, petals=float(rng.choice(spec.petals)),
+                angular_speed=rng.uniform(spec.angular_speed.low, spec.angular_speed.high) * rng.choice([-1.0, 1.0]),
+                phase=rng.uniform(0.0, 2.0 * np.pi), radius=r,
+            ))
+        return static, moving
+
+    # ------------------------------------------------------------------ obstacles
+    def obstacles(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Obstacles at time t (s): positions (N, 2) m, velocities (N, 2) m/s, radii (N,) m.
+
+        Static obstacles come first. The returned arrays are reused buffers: copy them
+        to keep them past the next call.
+        """
+        if self.n_moving:
+            s = self.mov_w * t + self.mov_phase
+            cs, ss = np.cos(s), np.sin(s)
+            ck, sk = np.cos(self.mov_k * s), np.sin(self.mov_k * s)
+            ar = self.mov_amp * ck
+            pos = self._positions[self.n_static:]
+            pos[:, 0] = self.mov_center[:, 0] + ar * cs
+            pos[:, 1] = self.mov_center[:, 1] + ar * ss
+            aw = self.mov_amp * self.mov_w
+            vel = self._velocities[self.n_static:]
+            vel[:, 0] = aw * (-self.mov_k * sk * cs - ck * ss)
+            vel[:, 1] = aw * (-self.mov_k * sk * ss + ck * cs)
+        return self._positions, self._velocities, self.radii
+
+    # ---------------------------------------------------------------------- zones
+    def speed_limit(self, p: np.ndarray, t: float, reach: float = 0.0, obstacle_reach: float = 0.0) -> float:
+        """v_max (m/s): the lowest limit of any place within ``reach`` m of p (2,).
+
+        Args:
+            p: robot position, m. t: time, s.
+            reach: how far the robot may move before the limit is next evaluated, m.
+            obstacle_reach: how far any obstacle may move meanwhile, m (widens the crowd).
+        """
+        limit = np.inf
+        fully_inside_region = False
+        for poly, region_limit in zip(self.regions, self.region_limits):
+            sd = poly.signed_distance(p)
+            if sd < reach:  # the reach disk touches the region
+                limit = min(limit, region_limit)
+            if sd <= -reach:  # the reach disk lies inside it
+                fully_inside_region = True
+        if not fully_inside_region:
+            limit = min(limit, self.default_limit)
+        if self.n_obstacles and self.crowd_radius > 0.0:
+            positions, _, _ = self.obstacles(t)
+            d = positions - p
+            if np.min(np.einsum("ij,ij->i", d, d)) < (self.crowd_radius + reach + obstacle_reach) ** 2:
+                limit = min(limit, self.crowd_limit)
+        return float(limit)
+
+    def max_obstacle_speed(self) -> float:
+        """An upper bound of any obstacle's speed, m/s (|a w| sqrt(1 + k^2))."""
+        if not self.n_moving:
+            return 0.0
+        return float(np.max(np.abs(self.mov_amp * self.mov_w) * np.sqrt(1.0 + self.mov_k**2)))
