@@ -13,7 +13,9 @@ Per task ``l``: ``b_l(x, t) = h_l(p) - gamma_l(t)`` with ``gamma_l`` linear from
   built once at activation. In ``adaptive`` mode (the paper's Step 2) an ``F`` task gets
   ``t*_new = t_k + Delta s / ((P_i - P_r P_c) v_max(t_k))``, capped at ``b`` (then the
   task is marked *at risk*), and is rebuilt when activated, when ``v_max`` changes and
-  after an infeasible QP (``P_c += 1`` first, never below the ``P_c_floor``). ``G`` tasks
+  after an infeasible QP (``P_c += 1`` first, keeping ``P_i - P_r P_c >= P_c_floor``).
+  ``P_c`` is kept per task and starts at 0 when the task is activated (METHOD.md is
+  silent; a failure on one leg should not slow every later leg). ``G`` tasks
   keep the fixed construction in both modes (the paper adapts the eventually operator).
 * Composite: ``b = -(1/eta) ln sum_l exp(-eta b_l)`` over the active tasks (``o_l = 1``);
   it is a lower bound of ``min_l b_l``.
@@ -39,6 +41,7 @@ class TaskBarrier:
     gamma_0: float
     gamma_inf: float
     at_risk: bool = False
+    P_c: int = 0
 
     @property
     def slope(self) -> float:
@@ -73,22 +76,21 @@ class STLBarrier:
 
     def reset(self) -> None:
         self.barriers: dict[int, TaskBarrier] = {}
-        self.P_c = 0
 
-    @property
-    def speed_fraction(self) -> float:
-        """P_i - P_r P_c, the share of v_max the adaptive deadline plans for."""
-        return self.P_i - self.P_r * self.P_c
-
-    def increment_counter(self) -> bool:
-        """P_c += 1 unless that would cross the floor; True if it was raised."""
-        if self.P_c < self.P_c_max:
-            self.P_c += 1
-            return True
-        return False
+    def increment_counter(self, tasks: list[Task]) -> None:
+        """P_c += 1 for every active ``F`` task, unless that would cross the floor."""
+        for task in tasks:
+            barrier = self.barriers[task.index]
+            if task.kind == "F" and barrier.P_c < self.P_c_max:
+                barrier.P_c += 1
 
     def build(self, task: Task, t: float, p: np.ndarray, v_max: float) -> None:
-        """(Re)build task's gamma at time t (s) from position p (2,) with limit v_max (m/s)."""
+        """(Re)build task's gamma at time t (s) from position p (2,) with limit v_max (m/s).
+
+        A rebuild keeps the task's ``P_c``; a first build (activation) starts it at 0.
+        """
+        previous = self.barriers.get(task.index)
+        P_c = previous.P_c if previous is not None else 0
         lits = task.literals
         h, _ = lits.value_and_grad(p)
         gamma_inf = 0.5 * lits.h_opt if np.isfinite(lits.h_opt) else 0.2 * self.b0
@@ -99,10 +101,10 @@ class STLBarrier:
         elif self.mode == "fixed":
             t_star = task.b
         else:
-            t_star = t + lits.remaining_distance(p) / (self.speed_fraction * v_max)
+            t_star = t + lits.remaining_distance(p) / ((self.P_i - self.P_r * P_c) * v_max)
             if t_star > task.b:
                 t_star, at_risk = task.b, True
-        self.barriers[task.index] = TaskBarrier(t, t_star, gamma_0, gamma_inf, at_risk)
+        self.barriers[task.index] = TaskBarrier(t, t_star, gamma_0, gamma_inf, at_risk, P_c)
 
     def rebuild_adaptive(self, tasks: list[Task], t: float, p: np.ndarray, v_max: float) -> None:
         """Rebuild every active ``F`` task (adaptive mode only; no-op in fixed mode)."""

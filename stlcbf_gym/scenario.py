@@ -207,7 +207,7 @@ class FilterSpec(_Model):
     k_wall: PositiveFloat = 2.0
     tightening: NonNegativeFloat = 1e-5
     feasibility_tol: PositiveFloat = 1e-6
-    slack_weight: PositiveFloat = 1e4
+    slack_weight: PositiveFloat = 100.0
 
     @model_validator(mode="after")
     def _floor(self):

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 #: OSQP settings shared by every problem: tight tolerances and polishing, so that an
 #: accepted solution sits on its (tightened) active constraints to ~1e-9.
 OSQP_SETTINGS = dict(
-    verbose=False, polishing=True, warm_starting=True, eps_abs=1e-7, eps_rel=1e-7,
+    verbose=False, polishing=True, warm_starting=True, eps_abs=1e-6, eps_rel=1e-6,
     max_iter=4000, polish_refine_iter=5, check_termination=10,
 )
 
@@ -50,6 +50,54 @@ class QPBackend:
         res = self._solver.solve()
         x = res.x if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE) else None
         return QPResult(x, res.info.status, int(res.info.iter), float(res.info.solve_time))
+
+
+class SlackQP:
+    """The filter's QP in ``z = u / u_max`` (3,), optionally with slacks ``s >= 0``:
+
+        min (z - z_ref)' Q (z - z_ref) + sum_j w_j (s_j^2 + s_j)
+        s.t. l <= A z + S s <= u,  0 <= s
+
+    ``A`` (m, 3) is dense and changes every step; ``S`` is fixed: slack ``j`` enters the
+    rows ``rows_j`` with ``sign_j`` (+1 loosens a lower bound, -1 an upper bound). The
+    linear term makes the penalty exact once ``w_j`` exceeds the constraint's multiplier.
+
+    Args:
+        Q: (3, 3) cost weight. m: rows of ``A``.
+        slacks: ``[(rows_j, sign_j, w_j), ...]``; empty for the plain QP.
+    """
+
+    def __init__(self, Q: np.ndarray, m: int, slacks: list[tuple[np.ndarray, float, float]] = ()):
+        n_s = len(slacks)
+        self.m, self.n_s = m, n_s
+        rows = [np.arange(m, m + n_s)]
+        cols = [np.arange(n_s)]
+        vals = [np.ones(n_s)]
+        for j, (r, sign, _) in enumerate(slacks):
+            rows.append(np.asarray(r))
+            cols.append(np.full(len(r), j))
+            vals.append(np.full(len(r), sign))
+        S = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m + n_s, n_s))
+        S.sort_indices()
+        Z = sp.vstack([dense_pattern_csc(m, 3), sp.csc_matrix((n_s, 3))], format="csc")
+        A = sp.hstack([Z, S], format="csc")
+        weights = np.array([w for _, _, w in slacks], dtype=float)
+        P = sp.block_diag([sp.csc_matrix(2.0 * Q), sp.diags(2.0 * weights)], format="csc")
+        self._Ax = A.data.copy()
+        self._q = np.concatenate([np.zeros(3), weights])
+        self._l = np.concatenate([np.full(m, -np.inf), np.zeros(n_s)])
+        self._u = np.concatenate([np.full(m, np.inf), np.full(n_s, np.inf)])
+        self._two_Q = 2.0 * Q
+        self.backend = QPBackend(P, A, self._l, self._u)
+
+    def solve(self, z_ref: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
+        """Solve for this step: z_ref (3,), A (m, 3), bounds (m,). ``x`` = [z, s]."""
+        m = self.m
+        self._q[:3] = -self._two_Q @ z_ref
+        self._Ax[: 3 * m] = A.ravel(order="F")
+        self._l[:m] = l
+        self._u[:m] = u
+        return self.backend.solve(self._q, self._l, self._u, self._Ax)
 
 
 def dense_pattern_csc(rows: int, cols: int) -> sp.csc_matrix:

@@ -38,7 +38,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..barrier import STLBarrier
 from ..mission import Mission
@@ -46,7 +45,7 @@ from ..robot import OmniRobot
 from ..scenario import FilterSpec, Scenario
 from ..stl import Formula, parse
 from ..world import World
-from .backend import QPBackend, QPResult, dense_pattern_csc
+from .backend import QPResult, SlackQP
 from .constraints import ConstraintSet
 
 MODES = ("adaptive", "fixed")
@@ -105,49 +104,23 @@ class SafetyFilter:
 
     # ------------------------------------------------------------------ set-up
     def _setup_qps(self, Q: np.ndarray) -> None:
+        """Three OSQP problems, each set up once: plain, STL-relaxed, emergency."""
         if Q.shape != (3, 3) or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) <= 0:
             raise ValueError("Q must be a symmetric positive definite (3, 3) matrix")
-        self._Qz = Q / np.max(np.abs(Q))  # cost in z = u / u_max (same minimiser), O(1) entries
-        m = self.cons.m
-        self.cons.update(np.zeros(2), 0.0, np.inf, np.zeros(2), 0.0, 1.0, *self._dummy_obstacles())
-        # Normal QP: variables z (3,).
-        A = dense_pattern_csc(m, 3)
-        A.data[:] = self._Az().ravel(order="F")
-        self.qp = QPBackend(sp.csc_matrix(self._Qz), A, self._tight_lower(), self._tight_upper())
-        # Relaxed QP: z (3,), then slacks [stl, speed, obstacles (M), wall].
-        c = self.cons
-        n_obs = c.n_obstacles
-        n_s = 3 + n_obs
-        self._n_slack = n_s
-        rows, cols, vals = [c.stl], [0], [1.0]
-        rows += list(range(c.speed.start, c.speed.stop)); cols += [1] * c.n_sides; vals += [-1.0] * c.n_sides
-        rows += list(range(c.obstacle.start, c.obstacle.stop)); cols += list(range(2, 2 + n_obs)); vals += [1.0] * n_obs
-        rows += list(range(c.wall.start, c.wall.stop)); cols += [2 + n_obs] * 4; vals += [1.0] * 4
-        rows += list(range(m, m + n_s)); cols += list(range(n_s)); vals += [1.0] * n_s
-        S = sp.csc_matrix((vals, (rows, cols)), shape=(m + n_s, n_s))
-        S.sort_indices()
-        Z = sp.vstack([A, sp.csc_matrix((n_s, 3))], format="csc")
-        A_rel = sp.hstack([Z, S], format="csc")
-        self._Ax_rel = A_rel.data.copy()
-        P_rel = sp.block_diag([sp.csc_matrix(self._Qz), sp.diags(np.full(n_s, 1.0))], format="csc")
-        self._slack_lin = np.zeros(n_s)
-        self._l_rel = np.zeros(m + n_s)
-        self._u_rel = np.zeros(m + n_s)
-        self._l_rel[:m], self._u_rel[:m] = self._tight_lower(), self._tight_upper()
-        self.qp_relaxed = QPBackend(P_rel, A_rel, self._l_rel, self._u_rel)
-
-    def _dummy_obstacles(self):
-        n = self.world.n_obstacles
-        return np.full((n, 2), 1e3), np.zeros((n, 2)), np.ones(n)
-
-    def _Az(self) -> np.ndarray:
-        return self.cons.A * self.robot.u_max
-
-    def _tight_lower(self) -> np.ndarray:
-        return self.cons.lower + self.params.tightening
-
-    def _tight_upper(self) -> np.ndarray:
-        return self.cons.upper - self.params.tightening
+        Qz = Q / np.max(np.abs(Q))  # cost in z = u / u_max: same minimiser, O(1) entries
+        c, w = self.cons, self.params.slack_weight
+        # The QP's rows: planar rows scaled to z, wheel rows as |z_i| <= 1 (well scaled).
+        self._row_scale = np.ones(c.m)
+        self._row_scale[c.wheel] = 1.0 / self.robot.u_max
+        self._Az = np.zeros((c.m, 3))
+        self._Az[c.wheel] = np.eye(3)
+        hard = [(np.arange(c.speed.start, c.speed.stop), -1.0, HARD_SLACK_FACTOR * w)]
+        hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.obstacle.start, c.obstacle.stop)]
+        hard += [(np.arange(c.wall.start, c.wall.stop), 1.0, HARD_SLACK_FACTOR * w)]
+        stl = (np.array([c.stl]), 1.0, w)
+        self.qp = SlackQP(Qz, c.m)
+        self.qp_stl_relaxed = SlackQP(Qz, c.m, [stl])
+        self.qp_emergency = SlackQP(Qz, c.m, [stl] + hard)
 
     def reset(self, world: World | None = None) -> None:
         """Start a new episode (optionally with the env's freshly drawn world)."""
@@ -207,7 +180,7 @@ class SafetyFilter:
             "h_obstacles": self.cons.h_obstacles.copy(), "v_max": v_max, "speed": float(np.hypot(v[0], v[1])),
             "mode": self.mode,
             "t_star": {task.name: barriers[task.index].t_star for task in active},
-            "P_c": self.barrier.P_c,
+            "P_c": max((barriers[task.index].P_c for task in active), default=0),
             "at_risk": any(barriers[task.index].at_risk for task in active),
             "solver_status": attempt.result.status, "solver_iterations": attempt.result.iterations,
             "solve_time_s": solve_time, "osqp_solve_time_s": attempt.result.solve_time,
@@ -234,78 +207,49 @@ class SafetyFilter:
         return b, b_tasks
 
     def _ladder(self, u_ref, p, theta, t, v_max, active, b) -> tuple[int, _Attempt]:
-        attempt = self._solve_normal(u_ref)
+        if self._strictly_feasible(u_ref):  # the reference is its own minimiser
+            return 0, _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
+        c = self.cons
+        everything, hard = slice(0, c.m), slice(c.speed.start, c.m)
+        attempt = self._solve(self.qp, u_ref, everything)
         if attempt.u is not None:
             return 0, attempt
         if self.mode == "adaptive" and any(task.kind == "F" for task in active):
-            self.barrier.increment_counter()
+            self.barrier.increment_counter(active)
             self.barrier.rebuild_adaptive(active, t, p, v_max)
             b, _ = self._assemble(p, theta, t, v_max, active)
-            attempt = self._solve_normal(u_ref)
+            attempt = self._solve(self.qp, u_ref, everything)
             if attempt.u is not None:
                 return 1, attempt
         if np.isfinite(b):
-            attempt = self._solve_relaxed(u_ref, relax_hard=False)
+            attempt = self._solve(self.qp_stl_relaxed, u_ref, hard)
             if attempt.u is not None:
                 return 2, attempt
-        attempt = self._solve_relaxed(u_ref, relax_hard=True)
+        attempt = self._solve(self.qp_emergency, u_ref, c.wheel)
         if attempt.u is not None:
             return 3, attempt
-        return 3, _Attempt(np.zeros(3), QPResult(None, f"{attempt.result.status}; braking (u = 0)", attempt.result.iterations, attempt.result.solve_time))
-
-    def _solve_normal(self, u_ref: np.ndarray) -> _Attempt:
-        c, tol = self.cons, self.params.feasibility_tol
-        if self._strictly_feasible(u_ref):
-            return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
-        z_ref = u_ref / self.robot.u_max
-        result = self._call(self.qp, -self._Qz @ z_ref, self._tight_lower(), self._tight_upper(),
-                            self._Az().ravel(order="F"))
-        u = self._accept(result, slice(0, c.m), tol)
-        return _Attempt(u, result)
+        status = f"{attempt.result.status}; braking (u = 0)"
+        return 3, _Attempt(np.zeros(3), QPResult(None, status, attempt.result.iterations, attempt.result.solve_time))
 
     def _strictly_feasible(self, u: np.ndarray) -> bool:
         Au = self.cons.A @ u
         tight = self.params.tightening
         return bool(np.all(Au >= self.cons.lower + tight) and np.all(Au <= self.cons.upper - tight))
 
-    def _solve_relaxed(self, u_ref: np.ndarray, relax_hard: bool) -> _Attempt:
-        c, m, w = self.cons, self.cons.m, self.params.slack_weight
-        self._slack_lin[:] = w * HARD_SLACK_FACTOR
-        self._slack_lin[0] = w
-        self._l_rel[:m], self._u_rel[:m] = self._tight_lower(), self._tight_upper()
-        self._l_rel[m:] = 0.0
-        self._u_rel[m:] = np.inf if relax_hard else 0.0
-        self._u_rel[m] = np.inf
-        z_ref = u_ref / self.robot.u_max
-        q = np.concatenate([-self._Qz @ z_ref, self._slack_lin])
-        self._Ax_rel[: 3 * m] = self._Az().ravel(order="F")
-        # Slacks cost s^2 (in P) plus a linear weight far above any multiplier of the
-        # z-problem: an exact penalty, so slacks are nonzero only where they must be.
-        result = self._call(self.qp_relaxed, q, self._l_rel, self._u_rel, self._Ax_rel)
-        hard = slice(c.speed.start, m)
-        u = None
-        if result.x is not None and np.all(np.isfinite(result.x)):
-            z = result.x[:3]
-            u_try = z * self.robot.u_max
-            wheel_ok = c.violation(u_try, c.wheel) <= self.params.feasibility_tol
-            if relax_hard and wheel_ok:
-                u = u_try
-            elif wheel_ok and c.violation(u_try, hard) <= self.params.feasibility_tol:
-                u = u_try
-        slack = float(max(result.x[3], 0.0)) if u is not None else 0.0
-        return _Attempt(u, result, slack)
-
-    def _call(self, backend: QPBackend, q, l, u, Ax) -> QPResult:
+    def _solve(self, qp: SlackQP, u_ref: np.ndarray, checked: slice) -> _Attempt:
+        """Solve one rung; accept only if OSQP solved it and the ``checked`` rows hold."""
+        c, tight, scale = self.cons, self.params.tightening, self._row_scale
+        np.multiply(c.A[: c.n_planar], self.robot.u_max, out=self._Az[: c.n_planar])
         try:
-            return backend.solve(q, l, u, Ax)
+            result = qp.solve(u_ref / self.robot.u_max, self._Az, (c.lower + tight) * scale,
+                              (c.upper - tight) * scale)
         except Exception as err:  # a solver fault must not crash the control loop
-            return QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0)
-
-    def _accept(self, result: QPResult, rows: slice, tol: float) -> np.ndarray | None:
+            return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
         if result.x is None or not np.all(np.isfinite(result.x)):
-            return None
+            return _Attempt(None, result)
         u = result.x[:3] * self.robot.u_max
-        if self.cons.violation(u, rows) > tol:
-            result.status = f"{result.status}; rejected: constraint violated by {self.cons.violation(u, rows):.2e}"
-            return None
-        return u
+        violation = c.violation(u, checked)
+        if violation > self.params.feasibility_tol:
+            result.status = f"{result.status}; rejected: constraint violated by {violation:.2e}"
+            return _Attempt(None, result)
+        return _Attempt(u, result, float(max(result.x[3], 0.0)) if qp.n_s else 0.0)
