@@ -5,11 +5,27 @@ Importing the package registers the Gymnasium ids ``stlcbf_gym/TrainStation-v0``
 """
 from pathlib import Path
 
+import gymnasium as gym
+
+from .envs import StationEnv
 from .robot import OmniRobot
 from .scenario import Scenario, ScenarioError, load_scenario
 from .shield import SafetyFilter
 from .world import World
+from .wrappers import ShieldWrapper
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
-__all__ = ["CONFIG_DIR", "OmniRobot", "SafetyFilter", "Scenario", "ScenarioError", "World", "load_scenario"]
+ENV_IDS = {
+    "stlcbf_gym/TrainStation-v0": "train_station.yaml",
+    "stlcbf_gym/Example1-v0": "example1.yaml",
+    "stlcbf_gym/Example2-v0": "example2.yaml",
+}
+for _env_id, _file in ENV_IDS.items():
+    if _env_id not in gym.registry:
+        # ``config=`` in gym.make overrides the default scenario file; the env ends
+        # itself at the scenario's horizon, so no TimeLimit wrapper is added.
+        gym.register(id=_env_id, entry_point="stlcbf_gym.envs:StationEnv", kwargs={"config": str(CONFIG_DIR / _file)})
+
+__all__ = ["CONFIG_DIR", "ENV_IDS", "OmniRobot", "SafetyFilter", "Scenario", "ScenarioError", "ShieldWrapper",
+           "StationEnv", "World", "load_scenario"]

@@ -207,18 +207,16 @@ class SafetyFilter:
         return b, b_tasks
 
     def _ladder(self, u_ref, p, theta, t, v_max, active, b) -> tuple[int, _Attempt]:
-        if self._strictly_feasible(u_ref):  # the reference is its own minimiser
-            return 0, _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
         c = self.cons
-        everything, hard = slice(0, c.m), slice(c.speed.start, c.m)
-        attempt = self._solve(self.qp, u_ref, everything)
+        hard = slice(c.speed.start, c.m)
+        attempt = self._solve_plain(u_ref)
         if attempt.u is not None:
             return 0, attempt
         if self.mode == "adaptive" and any(task.kind == "F" for task in active):
             self.barrier.increment_counter(active)
             self.barrier.rebuild_adaptive(active, t, p, v_max)
             b, _ = self._assemble(p, theta, t, v_max, active)
-            attempt = self._solve(self.qp, u_ref, everything)
+            attempt = self._solve_plain(u_ref)
             if attempt.u is not None:
                 return 1, attempt
         if np.isfinite(b):
@@ -230,6 +228,12 @@ class SafetyFilter:
             return 3, attempt
         status = f"{attempt.result.status}; braking (u = 0)"
         return 3, _Attempt(np.zeros(3), QPResult(None, status, attempt.result.iterations, attempt.result.solve_time))
+
+    def _solve_plain(self, u_ref: np.ndarray) -> _Attempt:
+        """The QP without slacks; a reference inside the tightened set is its own minimiser."""
+        if self._strictly_feasible(u_ref):
+            return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
+        return self._solve(self.qp, u_ref, slice(0, self.cons.m))
 
     def _strictly_feasible(self, u: np.ndarray) -> bool:
         Au = self.cons.A @ u

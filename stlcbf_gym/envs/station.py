@@ -1,0 +1,236 @@
+"""The Gymnasium environment: an omnidirectional robot guiding a person through a scenario.
+
+Action (``Box(-1, 1, (3,), float32)``): a normalised twist in the **world frame**,
+``(v_x, v_y, omega) = action * robot.twist_scale`` (m/s, m/s, rad/s; default scale
+3, 3, 1). Actions outside ``[-1, 1]`` are clipped; NaN, inf or a wrong shape raise
+``ValueError``. The twist is turned into wheel speeds ``u = g(theta)^-1 v``; if a wheel
+would exceed ``u_max`` the whole ``u`` is scaled down (direction kept). Without the
+shield nothing else limits the robot: it may speed or collide, and ``info["cost"]``
+says so.
+
+Observation (``Box(low, high, (11 + 6 K,), float32)``, K = ``observation.k_nearest``),
+world frame, SI units, with finite bounds from the map size, the horizon and the limits:
+
+====  ===============================================================================
+idx   entry
+====  ===============================================================================
+0-1   robot position ``p_x, p_y`` (m)
+2-3   ``cos theta, sin theta``
+4     time ``t`` (s)
+5-6   current goal minus position (m): the active sequenced task's place, or the next
+      one's while the robot holds between tasks; zeros once all are done
+7     time left to the current task's window end, ``b - t`` (s)
+8     time until the current task's window opens, ``max(a - t, 0)`` (s)
+9     local speed limit ``v_max`` at the robot (m/s, with the step's look-ahead)
+10    1 if the current task is active, 0 while holding (or when done)
+11+   for each of the K nearest obstacles (by centre distance):
+      ``dx, dy`` (obstacle minus robot, m), ``vx, vy`` (m/s), radius (m), present (1/0);
+      absent slots are zeros
+====  ===============================================================================
+
+Reward (simple, documented; the RL issue may tune it):
+``progress`` (m the robot came closer to the active goal this step) ``+ 10`` per task
+satisfied ``- 10`` if the mission fails (a window missed or a ``G`` task violated)
+``- 10`` on a collision ``- info["cost"]``.
+
+``info["cost"]`` is 1 on a step with a collision or a speed violation (speed above the
+limit of the place the robot is in, at either end of the step), else 0, as in
+safety-gymnasium. ``terminated`` when the formula is decided (all tasks satisfied, or
+one failed) or on a collision; ``truncated`` at the horizon.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from ..mission import Mission
+from ..robot import OmniRobot
+from ..scenario import Scenario, load_scenario
+from ..world import World
+
+SPEED_TOL = 1e-9  # m/s: speeds this close to the limit count as within it (round-off)
+TASK_REWARD = 10.0
+FAILURE_PENALTY = 10.0
+COLLISION_PENALTY = 10.0
+
+
+class StationEnv(gym.Env):
+    """Navigation under an STL mission in a scenario (the train station by default).
+
+    Args:
+        config: a scenario file path, or a :class:`~stlcbf_gym.scenario.Scenario`.
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+
+    def __init__(self, config: str | Path | Scenario, render_mode: str | None = None):
+        self.scenario = config if isinstance(config, Scenario) else load_scenario(config)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        sc = self.scenario
+        r = sc.robot
+        self.robot = OmniRobot(r.wheel_radius, r.body_radius, r.u_max)
+        self.twist_scale = np.array(r.twist_scale, dtype=float)
+        self.world = World.from_scenario(sc)
+        self.places = {k: np.asarray(v, dtype=float) for k, v in sc.places.items()}
+        self.mission = Mission(sc.stl, self.places, sc.filter.eta)
+        self.dt, self.horizon = sc.dt, sc.horizon
+        self.n_steps = int(round(self.horizon / self.dt))
+        self.k_nearest = sc.observation.k_nearest
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.observation_space = self._observation_bounds()
+        self._reach = self.world.highest_limit * self.dt
+        m = sc.map
+        self._bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
+        self._renderer = None
+        self.state = np.zeros(3)
+        self.step_index = 0
+
+    def _observation_bounds(self) -> gym.spaces.Box:
+        m, T = self.scenario.map, self.horizon
+        span = float(np.hypot(m.x.high - m.x.low, m.y.high - m.y.low)) + 10.0
+        v_obs = self.world.max_obstacle_speed() + 1.0
+        low = [m.x.low - 1.0, m.y.low - 1.0, -1.0, -1.0, 0.0, -span, -span, -T, 0.0, 0.0, 0.0]
+        high = [m.x.high + 1.0, m.y.high + 1.0, 1.0, 1.0, T + 1.0, span, span, T, T, self.world.highest_limit, 1.0]
+        low += [-span, -span, -v_obs, -v_obs, 0.0, 0.0] * self.k_nearest
+        high += [span, span, v_obs, v_obs, span, 1.0] * self.k_nearest
+        return gym.spaces.Box(np.array(low, dtype=np.float32), np.array(high, dtype=np.float32), dtype=np.float32)
+
+    # --------------------------------------------------------------- properties
+    @property
+    def time(self) -> float:
+        """Current time, s (``step_index * dt``, so no drift accumulates)."""
+        return self.step_index * self.dt
+
+    # ------------------------------------------------------------ action mapping
+    def action_to_wheels(self, action) -> np.ndarray:
+        """Normalised world twist (3,) -> wheel speeds (3,) rad/s (clipped, saturated)."""
+        a = np.asarray(action, dtype=float)
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,) (normalised v_x, v_y, omega), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        u = self.robot.wheel_speeds(self.state[2], np.clip(a, -1.0, 1.0) * self.twist_scale)
+        peak = np.max(np.abs(u))
+        if peak > self.robot.u_max:
+            u *= self.robot.u_max / peak
+        return u
+
+    def wheels_to_action(self, u: np.ndarray) -> np.ndarray:
+        """Wheel speeds (3,) rad/s -> the normalised action that produces them (float64)."""
+        return self.robot.g(self.state[2]) @ u / self.twist_scale
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        sc = self.scenario
+        if sc.obstacles.placement == "random":
+            self.world.reset(self.np_random)
+        start = self.places[sc.robot.start_place].copy()
+        if sc.robot.start_perturbation > 0:
+            start += self.np_random.uniform(-1.0, 1.0, size=2) * sc.robot.start_perturbation
+        self.state = np.array([start[0], start[1], sc.robot.start_heading])
+        self.step_index = 0
+        self.mission.reset()
+        self.mission.update(0.0, self.state[:2])
+        self._distance = self._goal_distance()
+        self._trail = [self.state[:2].copy()]
+        return self._observation(), {"time": 0.0}
+
+    def step(self, action):
+        u = self.action_to_wheels(action)
+        p0, t0 = self.state[:2].copy(), self.time
+        current = self.mission.current
+        self.state = self.robot.step(self.state, u, self.dt)
+        self.step_index += 1
+        t, p = self.time, self.state[:2]
+        self._trail.append(p.copy())
+
+        speed = float(np.linalg.norm((self.robot.g(0.0) @ u)[:2]))
+        limit = min(self.world.speed_limit(p0, t0), self.world.speed_limit(p, t))
+        speed_violation = speed > limit + SPEED_TOL
+        clearance = self._clearance(p, t)
+        collision = clearance < 0.0 or not self._inside_walls(p)
+        satisfied_before = sum(task.satisfied_at is not None for task in self.mission.tasks)
+        self.mission.update(t, p)
+        satisfied = sum(task.satisfied_at is not None for task in self.mission.tasks) - satisfied_before
+
+        distance = self._goal_distance()
+        progress = self._distance - distance if current is not None and current is self.mission.current and current.active else 0.0
+        self._distance = distance
+        cost = float(collision or speed_violation)
+        reward = progress + TASK_REWARD * satisfied - FAILURE_PENALTY * self.mission.failed \
+            - COLLISION_PENALTY * collision - cost
+        terminated = self.mission.decided or collision
+        truncated = not terminated and self.step_index >= self.n_steps
+        info = {
+            "time": t, "cost": cost, "collision": collision, "speed_violation": speed_violation,
+            "speed": speed, "v_max_here": limit, "clearance": clearance,
+            "mission_satisfied": self.mission.satisfied, "mission_failed": self.mission.failed,
+        }
+        if terminated or truncated:
+            info["tasks"] = self.mission.table()
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), float(reward), bool(terminated), bool(truncated), info
+
+    # --------------------------------------------------------------- internals
+    def _goal_distance(self) -> float:
+        task = self.mission.current
+        if task is None or not task.literals.n:
+            return 0.0
+        return float(np.max(np.linalg.norm(self.state[:2] - task.literals.q[task.literals.reach], axis=1), initial=0.0))
+
+    def _clearance(self, p: np.ndarray, t: float) -> float:
+        """Smallest distance between the robot's disc and an obstacle's disc, m (inf if none)."""
+        if not self.world.n_obstacles:
+            return np.inf
+        pos, _, radii = self.world.obstacles(t)
+        return float(np.min(np.linalg.norm(pos - p, axis=1) - radii - self.robot.body_radius))
+
+    def _inside_walls(self, p: np.ndarray) -> bool:
+        x0, x1, y0, y1 = self._bounds
+        L = self.robot.body_radius
+        return x0 + L <= p[0] <= x1 - L and y0 + L <= p[1] <= y1 - L
+
+    def _observation(self) -> np.ndarray:
+        p, th, t = self.state[:2], self.state[2], self.time
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        obs[0:2] = p
+        obs[2:4] = np.cos(th), np.sin(th)
+        obs[4] = t
+        task = self.mission.current
+        if task is not None:
+            goals = task.literals.q[task.literals.reach]
+            if len(goals):
+                obs[5:7] = goals[0] - p
+            obs[7] = task.b - t
+            obs[8] = max(task.a - t, 0.0)
+            obs[10] = float(task.active)
+        obs[9] = self.world.speed_limit(p, t, reach=self._reach)
+        if self.k_nearest and self.world.n_obstacles:
+            pos, vel, radii = self.world.obstacles(t)
+            rel = pos - p
+            order = np.argsort(np.einsum("ij,ij->i", rel, rel))[: self.k_nearest]
+            block = np.column_stack([rel[order], vel[order], radii[order], np.ones(len(order))])
+            obs[11:11 + block.size] = block.ravel()
+        return obs
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from ..plotting import StationRenderer
+
+        if self._renderer is None:
+            self._renderer = StationRenderer(self.scenario, human=self.render_mode == "human")
+        return self._renderer.draw(self.world, self.time, self.state, np.array(self._trail), self.mission)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

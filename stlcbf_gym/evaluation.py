@@ -1,0 +1,189 @@
+"""Evaluation: run episodes, record the full trajectory, and score it independently.
+
+Metrics come from the recorded trajectory, not from the barrier or the env's flags:
+
+* robustness: the STL monitor (standard quantitative semantics) on the positions;
+  satisfied when robustness > 0;
+* per task: the activation time (the mission's switching rule), the first sample in the
+  window at which the task's inner formula holds (the monitor), and the phase duration;
+  ``total_time`` is the sum of the durations (Table I; None unless every task was met);
+* collisions: any sample with centre distance < L + r_o (obstacle positions recomputed
+  from the world model at the recorded times); minimum clearance (m);
+* speed violations: a step whose speed exceeds the limit of the place the robot is in,
+  at either end of the step (zones without look-ahead);
+* the minimum composite barrier over steps with an active task, ladder counts, and the
+  filter's time per step.
+
+``summary.json`` is written atomically (temporary file, then rename).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .envs import StationEnv
+from .stl import Eventually, monitor
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode, sampled every ``dt``.
+
+    Attributes:
+        seed: reset seed. times: (N+1,) s. states: (N+1, 3) [m, m, rad].
+        speed, v_max_filter: (N,) m/s, the applied speed and the filter's limit (NaN
+            unshielded). b: (N,) m (inf with no active task; NaN unshielded).
+        ladder: (N,) int (-1 unshielded). filter_time: (N,) s. intervention: (N,) rad/s.
+        tasks: the mission table at the end (see :meth:`Mission.table`).
+        mode: filter mode or None (no shield).
+    """
+
+    seed: int
+    times: np.ndarray
+    states: np.ndarray
+    speed: np.ndarray
+    v_max_filter: np.ndarray
+    b: np.ndarray
+    ladder: np.ndarray
+    filter_time: np.ndarray
+    intervention: np.ndarray
+    tasks: list = field(default_factory=list)
+    mode: str | None = None
+
+
+def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
+    """Roll out ``policy`` (obs -> action) on ``env`` (a StationEnv, maybe shielded) from ``reset(seed)``."""
+    obs, _ = env.reset(seed=seed)
+    base: StationEnv = env.unwrapped
+    times, states = [base.time], [base.state.copy()]
+    speed, vmax, b, ladder, ftime, interv = [], [], [], [], [], []
+    mode = None
+    info: dict = {}
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        times.append(base.time)
+        states.append(base.state.copy())
+        speed.append(info["speed"])
+        sf = info.get("safety_filter")
+        if sf is not None:
+            mode = sf["mode"]
+            vmax.append(sf["v_max"]), b.append(sf["b"]), ladder.append(sf["ladder"])
+            ftime.append(sf["solve_time_s"]), interv.append(sf["intervention_norm"])
+        else:
+            vmax.append(np.nan), b.append(np.nan), ladder.append(-1), ftime.append(np.nan), interv.append(0.0)
+        if terminated or truncated:
+            break
+    return EpisodeRecord(seed, np.array(times), np.array(states), np.array(speed), np.array(vmax), np.array(b),
+                         np.array(ladder, dtype=int), np.array(ftime), np.array(interv), info.get("tasks", []), mode)
+
+
+def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
+    """Score one episode from its trajectory (see the module docstring). JSON-ready."""
+    sc, world, robot = env.scenario, env.world, env.robot
+    p = record.states[:, :2]
+    rho = monitor.robustness(sc.stl, record.times, p, env.places)
+    tasks = []
+    total: float | None = 0.0
+    for row, task in zip(record.tasks, [t for t in sc.tasks if isinstance(t, Eventually)]):
+        sat = monitor.satisfaction_time(task, record.times, p, env.places)
+        act = row["activated_at"]
+        duration = None if sat is None or act is None else sat - act
+        tasks.append({"name": row["name"], "formula": row["formula"], "window": row["window"],
+                      "activated_at": act, "satisfied_at": sat, "duration": duration})
+        total = None if duration is None or total is None else total + duration
+    clearance = np.inf
+    for t, q in zip(record.times, p):
+        if world.n_obstacles:
+            pos, _, radii = world.obstacles(t)
+            clearance = min(clearance, float(np.min(np.linalg.norm(pos - q, axis=1) - radii - robot.body_radius)))
+    limit_here = np.array([world.speed_limit(q, t) for t, q in zip(record.times, p)])
+    step_limit = np.minimum(limit_here[:-1], limit_here[1:])
+    speed_ratio = record.speed / step_limit
+    finite_b = record.b[np.isfinite(record.b)]
+    ladder_counts = {str(k): int(np.sum(record.ladder == k)) for k in range(4)}
+    rungs = np.nonzero(record.ladder >= 1)[0]
+    ft = record.filter_time[np.isfinite(record.filter_time)]
+    return {
+        "seed": record.seed, "robustness": float(rho), "satisfied": bool(rho > 0),
+        "tasks": tasks, "total_time": total, "duration_s": float(record.times[-1]),
+        "collision": bool(clearance < 0.0), "min_clearance": float(clearance),
+        "speed_violation": bool(np.any(speed_ratio > 1.0 + 1e-9)),
+        "max_speed_ratio": float(np.max(speed_ratio)) if len(speed_ratio) else 0.0,
+        "min_barrier": float(np.min(finite_b)) if len(finite_b) else None,
+        "ladder_counts": ladder_counts,
+        "first_fallback_at": float(record.times[rungs[0]]) if len(rungs) else None,
+        "mean_intervention_norm": float(np.mean(record.intervention)) if len(record.intervention) else 0.0,
+        "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
+                           "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
+    }
+
+
+def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | None,
+              filter_times: np.ndarray, partial: bool = False) -> dict:
+    """Aggregate per-episode metrics into the summary.json layout (README)."""
+    n = len(episodes)
+    totals = [e["total_time"] for e in episodes if e["total_time"] is not None]
+    barriers = [e["min_barrier"] for e in episodes if e["min_barrier"] is not None]
+    ft = filter_times[np.isfinite(filter_times)]
+    summary = {
+        "scenario": scenario, "controller": controller, "mode": mode, "episodes": n,
+        "seeds": [e["seed"] for e in episodes],
+        "satisfaction_rate": sum(e["satisfied"] for e in episodes) / n if n else None,
+        "collision_rate": sum(e["collision"] for e in episodes) / n if n else None,
+        "speed_violation_rate": sum(e["speed_violation"] for e in episodes) / n if n else None,
+        "mean_total_time": float(np.mean(totals)) if totals else None,
+        "min_barrier": float(min(barriers)) if barriers else None,
+        "max_speed_ratio": max((e["max_speed_ratio"] for e in episodes), default=None),
+        "min_clearance": min((e["min_clearance"] for e in episodes), default=None),
+        "ladder_counts": {k: sum(e["ladder_counts"][k] for e in episodes) for k in ("0", "1", "2", "3")},
+        "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
+                           "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
+        "per_episode": episodes,
+    }
+    if partial:
+        summary["partial"] = True
+    return summary
+
+
+def write_json(data: dict, path: str | Path) -> None:
+    """Write JSON atomically: a temporary file in the same folder, then ``os.replace``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, allow_nan=False, default=_json_default)
+            fh.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def format_table_one(metrics: dict, horizon: float) -> str:
+    """Table I of the paper for one episode: window, satisfaction time and phase duration per task."""
+    rows = metrics["tasks"]
+    head = f"{'':24s}" + "".join(f"{r['name']:>10s}" for r in rows) + f"{'total':>10s}"
+
+    def fmt(v):
+        return f"{v:10.2f}" if v is not None else f"{'-':>10s}"
+
+    window = f"{'window [s]':24s}" + "".join(f"{'[%g,%g]' % tuple(r['window']):>10s}" for r in rows) + f"{'':>10s}"
+    allowed = f"{'STL constraint [s]':24s}" + "".join(fmt(r["window"][1] - r["window"][0]) for r in rows) + fmt(horizon)
+    act = f"{'activated at [s]':24s}" + "".join(fmt(r["activated_at"]) for r in rows) + f"{'':>10s}"
+    sat = f"{'satisfied at [s]':24s}" + "".join(fmt(r["satisfied_at"]) for r in rows) + f"{'':>10s}"
+    dur = f"{'actual path duration [s]':24s}" + "".join(fmt(r["duration"]) for r in rows) + fmt(metrics["total_time"])
+    return "\n".join([head, window, allowed, act, sat, dur])
