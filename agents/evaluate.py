@@ -12,6 +12,7 @@ finished episodes in a summary marked ``"partial": true``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -28,7 +29,9 @@ OUTPUTS = ("summary.json", "trajectory.png", "speed.png", "barrier.png")
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", required=True, help="scenario YAML file (e.g. configs/train_station.yaml)")
+    parser.add_argument("--config", help="scenario YAML file (e.g. configs/train_station.yaml)")
+    parser.add_argument("--compare", nargs="+", type=Path, metavar="SUMMARY",
+                        help="print a comparison table of these summary.json files and exit")
     parser.add_argument("--controller", choices=CONTROLLERS, default="nominal",
                         help="nominal = the paper's minimum-norm controller (u_ref = 0 through the filter)")
     parser.add_argument("--mode", choices=("adaptive", "fixed"), default="adaptive",
@@ -39,6 +42,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--overwrite", action="store_true", help="replace results already in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(argv)
+    if args.compare is None and args.config is None:
+        parser.error("--config is required (or --compare SUMMARY ...)")
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.seed_start < 0:
@@ -46,8 +51,34 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def compare(paths: list[Path]) -> int:
+    """Print one row per summary: rates, mission time, barrier, fallbacks."""
+    rows = []
+    for path in paths:
+        try:
+            rows.append(json.loads(Path(path).read_text()))
+        except (OSError, json.JSONDecodeError) as err:
+            print(f"error: cannot read summary {path}: {err}", file=sys.stderr)
+            return 2
+    head = (f"{'scenario':14s} {'controller':10s} {'mode':9s} {'episodes':>8s} {'satisfied':>9s} {'collision':>9s} "
+            f"{'speed viol.':>11s} {'total time':>10s} {'min b':>8s} {'first fallback':>14s} {'ladder 0/1/2/3':>18s}  missed")
+    print(head)
+    for r in rows:
+        first = r["per_episode"][0]
+        ladder = "/".join(str(r["ladder_counts"][k]) for k in ("0", "1", "2", "3"))
+        missed = ", ".join(f"{t['name']} (window ends {t['window'][1]:g} s)" for t in first["tasks"]
+                           if t["satisfied_at"] is None) or "-"
+        print(f"{r['scenario']:14s} {r['controller']:10s} {str(r['mode']):9s} {r['episodes']:8d} "
+              f"{r['satisfaction_rate']:9.3f} {r['collision_rate']:9.3f} {r['speed_violation_rate']:11.3f} "
+              f"{_fmt(r['mean_total_time']):>10s} {_fmt(r['min_barrier']):>8s} "
+              f"{_fmt(first['first_fallback_at']):>14s} {ladder:>18s}  {missed}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.compare is not None:
+        return compare(args.compare)
     try:
         scenario = load_scenario(args.config)
     except ScenarioError as err:
@@ -100,7 +131,7 @@ def main(argv=None) -> int:
     print(f"\nepisodes {summary['episodes']}: satisfaction {summary['satisfaction_rate']:.3f}, "
           f"collisions {summary['collision_rate']:.3f}, speed violations {summary['speed_violation_rate']:.3f}")
     print(f"first episode: robustness {first['robustness']:.4f} m, min b {_fmt(first['min_barrier'])} m, "
-          f"max speed / v_max {first['max_speed_ratio']:.4f}, min clearance {first['min_clearance']:.3f} m")
+          f"max speed / v_max {first['max_speed_ratio']:.4f}, min clearance {_fmt(first['min_clearance'])} m")
     print(f"ladder counts {summary['ladder_counts']}; first fallback at {_fmt(first['first_fallback_at'])} s; "
           f"filter time median {summary['filter_time_us']['median']:.0f} us, p99 "
           f"{summary['filter_time_us']['p99']:.0f} us")

@@ -114,7 +114,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     return {
         "seed": record.seed, "robustness": float(rho), "satisfied": bool(rho > 0),
         "tasks": tasks, "total_time": total, "duration_s": float(record.times[-1]),
-        "collision": bool(clearance < 0.0), "min_clearance": float(clearance),
+        "collision": bool(clearance < 0.0), "min_clearance": float(clearance) if np.isfinite(clearance) else None,
         "speed_violation": bool(np.any(speed_ratio > 1.0 + 1e-9)),
         "max_speed_ratio": float(np.max(speed_ratio)) if len(speed_ratio) else 0.0,
         "min_barrier": float(np.min(finite_b)) if len(finite_b) else None,
@@ -142,7 +142,7 @@ def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | 
         "mean_total_time": float(np.mean(totals)) if totals else None,
         "min_barrier": float(min(barriers)) if barriers else None,
         "max_speed_ratio": max((e["max_speed_ratio"] for e in episodes), default=None),
-        "min_clearance": min((e["min_clearance"] for e in episodes), default=None),
+        "min_clearance": min((e["min_clearance"] for e in episodes if e["min_clearance"] is not None), default=None),
         "ladder_counts": {k: sum(e["ladder_counts"][k] for e in episodes) for k in ("0", "1", "2", "3")},
         "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
                            "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},

@@ -36,6 +36,11 @@ class OmniRobot:
     body_radius: float = 0.2
     u_max: float = 200.0
 
+    def __post_init__(self):
+        g0 = self.wheel_radius * np.linalg.inv(self.B(0.0).T)
+        object.__setattr__(self, "_g0", g0)
+        object.__setattr__(self, "_g0_inv", self.B(0.0).T / self.wheel_radius)
+
     def B(self, theta: float) -> np.ndarray:
         """The wheel geometry matrix ``B(theta)``, shape (3, 3)."""
         s, c = np.sin(theta), np.cos(theta)
@@ -45,12 +50,20 @@ class OmniRobot:
         return np.array([[-s, -s1, s2], [c, -c1, -c2], [L, L, L]])
 
     def g(self, theta: float) -> np.ndarray:
-        """Input matrix, shape (3, 3): world twist ``[v_x, v_y, omega]`` = ``g @ u``."""
-        return self.wheel_radius * np.linalg.inv(self.B(theta).T)
+        """Input matrix, shape (3, 3): world twist ``[v_x, v_y, omega]`` = ``g @ u``.
+
+        Computed as ``Rot(theta) @ g(0)`` (equal to ``R inv(B(theta).T)``, see the module
+        docstring), which avoids a matrix inverse per call.
+        """
+        c, s = np.cos(theta), np.sin(theta)
+        g0 = self._g0
+        return np.array([c * g0[0] - s * g0[1], s * g0[0] + c * g0[1], g0[2]])
 
     def wheel_speeds(self, theta: float, twist: np.ndarray) -> np.ndarray:
         """Inverse map: wheel speeds (3,) rad/s for a world twist (3,) in m/s, m/s, rad/s."""
-        return self.B(theta).T @ np.asarray(twist, dtype=float) / self.wheel_radius
+        vx, vy, w = twist
+        c, s = np.cos(theta), np.sin(theta)
+        return self._g0_inv @ np.array([c * vx + s * vy, -s * vx + c * vy, w])
 
     def max_planar_speed(self) -> float:
         """Largest planar speed (m/s) reachable in every direction with omega = 0.
@@ -71,7 +84,7 @@ class OmniRobot:
             The next state, shape (3,), theta wrapped to [-pi, pi).
         """
         x, y, th = state
-        v_body = self.g(0.0) @ u  # body-frame twist, constant under ZOH
+        v_body = self._g0 @ u  # body-frame twist, constant under ZOH
         vx, vy, w = v_body
         wdt = w * dt
         if abs(wdt) < 1e-9:

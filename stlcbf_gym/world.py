@@ -13,36 +13,46 @@ enters a zone whose limit it exceeds (the look-ahead at zone edges).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .scenario import MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, ZonesSpec
 
 
 class Polygon:
-    """A simple polygon, vertices shape (n, 2) in m, with vectorised geometry."""
+    """A simple polygon with vertices (n, 2) in m.
+
+    The per-step queries run on a handful of vertices, so they are plain float
+    arithmetic: faster here than numpy's per-call overhead.
+    """
 
     def __init__(self, vertices):
         self.vertices = np.asarray(vertices, dtype=float)
-        self._a = self.vertices
-        self._b = np.roll(self.vertices, -1, axis=0)
-        self._d = self._b - self._a
-        self._dd = np.einsum("ij,ij->i", self._d, self._d)
+        pts = [tuple(map(float, v)) for v in self.vertices]
+        self._edges = [(ax, ay, bx - ax, by - ay, (bx - ax) ** 2 + (by - ay) ** 2)
+                       for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])]
 
-    def contains(self, p: np.ndarray) -> bool:
-        """Point-in-polygon by ray casting; p shape (2,)."""
-        a, b = self._a, self._b
-        crosses = (a[:, 1] > p[1]) != (b[:, 1] > p[1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_at = a[:, 0] + (p[1] - a[:, 1]) * self._d[:, 0] / self._d[:, 1]
-        return bool(np.count_nonzero(crosses & (p[0] < x_at)) % 2)
+    def contains(self, p) -> bool:
+        """Point-in-polygon by ray casting; p (2,)."""
+        x, y = float(p[0]), float(p[1])
+        inside = False
+        for ax, ay, dx, dy, _ in self._edges:
+            by = ay + dy
+            if (ay > y) != (by > y) and x < ax + (y - ay) * dx / dy:
+                inside = not inside
+        return inside
 
-    def boundary_distance(self, p: np.ndarray) -> float:
+    def boundary_distance(self, p) -> float:
         """Distance (m) from p (2,) to the polygon's boundary."""
-        s = np.clip(np.einsum("ij,ij->i", p - self._a, self._d) / self._dd, 0.0, 1.0)
-        q = self._a + s[:, None] * self._d
-        return float(np.sqrt(np.min(np.einsum("ij,ij->i", p - q, p - q))))
+        x, y = float(p[0]), float(p[1])
+        best = math.inf
+        for ax, ay, dx, dy, dd in self._edges:
+            s = min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / dd))
+            best = min(best, math.hypot(x - ax - s * dx, y - ay - s * dy))
+        return best
 
-    def signed_distance(self, p: np.ndarray) -> float:
+    def signed_distance(self, p) -> float:
         """Signed distance (m): negative inside, positive outside."""
         d = self.boundary_distance(p)
         return -d if self.contains(p) else d
@@ -100,6 +110,7 @@ class World:
         self._positions = np.zeros((self.n_obstacles, 2))
         self._positions[: self.n_static] = self.static_centers
         self._velocities = np.zeros((self.n_obstacles, 2))
+        self._obstacles_t = None
 
     @property
     def n_obstacles(self) -> int:
@@ -151,9 +162,10 @@ class World:
         """Obstacles at time t (s): positions (N, 2) m, velocities (N, 2) m/s, radii (N,) m.
 
         Static obstacles come first. The returned arrays are reused buffers: copy them
-        to keep them past the next call.
+        to keep them past the next call (repeated calls at the same t cost nothing).
         """
-        if self.n_moving:
+        if self.n_moving and t != self._obstacles_t:
+            self._obstacles_t = t
             s = self.mov_w * t + self.mov_phase
             cs, ss = np.cos(s), np.sin(s)
             ck, sk = np.cos(self.mov_k * s), np.sin(self.mov_k * s)

@@ -49,13 +49,23 @@ def test_single_task_value_and_gamma_by_hand():
 
 
 def test_build_margin_for_several_tasks():
-    mission, bar = make("F[0,30](dist(A) <= 0.3) & F[0,40](dist(B) <= 0.2 & dist(C) >= 1) & G[0,50](dist(D) >= 0.5)")
-    p = np.array([5.0, 3.0])
+    # (G with a > t_k, so that t* = a lies after the build; with a <= t_k gamma is at gamma_inf at once)
+    mission, bar = make("F[0,30](dist(A) <= 0.3) & F[0,40](dist(B) <= 0.2 & dist(C) >= 1) & G[3,50](dist(D) >= 0.5)")
+    p = np.array([9.0, 7.2])  # 0.8 m from D: h_G - b0 = -0.2 < gamma_inf, so no clamp anywhere
     for task in mission.tasks:
         bar.build(task, 1.0, p, 1.5)
     b, _, _, b_l = bar.evaluate(mission.tasks, 1.0, p)
     np.testing.assert_allclose(b_l, B0, atol=1e-12)
     assert b == pytest.approx(B0 - np.log(3) / ETA, abs=1e-12)  # equal b_l: smooth min = b0 - ln(3)/eta
+
+
+def test_always_task_started_window_is_at_gamma_inf():
+    mission, bar = make("G[0,50](dist(D) >= 0.5)")
+    p = np.array([9.0, 7.2])  # h = 0.3
+    bar.build(mission.tasks[0], 1.0, p, 1.5)
+    b, _, db_dt, _ = bar.evaluate(mission.tasks, 1.0, p)
+    assert b == pytest.approx(0.3 - 0.1, abs=1e-12)  # t* = max(a, t_k) = t_k: gamma = gamma_inf = 0.2 b0
+    assert db_dt == 0.0
 
 
 def test_fixed_mode_t_star_is_window_end():
@@ -149,7 +159,7 @@ def away_from_kinks(bar, tasks, p, t):
 @pytest.mark.parametrize("key", ["one", "several"])
 @pytest.mark.parametrize("mode", ["adaptive", "fixed"])
 def test_gradients_match_finite_differences(key, mode):
-    rng = np.random.default_rng(hash((key, mode)) % 2**32)
+    rng = np.random.default_rng([len(key), len(mode)])  # deterministic (str hash is salted)
     mission, bar = built(key, mode, rng)
     checked = 0
     while checked < 40:
@@ -221,17 +231,37 @@ def test_activation_order_and_times():
     by_name = {t.name: t for t in mission.tasks}
     D, A, C, B = (by_name[f"phi_{i}"] for i in (1, 2, 3, 4))
     assert [t.name for t in mission.sequence] == ["phi_2", "phi_4", "phi_3", "phi_1"]
-    assert log == [("phi_2", 0.0), ("phi_4", 10.0), ("phi_3", 15.0), ("phi_1", 20.0)]
+    # activation at max(previous satisfied, own a)
+    assert log == [("phi_2", 0.0), ("phi_4", 10.0), ("phi_3", 15.0), ("phi_1", 45.0)]
     # A reached at 3 -> B activated at max(3, a=10) = 10; B reached at 15 -> C at max(15, 12) = 15
     assert (A.activated_at, A.satisfied_at) == (0.0, 3.0)
     assert (B.activated_at, B.satisfied_at) == (10.0, 15.0)
     assert (C.activated_at, C.satisfied_at) == (15.0, 20.0)
-    # D is reached at 30, before its a = 45: satisfied only at 45
-    assert (D.activated_at, D.satisfied_at) == (20.0, 45.0)
+    # C satisfied at 20 but D's a = 45: activated at 45; the robot waits at D since 30,
+    # which does not count before a: satisfied at 45
+    assert (D.activated_at, D.satisfied_at) == (45.0, 45.0)
     assert mission.satisfied and not mission.failed
     durations = [row["duration"] for row in mission.table()]
-    assert durations == [3.0, 5.0, 5.0, 25.0]
-    assert sum(durations) == 38.0
+    assert durations == [3.0, 5.0, 5.0, 0.0]
+    assert sum(durations) == 13.0
+
+
+def test_clamped_gamma_when_already_deep_inside():
+    # G task with the robot far inside the safe set: gamma_0 = min(h - b0, gamma_inf) = gamma_inf = 0.2 b0
+    mission, bar = make("G[0,50](dist(D) >= 0.5)")
+    p = np.array([5.0, 3.0])
+    bar.build(mission.tasks[0], 0.0, p, 1.5)
+    b, _, db_dt, _ = bar.evaluate(mission.tasks, 0.0, p)
+    assert b == pytest.approx(dist(p, "D") - 0.5 - 0.1, abs=1e-12)
+    assert db_dt == 0.0
+
+
+def test_phase_durations_like_table_one():
+    formula = ("F[0,10](dist(A) <= 0.2) & F[10,40](dist(B) <= 0.2) & F[40,50](dist(C) <= 0.2) & "
+               "F[50,60](dist(D) <= 0.2)")
+    mission, log = run_script(formula, [(6.5, "A"), (35.0, "B"), (49.0, "C"), (56.5, "D")], 60.0)
+    assert [t for _, t in log] == [0.0, 10.0, 40.0, 50.0]
+    assert [row["duration"] for row in mission.table()] == [6.5, 25.0, 9.0, 6.5]
 
 
 def test_goal_before_window_does_not_satisfy():

@@ -6,6 +6,7 @@ single seam through which the filter calls the solver (tests replace it to injec
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +23,8 @@ OSQP_SETTINGS = dict(
 
 @dataclass
 class QPResult:
-    """One solve: x (n,) or None, OSQP's status string, iterations, and its solve time (s)."""
+    """One solve: x (n,) or None, OSQP's status string, iterations, and the wall time of
+    OSQP's ``solve()`` call (s)."""
 
     x: np.ndarray | None
     status: str
@@ -30,8 +32,16 @@ class QPResult:
     solve_time: float
 
 
+_SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
 class QPBackend:
     """``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with a fixed sparsity pattern.
+
+    Set up through ``osqp.OSQP`` once; every step then calls the compiled solver object
+    behind it (``osqp.OSQP._solver``, osqp 1.x) directly, because the Python wrapper's
+    per-call bookkeeping (derivative caches, an info namespace, a deprecation warning)
+    costs more than the solve itself on this 3-variable problem.
 
     Args:
         P: cost matrix, (n, n), positive definite (its upper triangle is used).
@@ -41,15 +51,29 @@ class QPBackend:
 
     def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray):
         self.n, self.m = A.shape[1], A.shape[0]
-        self._solver = osqp.OSQP()
-        self._solver.setup(sp.triu(P, format="csc"), np.zeros(self.n), A, l, u, **OSQP_SETTINGS)
+        wrapper = osqp.OSQP()
+        infinity = wrapper.constant("OSQP_INFTY")
+        self._infinity = infinity
+        wrapper.setup(sp.triu(P, format="csc"), np.zeros(self.n), A, np.clip(l, -infinity, infinity),
+                      np.clip(u, -infinity, infinity), **OSQP_SETTINGS)
+        self._wrapper = wrapper
+        self._solver = wrapper._solver
+        self._l = np.empty(self.m)
+        self._u = np.empty(self.m)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
-        """Update the problem in place and solve it."""
-        self._solver.update(q=q, l=l, u=u, Ax=Ax)
-        res = self._solver.solve()
-        x = res.x if res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE) else None
-        return QPResult(x, res.info.status, int(res.info.iter), float(res.info.solve_time))
+        """Update the problem in place and solve it (infinite bounds are allowed)."""
+        np.clip(l, -self._infinity, self._infinity, out=self._l)
+        np.clip(u, -self._infinity, self._infinity, out=self._u)
+        solver = self._solver
+        solver.update_data_vec(q=q, l=self._l, u=self._u)
+        solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+        tic = time.perf_counter()
+        solver.solve()
+        elapsed = time.perf_counter() - tic
+        info = solver.info
+        x = solver.solution.x if info.status_val in _SOLVED else None
+        return QPResult(x, info.status, int(info.iter), elapsed)
 
 
 class SlackQP:

@@ -1,0 +1,76 @@
+"""Benchmark the shield on the train station (prints figures; not a test).
+
+For every step of a nominal (u_ref = 0) episode it times, with ``time.perf_counter``:
+the whole shielded env step (``ShieldWrapper.step``), the safety filter alone
+(``SafetyFilter.__call__``), and OSQP's own ``solve()`` call on the steps that solve a QP.
+Medians and p99 are over all steps of ``--repeats`` episodes; the episode wall time is
+the median over the repeats. The last line is one JSON object:
+``shield_step_us_median, shield_step_us_p99, osqp_solve_us_median, ratio, episode_s``
+(``ratio`` = shield step median / OSQP solve median), plus the filter-only figures.
+
+    python benchmarks/bench_shield.py [--config configs/train_station.yaml] [--repeats 5]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from stlcbf_gym import ShieldWrapper, StationEnv, load_scenario
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", default="configs/train_station.yaml")
+    parser.add_argument("--mode", default="adaptive", choices=("adaptive", "fixed"))
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    scenario = load_scenario(args.config)
+    env = ShieldWrapper(StationEnv(scenario), mode=args.mode)
+    action = np.zeros(3, dtype=np.float32)
+    steps, filters, solves, episodes = [], [], [], []
+    for repeat in range(args.repeats + 1):  # the first episode warms up and is not counted
+        env.reset(seed=0)
+        t_episode = time.perf_counter()
+        n = 0
+        while True:
+            tic = time.perf_counter()
+            _, _, terminated, truncated, info = env.step(action)
+            elapsed = time.perf_counter() - tic
+            n += 1
+            if repeat:
+                sf = info["safety_filter"]
+                steps.append(elapsed)
+                filters.append(sf["solve_time_s"])
+                if sf["solver_iterations"] > 0:
+                    solves.append(sf["osqp_solve_time_s"])
+            if terminated or truncated:
+                break
+        if repeat:
+            episodes.append((time.perf_counter() - t_episode, n))
+    us = lambda v, q=50: float(np.percentile(v, q) * 1e6)  # noqa: E731
+    wall = float(np.median([e[0] for e in episodes]))
+    n_steps = episodes[0][1]
+    result = {
+        "shield_step_us_median": us(steps), "shield_step_us_p99": us(steps, 99),
+        "osqp_solve_us_median": us(solves), "ratio": us(steps) / us(solves),
+        "episode_s": wall,
+        "filter_us_median": us(filters), "filter_us_p99": us(filters, 99),
+        "filter_ratio": us(filters) / us(solves),
+        "episode_steps": n_steps, "episode_s_per_60s_at_dt_0.01": wall * 6000 / n_steps * (scenario.dt / 0.01),
+        "qp_solves_per_step": len(solves) / len(steps),
+    }
+    print(f"scenario {scenario.name} ({args.mode}), dt {scenario.dt} s, {args.repeats} episodes of {n_steps} steps")
+    print(f"shielded env step : median {result['shield_step_us_median']:7.1f} us   p99 {result['shield_step_us_p99']:7.1f} us")
+    print(f"safety filter     : median {result['filter_us_median']:7.1f} us   p99 {result['filter_us_p99']:7.1f} us")
+    print(f"OSQP solve()      : median {result['osqp_solve_us_median']:7.1f} us   ({result['qp_solves_per_step']:.2f} solves per step)")
+    print(f"ratio step / solve: {result['ratio']:.2f}   filter / solve: {result['filter_ratio']:.2f}   (target <= 2)")
+    print(f"episode wall time : {wall:.3f} s for {n_steps * scenario.dt:.2f} s simulated "
+          f"({result['episode_s_per_60s_at_dt_0.01']:.3f} s per 60 s at dt = 0.01; target < 1 s)")
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,142 @@
+"""Scenario validation: every bad value raises ScenarioError naming the field."""
+import copy
+
+import pytest
+import yaml
+
+import stlcbf_gym as sg
+
+BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+
+
+def broken(mutate):
+    data = copy.deepcopy(BASE)
+    mutate(data)
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.Scenario.from_dict(data)
+    return str(err.value)
+
+
+def test_shipped_station_is_valid(station):
+    assert len(station.tasks) == 4
+    assert station.place("platform_1").tolist() == [29.0, 8.0]
+    assert sg.Scenario.from_dict(copy.deepcopy(BASE)).places == station.places
+
+
+def test_negative_speed_limit():
+    msg = broken(lambda d: d["zones"].__setitem__("default_limit", -1.0))
+    assert "zones.default_limit" in msg and "-1" in msg
+
+
+def test_negative_region_limit():
+    msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("limit", -3.0))
+    assert "zones.regions.0.limit" in msg
+
+
+def test_negative_threshold_is_parse_error():
+    msg = broken(lambda d: d.__setitem__("formula", "F[0,10](dist(home_pose) <= -1)"))
+    assert "formula" in msg and "position" in msg and "threshold" in msg
+
+
+def test_reversed_window():
+    msg = broken(lambda d: d.__setitem__("formula", "F[5,2](dist(home_pose) <= 0.2)"))
+    assert "formula" in msg and "[5,2]" in msg
+
+
+def test_unknown_place_in_formula():
+    msg = broken(lambda d: d.__setitem__("formula", "F[0,10](dist(nowhere) <= 0.2)"))
+    assert "formula" in msg and "nowhere" in msg
+
+
+def test_unknown_key():
+    msg = broken(lambda d: d["filter"].__setitem__("k_alhpa", 1.0))
+    assert "filter.k_alhpa" in msg
+    msg = broken(lambda d: d.__setitem__("colour", "red"))
+    assert "colour" in msg
+
+
+def test_goal_inside_obstacle():
+    msg = broken(lambda d: d["obstacles"]["static"].append({"center": [4.1, 10.0], "radius": 0.3}))
+    assert "obstacles.static[3]" in msg and "home_pose" in msg
+
+
+def test_goal_on_mover_path():
+    msg = broken(lambda d: d["obstacles"]["moving"][0].__setitem__("center", [4.0, 11.0]))
+    assert "obstacles.moving[0]" in msg and "home_pose" in msg
+
+
+@pytest.mark.parametrize("field,value", [("P_i", 1.2), ("P_r", 0.3), ("P_r", 0.0), ("P_i", 0.3)])
+def test_percentages_out_of_range(field, value):
+    msg = broken(lambda d: d["filter"].__setitem__(field, value))
+    assert f"filter.{field}" in msg and str(value) in msg
+
+
+def test_polygon_with_two_points():
+    msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("polygon", [[0.0, 0.0], [1.0, 1.0]]))
+    assert "zones.regions.0.polygon" in msg
+
+
+def test_start_place_unknown():
+    msg = broken(lambda d: d["robot"].__setitem__("start_place", "cafe"))
+    assert "robot.start_place" in msg
+
+
+def test_horizon_too_short():
+    msg = broken(lambda d: d.__setitem__("horizon", 30.0))
+    assert "horizon" in msg
+
+
+def test_place_outside_map():
+    msg = broken(lambda d: d["places"].__setitem__("corridor", [40.0, 2.5]))
+    assert "places.corridor" in msg
+
+
+def test_random_placement_needs_bounds():
+    msg = broken(lambda d: d["obstacles"].__setitem__("placement", "random"))
+    assert "obstacles.random" in msg
+
+
+def test_top_level_not_a_mapping():
+    with pytest.raises(sg.ScenarioError, match="mapping"):
+        sg.Scenario.from_dict([1, 2, 3])
+
+
+def test_empty_file(tmp_path):
+    path = tmp_path / "empty.yaml"
+    path.write_text("")
+    with pytest.raises(sg.ScenarioError, match="empty"):
+        sg.load_scenario(path)
+
+
+def test_yaml_syntax_error_reports_line(tmp_path):
+    text = (sg.CONFIG_DIR / "train_station.yaml").read_text().splitlines()
+    line = next(i for i, s in enumerate(text) if s.startswith("horizon:"))
+    text[line] = "horizon: [60.0"  # unclosed flow sequence
+    path = tmp_path / "bad.yaml"
+    path.write_text("\n".join(text) + "\n")
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.load_scenario(path)
+    msg = str(err.value)
+    assert "YAML syntax error" in msg and "line" in msg
+    lineno = int(msg.split("line ")[1].split(",")[0])
+    assert line + 1 <= lineno <= line + 3  # at or just after the broken line
+
+
+def test_yaml_tab_error_line(tmp_path):
+    path = tmp_path / "tab.yaml"
+    path.write_text("name: x\ndt: 0.01\nmap:\n\tx: [0, 1]\n")
+    with pytest.raises(sg.ScenarioError, match="line 4"):
+        sg.load_scenario(path)
+
+
+def test_missing_file(tmp_path):
+    path = tmp_path / "nope.yaml"
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.load_scenario(path)
+    assert "nope.yaml" in str(err.value) and "does not exist" in str(err.value)
+
+
+def test_load_roundtrip(tmp_path):
+    path = tmp_path / "copy.yaml"
+    path.write_text(yaml.safe_dump(BASE))
+    assert sg.load_scenario(path).formula == BASE["formula"]
