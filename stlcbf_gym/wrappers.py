@@ -19,12 +19,14 @@ class ShieldWrapper(gym.Wrapper):
     Args:
         env: a :class:`~stlcbf_gym.envs.StationEnv`, possibly wrapped.
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018).
+        timing: put wall-clock solve times in the info (``False``: zeros, for bit-exact
+            reproducible info).
     """
 
-    def __init__(self, env: gym.Env, mode: str = "adaptive"):
+    def __init__(self, env: gym.Env, mode: str = "adaptive", timing: bool = True):
         super().__init__(env)
         base = env.unwrapped
-        self.filter = SafetyFilter.from_scenario(base.scenario, mode=mode, world=base.world)
+        self.filter = SafetyFilter.from_scenario(base.scenario, mode=mode, world=base.world, timing=timing)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)

@@ -32,7 +32,7 @@ class QPResult:
     solve_time: float
 
 
-_SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
 
 
 class QPBackend:
@@ -51,18 +51,32 @@ class QPBackend:
 
     def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray):
         self.n, self.m = A.shape[1], A.shape[0]
-        wrapper = osqp.OSQP()
-        infinity = wrapper.constant("OSQP_INFTY")
-        self._infinity = infinity
-        wrapper.setup(sp.triu(P, format="csc"), np.zeros(self.n), A, np.clip(l, -infinity, infinity),
-                      np.clip(u, -infinity, infinity), **OSQP_SETTINGS)
-        self._wrapper = wrapper
-        self._solver = wrapper._solver
+        self._data = (sp.triu(P, format="csc"), A.copy(), np.array(l, dtype=float), np.array(u, dtype=float))
         self._l = np.empty(self.m)
         self._u = np.empty(self.m)
+        self.reset()
+
+    def reset(self) -> None:
+        """Set the solver up afresh from the initial data. OSQP keeps state between
+        solves (warm start, adapted step size, scaling); a fresh set-up per episode makes
+        an episode replay bit for bit whatever ran before it (about 0.1 ms)."""
+        P, A, l, u = self._data
+        wrapper = osqp.OSQP()
+        self._infinity = wrapper.constant("OSQP_INFTY")
+        wrapper.setup(P, np.zeros(self.n), A, np.clip(l, -self._infinity, self._infinity),
+                      np.clip(u, -self._infinity, self._infinity), **OSQP_SETTINGS)
+        self._wrapper = wrapper
+        self._solver = wrapper._solver
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
-        """Update the problem in place and solve it (infinite bounds are allowed)."""
+        """Update the problem in place and solve it (infinite bounds are allowed).
+
+        Non-finite data never reaches OSQP (it would corrupt the factorisation for
+        every later solve): such a call returns status ``"invalid data"`` instead.
+        """
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(Ax)) and not np.any(np.isnan(l))
+                and not np.any(np.isnan(u))):
+            return QPResult(None, "invalid data (NaN or inf in q, A, or NaN in bounds)", 0, 0.0)
         np.clip(l, -self._infinity, self._infinity, out=self._l)
         np.clip(u, -self._infinity, self._infinity, out=self._u)
         solver = self._solver
@@ -72,7 +86,7 @@ class QPBackend:
         solver.solve()
         elapsed = time.perf_counter() - tic
         info = solver.info
-        x = solver.solution.x if info.status_val in _SOLVED else None
+        x = solver.solution.x if info.status_val == _SOLVED else None
         return QPResult(x, info.status, int(info.iter), elapsed)
 
 
@@ -113,6 +127,9 @@ class SlackQP:
         self._u = np.concatenate([np.full(m, np.inf), np.full(n_s, np.inf)])
         self._two_Q = 2.0 * Q
         self.backend = QPBackend(P, A, self._l, self._u)
+
+    def reset(self) -> None:
+        self.backend.reset()
 
     def solve(self, z_ref: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
         """Solve for this step: z_ref (3,), A (m, 3), bounds (m,). ``x`` = [z, s]."""

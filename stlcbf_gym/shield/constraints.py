@@ -89,6 +89,10 @@ class ConstraintSet:
         if self.n_obstacles:
             d = p - obs_pos
             dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            # At an obstacle's centre the normal is undefined: any unit vector will do,
+            # the row is then infeasible (h < 0) and the ladder reports it.
+            d[dist < 1e-12] = (1.0, 0.0)
+            dist = np.maximum(dist, 1e-12)
             n = d / dist[:, None]
             N[self.obstacle] = n
             h = dist * dist - (self.robot.body_radius + obs_radius + self.margin) ** 2

@@ -72,16 +72,19 @@ class SafetyFilter:
         params: filter parameters (defaults as in the paper).
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018: t* = b, no rebuilds).
         Q: cost weight, (3, 3) symmetric positive definite; identity by default.
+        timing: report wall-clock times in ``info`` (``solve_time_s``,
+            ``osqp_solve_time_s``); ``False`` reports 0.0 so that the info is bit-for-bit
+            reproducible (Gymnasium's determinism check compares it).
     """
 
     def __init__(self, robot: OmniRobot, formula: Formula | str, places: dict, world: World,
                  map_bounds: tuple[float, float, float, float], dt: float, params: FilterSpec | None = None,
-                 mode: str = "adaptive", Q: np.ndarray | None = None):
+                 mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = True):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
-        self.robot, self.world, self.dt, self.mode = robot, world, float(dt), mode
+        self.robot, self.world, self.dt, self.mode, self.timing = robot, world, float(dt), mode, timing
         self.params = params = params or FilterSpec()
         formula = parse(formula) if isinstance(formula, str) else formula
         self.places = {k: np.asarray(v, dtype=float) for k, v in places.items()}
@@ -94,13 +97,14 @@ class SafetyFilter:
         self.reset()
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, mode: str = "adaptive", world: World | None = None) -> "SafetyFilter":
+    def from_scenario(cls, scenario: Scenario, mode: str = "adaptive", world: World | None = None,
+                      timing: bool = True) -> "SafetyFilter":
         """Build the filter of a scenario; ``world`` defaults to its fixed placement."""
         r = scenario.robot
         m = scenario.map
         return cls(OmniRobot(r.wheel_radius, r.body_radius, r.u_max), scenario.stl, scenario.places,
                    world if world is not None else World.from_scenario(scenario),
-                   (m.x.low, m.x.high, m.y.low, m.y.high), scenario.dt, scenario.filter, mode)
+                   (m.x.low, m.x.high, m.y.low, m.y.high), scenario.dt, scenario.filter, mode, timing=timing)
 
     # ------------------------------------------------------------------ set-up
     def _setup_qps(self, Q: np.ndarray) -> None:
@@ -131,6 +135,8 @@ class SafetyFilter:
             self.world = world
         self.mission.reset()
         self.barrier.reset()
+        for qp in (self.qp, self.qp_stl_relaxed, self.qp_emergency):
+            qp.reset()
         self._last_t = -np.inf
         self._last_v_max = None
 
@@ -183,7 +189,8 @@ class SafetyFilter:
             "P_c": max((barriers[task.index].P_c for task in active), default=0),
             "at_risk": any(barriers[task.index].at_risk for task in active),
             "solver_status": attempt.result.status, "solver_iterations": attempt.result.iterations,
-            "solve_time_s": solve_time, "osqp_solve_time_s": attempt.result.solve_time,
+            "solve_time_s": solve_time if self.timing else 0.0,
+            "osqp_solve_time_s": attempt.result.solve_time if self.timing else 0.0,
             "ladder": ladder, "stl_slack": attempt.slack,
         }
 
