@@ -161,6 +161,7 @@ def write_json(data: dict, path: str | Path) -> None:
         with os.fdopen(fd, "w") as fh:
             json.dump(data, fh, indent=2, allow_nan=False, default=_json_default)
             fh.write("\n")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

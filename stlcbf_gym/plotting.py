@@ -72,6 +72,7 @@ def save_figure(fig: Figure, path: str | Path) -> None:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=fig.dpi, bbox_inches="tight")
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
