@@ -21,6 +21,7 @@ This class is shared by the safety filter (switching ``o_l``) and the environmen
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,9 @@ class Literals:
         self.q, self.sign, self.c = arr[:, 0:2], arr[:, 2], arr[:, 3]
         self.eta = eta
         self.n = len(rows)
+        if self.n == 1:
+            self._q0 = (float(self.q[0, 0]), float(self.q[0, 1]))
+            self._s0, self._c0 = float(self.sign[0]), float(self.c[0])
         self.reach = self.sign > 0
         #: sup of h_psi over the plane, m (min of the literals' sups: an upper bound).
         self.h_opt = float(np.min(np.where(self.reach, self.c, np.inf))) if self.n else np.inf
@@ -58,13 +62,16 @@ class Literals:
         """h_psi(p) (m) and dh_psi/dp (2,) at position p (2,). h = +inf for ``true``."""
         if self.n == 0:
             return np.inf, np.zeros(2)
+        if self.n == 1:  # the common case, in plain floats (no numpy call overhead)
+            dx, dy = p[0] - self._q0[0], p[1] - self._q0[1]
+            d = math.hypot(dx, dy)
+            k = -self._s0 / d if d > 1e-12 else 0.0
+            return self._s0 * (self._c0 - d), np.array([k * dx, k * dy])
         diff = p - self.q
         d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         h = self.sign * (self.c - d)
         unit = diff / np.maximum(d, 1e-12)[:, None]
         grads = -self.sign[:, None] * unit
-        if self.n == 1:
-            return float(h[0]), grads[0]
         m = h.min()
         w = np.exp(-self.eta * (h - m))
         total = w.sum()

@@ -15,6 +15,7 @@ step, so the pose is integrated exactly (the path is an arc, not a chord).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,10 +60,16 @@ class OmniRobot:
         g0 = self._g0
         return np.array([c * g0[0] - s * g0[1], s * g0[0] + c * g0[1], g0[2]])
 
-    def wheel_speeds(self, theta: float, twist: np.ndarray) -> np.ndarray:
+    def twist(self, theta: float, u: np.ndarray) -> np.ndarray:
+        """World twist ``g(theta) @ u`` (3,) in m/s, m/s, rad/s for wheel speeds u (3,) rad/s."""
+        bx, by, w = self._g0 @ u
+        c, s = math.cos(theta), math.sin(theta)
+        return np.array([c * bx - s * by, s * bx + c * by, w])
+
+    def wheel_speeds(self, theta: float, twist) -> np.ndarray:
         """Inverse map: wheel speeds (3,) rad/s for a world twist (3,) in m/s, m/s, rad/s."""
         vx, vy, w = twist
-        c, s = np.cos(theta), np.sin(theta)
+        c, s = math.cos(theta), math.sin(theta)
         return self._g0_inv @ np.array([c * vx + s * vy, -s * vx + c * vy, w])
 
     def max_planar_speed(self) -> float:

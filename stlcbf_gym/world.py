@@ -111,6 +111,10 @@ class World:
         self._positions[: self.n_static] = self.static_centers
         self._velocities = np.zeros((self.n_obstacles, 2))
         self._obstacles_t = None
+        self._limit_cache: dict = {}
+        self._max_obstacle_speed = (
+            float(np.max(np.abs(self.mov_amp * self.mov_w) * np.sqrt(1.0 + self.mov_k**2))) if self.n_moving else 0.0
+        )
 
     @property
     def n_obstacles(self) -> int:
@@ -188,6 +192,10 @@ class World:
             reach: how far the robot may move before the limit is next evaluated, m.
             obstacle_reach: how far any obstacle may move meanwhile, m (widens the crowd).
         """
+        key = (float(p[0]), float(p[1]), t, reach, obstacle_reach)
+        cached = self._limit_cache.get(key)
+        if cached is not None:
+            return cached
         limit = np.inf
         fully_inside_region = False
         for poly, region_limit in zip(self.regions, self.region_limits):
@@ -203,10 +211,11 @@ class World:
             d = positions - p
             if np.min(np.einsum("ij,ij->i", d, d)) < (self.crowd_radius + reach + obstacle_reach) ** 2:
                 limit = min(limit, self.crowd_limit)
-        return float(limit)
+        if len(self._limit_cache) > 16:  # the env and the filter ask about the same few points
+            self._limit_cache.clear()
+        self._limit_cache[key] = limit = float(limit)
+        return limit
 
     def max_obstacle_speed(self) -> float:
         """An upper bound of any obstacle's speed, m/s (|a w| sqrt(1 + k^2))."""
-        if not self.n_moving:
-            return 0.0
-        return float(np.max(np.abs(self.mov_amp * self.mov_w) * np.sqrt(1.0 + self.mov_k**2)))
+        return self._max_obstacle_speed

@@ -40,6 +40,7 @@ one failed) or on a collision; ``truncated`` at the horizon.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -84,6 +85,8 @@ class StationEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = self._observation_bounds()
         self._reach = self.world.highest_limit * self.dt
+        self._obs_buffer = np.zeros(self.observation_space.shape, dtype=np.float32)
+        self._obs_block = np.zeros((self.k_nearest, 6))
         m = sc.map
         self._bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
         self._renderer = None
@@ -112,17 +115,19 @@ class StationEnv(gym.Env):
         a = np.asarray(action, dtype=float)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,) (normalised v_x, v_y, omega), got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not math.isfinite(a @ a):
             raise ValueError(f"action must be finite, got {a.tolist()}")
-        u = self.robot.wheel_speeds(self.state[2], np.clip(a, -1.0, 1.0) * self.twist_scale)
-        peak = np.max(np.abs(u))
+        sx, sy, sw = self.twist_scale
+        vx, vy, w = (min(1.0, max(-1.0, float(v))) for v in a)
+        u = self.robot.wheel_speeds(self.state[2], (vx * sx, vy * sy, w * sw))
+        peak = float(np.max(np.abs(u)))
         if peak > self.robot.u_max:
             u *= self.robot.u_max / peak
         return u
 
     def wheels_to_action(self, u: np.ndarray) -> np.ndarray:
         """Wheel speeds (3,) rad/s -> the normalised action that produces them (float64)."""
-        return self.robot.g(self.state[2]) @ u / self.twist_scale
+        return self.robot.twist(self.state[2], u) / self.twist_scale
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -130,6 +135,7 @@ class StationEnv(gym.Env):
         sc = self.scenario
         if sc.obstacles.placement == "random":
             self.world.reset(self.np_random)
+        self._obstacle_reach = self.world.max_obstacle_speed() * self.dt
         start = self.places[sc.robot.start_place].copy()
         if sc.robot.start_perturbation > 0:
             start += self.np_random.uniform(-1.0, 1.0, size=2) * sc.robot.start_perturbation
@@ -137,6 +143,8 @@ class StationEnv(gym.Env):
         self.step_index = 0
         self.mission.reset()
         self.mission.update(0.0, self.state[:2])
+        self._n_satisfied = self._count_satisfied()
+        self._limit_here = self.world.speed_limit(self.state[:2], 0.0)
         self._distance = self._goal_distance()
         self._trail = [self.state[:2].copy()]
         return self._observation(), {"time": 0.0}
@@ -150,14 +158,17 @@ class StationEnv(gym.Env):
         t, p = self.time, self.state[:2]
         self._trail.append(p.copy())
 
-        speed = float(np.linalg.norm((self.robot.g(0.0) @ u)[:2]))
-        limit = min(self.world.speed_limit(p0, t0), self.world.speed_limit(p, t))
+        v = self.robot.twist(0.0, u)  # planar speed does not depend on the heading
+        speed = math.hypot(v[0], v[1])
+        limit_end = self.world.speed_limit(p, t)
+        limit = min(self._limit_here, limit_end)  # the zones at both ends of the step
+        self._limit_here = limit_end
         speed_violation = speed > limit + SPEED_TOL
         clearance = self._clearance(p, t)
         collision = clearance < 0.0 or not self._inside_walls(p)
-        satisfied_before = sum(task.satisfied_at is not None for task in self.mission.tasks)
         self.mission.update(t, p)
-        satisfied = sum(task.satisfied_at is not None for task in self.mission.tasks) - satisfied_before
+        n_satisfied = self._count_satisfied()
+        satisfied, self._n_satisfied = n_satisfied - self._n_satisfied, n_satisfied
 
         distance = self._goal_distance()
         progress = self._distance - distance if current is not None and current is self.mission.current and current.active else 0.0
@@ -179,18 +190,23 @@ class StationEnv(gym.Env):
         return self._observation(), float(reward), bool(terminated), bool(truncated), info
 
     # --------------------------------------------------------------- internals
+    def _count_satisfied(self) -> int:
+        return sum(task.satisfied_at is not None for task in self.mission.tasks)
+
     def _goal_distance(self) -> float:
+        """Distance (m) to the current task's farthest reach goal (0 if none)."""
         task = self.mission.current
-        if task is None or not task.literals.n:
+        if task is None:
             return 0.0
-        return float(np.max(np.linalg.norm(self.state[:2] - task.literals.q[task.literals.reach], axis=1), initial=0.0))
+        return task.literals.remaining_distance(self.state[:2])
 
     def _clearance(self, p: np.ndarray, t: float) -> float:
         """Smallest distance between the robot's disc and an obstacle's disc, m (inf if none)."""
         if not self.world.n_obstacles:
             return np.inf
         pos, _, radii = self.world.obstacles(t)
-        return float(np.min(np.linalg.norm(pos - p, axis=1) - radii - self.robot.body_radius))
+        d = pos - p
+        return float(np.min(np.sqrt(np.einsum("ij,ij->i", d, d)) - radii)) - self.robot.body_radius
 
     def _inside_walls(self, p: np.ndarray) -> bool:
         x0, x1, y0, y1 = self._bounds
@@ -199,26 +215,31 @@ class StationEnv(gym.Env):
 
     def _observation(self) -> np.ndarray:
         p, th, t = self.state[:2], self.state[2], self.time
-        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
-        obs[0:2] = p
-        obs[2:4] = np.cos(th), np.sin(th)
-        obs[4] = t
+        x, y = float(p[0]), float(p[1])
+        head = [x, y, math.cos(th), math.sin(th), t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         task = self.mission.current
         if task is not None:
             goals = task.literals.q[task.literals.reach]
             if len(goals):
-                obs[5:7] = goals[0] - p
-            obs[7] = task.b - t
-            obs[8] = max(task.a - t, 0.0)
-            obs[10] = float(task.active)
-        obs[9] = self.world.speed_limit(p, t, reach=self._reach)
+                head[5], head[6] = goals[0, 0] - x, goals[0, 1] - y
+            head[7] = task.b - t
+            head[8] = max(task.a - t, 0.0)
+            head[10] = float(task.active)
+        # the limit the shield will use for the next step (same look-ahead, same cache key)
+        head[9] = self.world.speed_limit(p, t, reach=self._reach, obstacle_reach=self._obstacle_reach)
+        obs = self._obs_buffer
+        obs[:11] = head
         if self.k_nearest and self.world.n_obstacles:
             pos, vel, radii = self.world.obstacles(t)
             rel = pos - p
-            order = np.argsort(np.einsum("ij,ij->i", rel, rel))[: self.k_nearest]
-            block = np.column_stack([rel[order], vel[order], radii[order], np.ones(len(order))])
-            obs[11:11 + block.size] = block.ravel()
-        return obs
+            order = np.argsort(np.einsum("ij,ij->i", rel, rel), kind="stable")[: self.k_nearest]
+            block = self._obs_block
+            block[: len(order), 0:2] = rel[order]
+            block[: len(order), 2:4] = vel[order]
+            block[: len(order), 4] = radii[order]
+            block[: len(order), 5] = 1.0
+            obs[11:] = block.ravel()
+        return obs.copy()
 
     def render(self):
         if self.render_mode is None:

@@ -6,6 +6,7 @@ single seam through which the filter calls the solver (tests replace it to injec
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -74,11 +75,12 @@ class QPBackend:
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
         every later solve): such a call returns status ``"invalid data"`` instead.
         """
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(Ax)) and not np.any(np.isnan(l))
-                and not np.any(np.isnan(u))):
-            return QPResult(None, "invalid data (NaN or inf in q, A, or NaN in bounds)", 0, 0.0)
         np.clip(l, -self._infinity, self._infinity, out=self._l)
         np.clip(u, -self._infinity, self._infinity, out=self._u)
+        # One reduction each: a sum of squares is finite iff every entry is (the clipped
+        # bounds are within +-1e30, so only a NaN makes their sum NaN).
+        if not (math.isfinite(q @ q + Ax @ Ax) and not math.isnan(self._l.sum() + self._u.sum())):
+            return QPResult(None, "invalid data (NaN or inf in q or A, or NaN in the bounds)", 0, 0.0)
         solver = self._solver
         solver.update_data_vec(q=q, l=self._l, u=self._u)
         solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)

@@ -20,6 +20,8 @@ m/s like the others (the same half-space). Units of the rows: m/s, wheel rows ra
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..robot import OmniRobot
@@ -54,8 +56,8 @@ class ConstraintSet:
         self.speed_scale = np.cos(np.pi / n_sides)
         L = robot.body_radius
         x0, x1, y0, y1 = map_bounds
-        self._wall_offset = np.array([-(x0 + L), x1 - L, -(y0 + L), y1 - L])
-        self._wall_sign = np.array([1.0, -1.0, 1.0, -1.0])
+        self._walls = (x0 + L, x1 - L, y0 + L, y1 - L)
+        self._radius_ref, self._keep_out2 = None, None
 
         self.A = np.zeros((self.m, 3))
         self.A[self.wheel] = np.eye(3)
@@ -74,12 +76,10 @@ class ConstraintSet:
         ``b`` = +inf (no active task) disables the STL row. Obstacle arrays: (M, 2) m,
         (M, 2) m/s, (M,) m.
         """
-        c, s = np.cos(theta), np.sin(theta)
-        G = self.G
-        G[0] = c * self._G0[0] - s * self._G0[1]  # G(theta) = Rot(theta) G(0)
-        G[1] = s * self._G0[0] + c * self._G0[1]
+        c, s = math.cos(theta), math.sin(theta)
+        np.matmul(((c, -s), (s, c)), self._G0, out=self.G)  # G(theta) = Rot(theta) G(0)
         N = self.N
-        if np.isfinite(b):
+        if b < np.inf:
             N[0] = db_dp
             self.lower[0] = -self.k_alpha * b - db_dt
         else:
@@ -87,22 +87,29 @@ class ConstraintSet:
             self.lower[0] = -np.inf
         self.upper[self.speed] = v_max * self.speed_scale
         if self.n_obstacles:
+            if obs_radius is not self._radius_ref:  # a new world: (L + r_o + margin)^2 once
+                self._radius_ref = obs_radius
+                self._keep_out2 = (self.robot.body_radius + obs_radius + self.margin) ** 2
             d = p - obs_pos
             dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-            # At an obstacle's centre the normal is undefined: any unit vector will do,
-            # the row is then infeasible (h < 0) and the ladder reports it.
-            d[dist < 1e-12] = (1.0, 0.0)
-            dist = np.maximum(dist, 1e-12)
-            n = d / dist[:, None]
-            N[self.obstacle] = n
-            h = dist * dist - (self.robot.body_radius + obs_radius + self.margin) ** 2
-            self.h_obstacles[:] = h
+            if dist.min() < 1e-12:
+                # At an obstacle's centre the normal is undefined: any unit vector will
+                # do; the row is then infeasible (h < 0) and the ladder reports it.
+                d[dist < 1e-12] = (1.0, 0.0)
+                dist = np.maximum(dist, 1e-12)
+            n = N[self.obstacle]
+            np.divide(d, dist[:, None], out=n)
+            h = self.h_obstacles
+            np.subtract(dist * dist, self._keep_out2, out=h)
             self.lower[self.obstacle] = np.einsum("ij,ij->i", n, obs_vel) - self.k_obstacle * h / (2.0 * dist)
-        self.lower[self.wall] = -self.k_wall * (self._wall_sign * p[[0, 0, 1, 1]] + self._wall_offset)
-        np.matmul(N, G, out=self.A[: self.n_planar])
+        x, y = float(p[0]), float(p[1])
+        x_low, x_high, y_low, y_high = self._walls
+        k = -self.k_wall
+        self.lower[self.wall] = (k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y))
+        np.matmul(N, self.G, out=self.A[: self.n_planar])
 
     def violation(self, u: np.ndarray, rows: slice | None = None) -> float:
         """Largest violation (>= 0) of the hard bounds by input u (3,), over ``rows``."""
         rows = rows if rows is not None else slice(0, self.m)
         Au = self.A[rows] @ u
-        return float(max(0.0, np.max(self.lower[rows] - Au), np.max(Au - self.upper[rows])))
+        return max(0.0, float(np.max(np.maximum(self.lower[rows] - Au, Au - self.upper[rows]))))

@@ -34,6 +34,7 @@ The filter never returns NaN and never passes an unchecked input through.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -118,6 +119,7 @@ class SafetyFilter:
         self._row_scale[c.wheel] = 1.0 / self.robot.u_max
         self._Az = np.zeros((c.m, 3))
         self._Az[c.wheel] = np.eye(3)
+        self._l_qp, self._u_qp = np.zeros(c.m), np.zeros(c.m)
         hard = [(np.arange(c.speed.start, c.speed.stop), -1.0, HARD_SLACK_FACTOR * w)]
         hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.obstacle.start, c.obstacle.stop)]
         hard += [(np.arange(c.wall.start, c.wall.stop), 1.0, HARD_SLACK_FACTOR * w)]
@@ -177,13 +179,13 @@ class SafetyFilter:
         solve_time = time.perf_counter() - tic
         v = self.cons.G @ u
         diff = u - u_ref
-        norm = float(np.sqrt(diff @ diff))
+        norm = math.sqrt(diff @ diff)
         barriers = self.barrier.barriers
         return u, {
             "u_ref": u_ref, "u_safe": u, "intervened": norm > 1e-9 * (1.0 + self.robot.u_max),
             "intervention_norm": norm,
             "b": b, "b_tasks": {task.name: float(bl) for task, bl in zip(active, b_tasks)},
-            "h_obstacles": self.cons.h_obstacles.copy(), "v_max": v_max, "speed": float(np.hypot(v[0], v[1])),
+            "h_obstacles": self.cons.h_obstacles.copy(), "v_max": v_max, "speed": math.hypot(v[0], v[1]),
             "mode": self.mode,
             "t_star": {task.name: barriers[task.index].t_star for task in active},
             "P_c": max((barriers[task.index].P_c for task in active), default=0),
@@ -197,19 +199,26 @@ class SafetyFilter:
     def _check_inputs(self, state, t, u_ref) -> tuple[np.ndarray, np.ndarray]:
         state = np.asarray(state, dtype=float)
         u_ref = np.asarray(u_ref, dtype=float)
-        if state.shape != (3,) or not np.all(np.isfinite(state)):
+        if state.shape != (3,) or not math.isfinite(state @ state):
             raise ValueError(f"state must be a finite array of shape (3,) = [p_x m, p_y m, theta rad], got {state!r}")
-        if u_ref.shape != (3,) or not np.all(np.isfinite(u_ref)):
+        if u_ref.shape != (3,) or not math.isfinite(u_ref @ u_ref):
             raise ValueError(f"u_ref must be a finite array of shape (3,) (wheel speeds, rad/s), got {u_ref!r}")
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise ValueError(f"t must be a finite time in s, got {t!r}")
         if t < self._last_t:
             raise ValueError(f"time runs backwards: t = {t} s after t = {self._last_t} s; call reset() for a new episode")
         return state, u_ref
 
     def _assemble(self, p, theta, t, v_max, active) -> tuple[float, np.ndarray]:
+        """Barrier and constraint rows at this state; also the QP's tightened, z-scaled
+        rows and bounds (``_Az``, ``_l_qp``, ``_u_qp``)."""
         b, db_dp, db_dt, b_tasks = self.barrier.evaluate(active, t, p)
-        self.cons.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t))
+        c = self.cons
+        c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t))
+        np.multiply(c.A[: c.n_planar], self.robot.u_max, out=self._Az[: c.n_planar])
+        tight = self.params.tightening
+        np.multiply(c.lower + tight, self._row_scale, out=self._l_qp)
+        np.multiply(c.upper - tight, self._row_scale, out=self._u_qp)
         self._last_b = (b, b_tasks)
         return b, b_tasks
 
@@ -249,11 +258,9 @@ class SafetyFilter:
 
     def _solve(self, qp: SlackQP, u_ref: np.ndarray, checked: slice) -> _Attempt:
         """Solve one rung; accept only if OSQP solved it and the ``checked`` rows hold."""
-        c, tight, scale = self.cons, self.params.tightening, self._row_scale
-        np.multiply(c.A[: c.n_planar], self.robot.u_max, out=self._Az[: c.n_planar])
+        c = self.cons
         try:
-            result = qp.solve(u_ref / self.robot.u_max, self._Az, (c.lower + tight) * scale,
-                              (c.upper - tight) * scale)
+            result = qp.solve(u_ref / self.robot.u_max, self._Az, self._l_qp, self._u_qp)
         except Exception as err:  # a solver fault must not crash the control loop
             return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
         if result.x is None or not np.all(np.isfinite(result.x)):
