@@ -12,7 +12,17 @@ Metrics come from the recorded trajectory, not from the barrier or the env's fla
 * speed violations: a step whose speed exceeds the limit of the place the robot is in,
   at either end of the step (zones without look-ahead);
 * the minimum composite barrier over steps with an active task, ladder counts, and the
-  filter's time per step.
+  filter's time per step;
+* the shield's share: the fraction of steps on which it changed the action
+  (``intervention_fraction``) and the mean ``intervention_norm`` (rad/s of wheel speed);
+* smoothness: ``mean_jerk`` (m/s^3), the mean of ``|j_k|`` with ``v_k = (p_{k+1} - p_k) / dt``,
+  ``a_k = (v_{k+1} - v_k) / dt`` and ``j_k = (a_{k+1} - a_k) / dt`` along the recorded
+  positions (finite differences over the trajectory, no padding at its ends; it grows
+  as ``1/dt^2`` for a step change of velocity, so compare runs at one ``dt`` only);
+* room around people: ``min_distance_to_people`` (m), the smallest gap between the
+  robot's disc and a person's (moving obstacle) disc over the episode (None without people).
+
+Rates get a 95% Wilson score interval (``scipy.stats.binomtest(...).proportion_ci``).
 
 ``summary.json`` is written atomically (temporary file, then rename).
 """
@@ -26,6 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from scipy.stats import binomtest
 
 from .envs import StationEnv
 from .stl import Eventually, monitor
@@ -44,6 +55,8 @@ class EpisodeRecord:
         ladder: (N,) int (-1 unshielded). filter_time: (N,) s. intervention: (N,) rad/s.
         tasks: the mission table at the end (see :meth:`Mission.table`).
         mode: filter mode or None (no shield).
+        intervened: (N,) bool, whether the shield changed the action (all False unshielded).
+        cost: (N,) the env's ``info["cost"]`` per step.
     """
 
     seed: int
@@ -57,6 +70,8 @@ class EpisodeRecord:
     intervention: np.ndarray
     tasks: list = field(default_factory=list)
     mode: str | None = None
+    intervened: np.ndarray | None = None
+    cost: np.ndarray | None = None
 
 
 def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
@@ -64,7 +79,7 @@ def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
     obs, _ = env.reset(seed=seed)
     base: StationEnv = env.unwrapped
     times, states = [base.time], [base.state.copy()]
-    speed, vmax, b, ladder, ftime, interv = [], [], [], [], [], []
+    speed, vmax, b, ladder, ftime, interv, flags, cost = [], [], [], [], [], [], [], []
     mode = None
     info: dict = {}
     while True:
@@ -72,17 +87,20 @@ def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
         times.append(base.time)
         states.append(base.state.copy())
         speed.append(info["speed"])
+        cost.append(info["cost"])
         sf = info.get("safety_filter")
         if sf is not None:
             mode = sf["mode"]
             vmax.append(sf["v_max"]), b.append(sf["b"]), ladder.append(sf["ladder"])
-            ftime.append(sf["solve_time_s"]), interv.append(sf["intervention_norm"])
+            ftime.append(sf["solve_time_s"]), interv.append(sf["intervention_norm"]), flags.append(sf["intervened"])
         else:
             vmax.append(np.nan), b.append(np.nan), ladder.append(-1), ftime.append(np.nan), interv.append(0.0)
+            flags.append(False)
         if terminated or truncated:
             break
     return EpisodeRecord(seed, np.array(times), np.array(states), np.array(speed), np.array(vmax), np.array(b),
-                         np.array(ladder, dtype=int), np.array(ftime), np.array(interv), info.get("tasks", []), mode)
+                         np.array(ladder, dtype=int), np.array(ftime), np.array(interv), info.get("tasks", []), mode,
+                         np.array(flags, dtype=bool), np.array(cost, dtype=float))
 
 
 def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
@@ -99,11 +117,14 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
         tasks.append({"name": row["name"], "formula": row["formula"], "window": row["window"],
                       "activated_at": act, "satisfied_at": sat, "duration": duration})
         total = None if duration is None or total is None else total + duration
-    clearance = np.inf
+    clearance, people = np.inf, np.inf
     for t, q in zip(record.times, p):
         if world.n_obstacles:
             pos, _, radii = world.obstacles(t)
-            clearance = min(clearance, float(np.min(np.linalg.norm(pos - q, axis=1) - radii - robot.body_radius)))
+            gaps = np.linalg.norm(pos - q, axis=1) - radii - robot.body_radius
+            clearance = min(clearance, float(np.min(gaps)))
+            if world.n_moving:
+                people = min(people, float(np.min(gaps[world.n_static:])))
     limit_here = np.array([world.speed_limit(q, t) for t, q in zip(record.times, p)])
     step_limit = np.minimum(limit_here[:-1], limit_here[1:])
     speed_ratio = record.speed / step_limit
@@ -111,6 +132,8 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     ladder_counts = {str(k): int(np.sum(record.ladder == k)) for k in range(4)}
     rungs = np.nonzero(record.ladder >= 1)[0]
     ft = record.filter_time[np.isfinite(record.filter_time)]
+    intervened = record.intervened if record.intervened is not None else record.intervention > 0.0
+    jerk = mean_jerk(p, env.dt)
     return {
         "seed": record.seed, "robustness": float(rho), "satisfied": bool(rho > 0),
         "tasks": tasks, "total_time": total, "duration_s": float(record.times[-1]),
@@ -121,14 +144,59 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
         "ladder_counts": ladder_counts,
         "first_fallback_at": float(record.times[rungs[0]]) if len(rungs) else None,
         "mean_intervention_norm": float(np.mean(record.intervention)) if len(record.intervention) else 0.0,
+        "steps": int(len(record.speed)),
+        "intervention_fraction": float(np.mean(intervened)) if len(intervened) else 0.0,
+        "mean_jerk": jerk,
+        "min_distance_to_people": float(people) if np.isfinite(people) else None,
         "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
                            "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
     }
 
 
+def mean_jerk(positions: np.ndarray, dt: float) -> float | None:
+    """Mean jerk magnitude (m/s^3) of positions (N+1, 2) sampled every ``dt`` s (None if N < 3).
+
+    Third finite difference of the positions over ``dt^3`` (``np.diff(p, 3) / dt^3``), i.e.
+    the change of the change of the per-step velocity; the trajectory is not padded.
+    """
+    if not dt > 0:
+        raise ValueError(f"dt must be > 0 s, got {dt!r}")
+    positions = np.asarray(positions, dtype=float)
+    if len(positions) < 4:
+        return None
+    jerk = np.diff(positions, n=3, axis=0) / dt**3
+    return float(np.mean(np.linalg.norm(jerk, axis=1)))
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> list[float] | None:
+    """Wilson score interval ``[low, high]`` of a rate (None when ``trials`` is 0).
+
+    Raises:
+        ValueError: ``trials`` < 0, ``successes`` outside ``[0, trials]`` or ``confidence`` outside (0, 1).
+    """
+    if trials < 0:
+        raise ValueError(f"trials must be >= 0, got {trials}")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must lie in [0, trials = {trials}], got {successes}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    if trials == 0:
+        return None
+    ci = binomtest(int(successes), int(trials)).proportion_ci(confidence_level=confidence, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
 def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | None,
-              filter_times: np.ndarray, partial: bool = False) -> dict:
-    """Aggregate per-episode metrics into the summary.json layout (README)."""
+              filter_times: np.ndarray, partial: bool = False, shield: bool | None = None,
+              extra: dict | None = None) -> dict:
+    """Aggregate per-episode metrics into the summary.json layout (README).
+
+    ``shield`` (None: inferred from ``mode``) and ``extra`` (e.g. the model path, the
+    worker count) are stored at the top level. Each ``*_rate`` gets a ``*_ci``: the 95%
+    Wilson interval. ``intervention_fraction`` is pooled over all steps of all episodes;
+    ``mean_intervention_norm``, ``mean_jerk`` and ``mean_min_distance_to_people`` are
+    means over the episodes (of their per-episode values).
+    """
     n = len(episodes)
     totals = [e["total_time"] for e in episodes if e["total_time"] is not None]
     barriers = [e["min_barrier"] for e in episodes if e["min_barrier"] is not None]
@@ -148,6 +216,26 @@ def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | 
                            "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
         "per_episode": episodes,
     }
+    counts = {"satisfaction": sum(e["satisfied"] for e in episodes), "collision": sum(e["collision"] for e in episodes),
+              "speed_violation": sum(e["speed_violation"] for e in episodes)}
+    steps = sum(e.get("steps", 0) for e in episodes)
+    jerks = [e["mean_jerk"] for e in episodes if e.get("mean_jerk") is not None]
+    people = [e["min_distance_to_people"] for e in episodes if e.get("min_distance_to_people") is not None]
+    summary.update({
+        "shield": mode is not None if shield is None else bool(shield),
+        **{f"{k}_ci": wilson_interval(v, n) for k, v in counts.items()},
+        "mission_time_episodes": len(totals),
+        "mean_mission_time": summary["mean_total_time"],
+        "intervention_fraction": (sum(e.get("intervention_fraction", 0.0) * e.get("steps", 0) for e in episodes)
+                                  / steps) if steps else None,
+        "mean_intervention_norm": float(np.mean([e["mean_intervention_norm"] for e in episodes])) if n else None,
+        "mean_jerk": float(np.mean(jerks)) if jerks else None,
+        "mean_min_distance_to_people": float(np.mean(people)) if people else None,
+        "steps": steps,
+    })
+    if extra:
+        summary.update(extra)
+    summary["per_episode"] = summary.pop("per_episode")  # keep the long list last
     if partial:
         summary["partial"] = True
     return summary

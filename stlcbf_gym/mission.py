@@ -82,7 +82,10 @@ class Literals:
         how far any avoid literal is violated."""
         if self.n == 0:
             return 0.0
-        d = np.linalg.norm(p - self.q, axis=1)
+        if self.n == 1:
+            d = math.hypot(p[0] - self._q0[0], p[1] - self._q0[1])
+            return d if self._s0 > 0 else max(0.0, self._c0 - d)
+        d = np.hypot(p[0] - self.q[:, 0], p[1] - self.q[:, 1])
         h = self.sign * (self.c - d)
         far = float(np.max(np.where(self.reach, d, 0.0)))
         return far + float(np.max(np.where(self.reach, 0.0, np.maximum(-h, 0.0))))

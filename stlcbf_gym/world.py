@@ -208,8 +208,8 @@ class World:
             limit = min(limit, self.default_limit)
         if self.n_obstacles and self.crowd_radius > 0.0:
             positions, _, _ = self.obstacles(t)
-            d = positions - p
-            if np.min(np.einsum("ij,ij->i", d, d)) < (self.crowd_radius + reach + obstacle_reach) ** 2:
+            nearest = np.min(np.hypot(positions[:, 0] - key[0], positions[:, 1] - key[1]))
+            if nearest < self.crowd_radius + reach + obstacle_reach:
                 limit = min(limit, self.crowd_limit)
         if len(self._limit_cache) > 16:  # the env and the filter ask about the same few points
             self._limit_cache.clear()

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
 import stlcbf_gym as sg
+from stlcbf_gym.shield.constraints import NO_BOUND
 from stlcbf_gym.robot import OmniRobot
 from stlcbf_gym.world import World
 
@@ -30,9 +31,9 @@ def tightened(filt):
     A, lo, up, tight = filt.cons.A, filt.cons.lower, filt.cons.upper, filt.params.tightening
     rows = []
     for a, l, u in zip(A, lo, up):
-        if np.isfinite(l):
+        if -NO_BOUND < l:  # an absent bound is stored as -+NO_BOUND (OSQP's infinity)
             rows.append((a.copy(), l + tight))
-        if np.isfinite(u):
+        if u < NO_BOUND:
             rows.append((-a.copy(), -(u - tight)))
     G = np.array([r[0] for r in rows])
     g = np.array([r[1] for r in rows])

@@ -205,8 +205,8 @@ class StationEnv(gym.Env):
         if not self.world.n_obstacles:
             return np.inf
         pos, _, radii = self.world.obstacles(t)
-        d = pos - p
-        return float(np.min(np.sqrt(np.einsum("ij,ij->i", d, d)) - radii)) - self.robot.body_radius
+        centre = np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1])
+        return float(np.min(centre - radii)) - self.robot.body_radius
 
     def _inside_walls(self, p: np.ndarray) -> bool:
         x0, x1, y0, y1 = self._bounds
@@ -232,7 +232,7 @@ class StationEnv(gym.Env):
         if self.k_nearest and self.world.n_obstacles:
             pos, vel, radii = self.world.obstacles(t)
             rel = pos - p
-            order = np.argsort(np.einsum("ij,ij->i", rel, rel), kind="stable")[: self.k_nearest]
+            order = np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")[: self.k_nearest]
             block = self._obs_block
             block[: len(order), 0:2] = rel[order]
             block[: len(order), 2:4] = vel[order]

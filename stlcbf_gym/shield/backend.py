@@ -33,6 +33,7 @@ class QPResult:
     solve_time: float
 
 
+OSQP_INFINITY = 1e30  # OSQP treats bounds beyond this as absent
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
 
 
@@ -52,9 +53,8 @@ class QPBackend:
 
     def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray):
         self.n, self.m = A.shape[1], A.shape[0]
-        self._data = (sp.triu(P, format="csc"), A.copy(), np.array(l, dtype=float), np.array(u, dtype=float))
-        self._l = np.empty(self.m)
-        self._u = np.empty(self.m)
+        self._data = (sp.triu(P, format="csc"), A.copy(), np.clip(l, -OSQP_INFINITY, OSQP_INFINITY),
+                      np.clip(u, -OSQP_INFINITY, OSQP_INFINITY))
         self.reset()
 
     def reset(self) -> None:
@@ -63,26 +63,21 @@ class QPBackend:
         an episode replay bit for bit whatever ran before it (about 0.1 ms)."""
         P, A, l, u = self._data
         wrapper = osqp.OSQP()
-        self._infinity = wrapper.constant("OSQP_INFTY")
-        wrapper.setup(P, np.zeros(self.n), A, np.clip(l, -self._infinity, self._infinity),
-                      np.clip(u, -self._infinity, self._infinity), **OSQP_SETTINGS)
+        wrapper.setup(P, np.zeros(self.n), A, l, u, **OSQP_SETTINGS)
         self._wrapper = wrapper
         self._solver = wrapper._solver
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
-        """Update the problem in place and solve it (infinite bounds are allowed).
+        """Update the problem in place and solve it. Absent bounds are +-``OSQP_INFINITY``.
 
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
         every later solve): such a call returns status ``"invalid data"`` instead.
         """
-        np.clip(l, -self._infinity, self._infinity, out=self._l)
-        np.clip(u, -self._infinity, self._infinity, out=self._u)
-        # One reduction each: a sum of squares is finite iff every entry is (the clipped
-        # bounds are within +-1e30, so only a NaN makes their sum NaN).
-        if not (math.isfinite(q @ q + Ax @ Ax) and not math.isnan(self._l.sum() + self._u.sum())):
-            return QPResult(None, "invalid data (NaN or inf in q or A, or NaN in the bounds)", 0, 0.0)
+        # A sum of squares is finite iff every entry is (absent bounds are +-1e30).
+        if not math.isfinite(q @ q + Ax @ Ax + l @ l + u @ u):
+            return QPResult(None, "invalid data (NaN or inf in q, A or the bounds)", 0, 0.0)
         solver = self._solver
-        solver.update_data_vec(q=q, l=self._l, u=self._u)
+        solver.update_data_vec(q=q, l=l, u=u)
         solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
         tic = time.perf_counter()
         solver.solve()
@@ -125,8 +120,8 @@ class SlackQP:
         P = sp.block_diag([sp.csc_matrix(2.0 * Q), sp.diags(2.0 * weights)], format="csc")
         self._Ax = A.data.copy()
         self._q = np.concatenate([np.zeros(3), weights])
-        self._l = np.concatenate([np.full(m, -np.inf), np.zeros(n_s)])
-        self._u = np.concatenate([np.full(m, np.inf), np.full(n_s, np.inf)])
+        self._l = np.concatenate([np.full(m, -OSQP_INFINITY), np.zeros(n_s)])
+        self._u = np.full(m + n_s, OSQP_INFINITY)
         self._two_Q = 2.0 * Q
         self.backend = QPBackend(P, A, self._l, self._u)
 

@@ -26,9 +26,13 @@ import numpy as np
 
 from ..robot import OmniRobot
 
+#: "No bound" (OSQP's infinity): finite, so bounds need no clipping on the hot path.
+NO_BOUND = 1e30
+
 
 class ConstraintSet:
-    """Preallocated rows ``A`` (m, 3) and hard bounds ``l, u`` (m,) of the QP in ``u``.
+    """Preallocated rows ``A`` (m, 3) and hard bounds ``l, u`` (m,) of the QP in ``u``
+    (an absent bound is ``NO_BOUND`` = 1e30, OSQP's infinity).
 
     Args:
         robot: kinematics and wheel bound. n_sides: polygon sides. n_obstacles: M.
@@ -61,8 +65,8 @@ class ConstraintSet:
 
         self.A = np.zeros((self.m, 3))
         self.A[self.wheel] = np.eye(3)
-        self.lower = np.full(self.m, -np.inf)
-        self.upper = np.full(self.m, np.inf)
+        self.lower = np.full(self.m, -NO_BOUND)
+        self.upper = np.full(self.m, NO_BOUND)
         self.lower[self.wheel] = -robot.u_max
         self.upper[self.wheel] = robot.u_max
         self._G0 = robot.g(0.0)[:2]
@@ -84,14 +88,14 @@ class ConstraintSet:
             self.lower[0] = -self.k_alpha * b - db_dt
         else:
             N[0] = 0.0
-            self.lower[0] = -np.inf
+            self.lower[0] = -NO_BOUND
         self.upper[self.speed] = v_max * self.speed_scale
         if self.n_obstacles:
             if obs_radius is not self._radius_ref:  # a new world: (L + r_o + margin)^2 once
                 self._radius_ref = obs_radius
                 self._keep_out2 = (self.robot.body_radius + obs_radius + self.margin) ** 2
             d = p - obs_pos
-            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            dist = np.hypot(d[:, 0], d[:, 1])
             if dist.min() < 1e-12:
                 # At an obstacle's centre the normal is undefined: any unit vector will
                 # do; the row is then infeasible (h < 0) and the ladder reports it.
@@ -101,7 +105,8 @@ class ConstraintSet:
             np.divide(d, dist[:, None], out=n)
             h = self.h_obstacles
             np.subtract(dist * dist, self._keep_out2, out=h)
-            self.lower[self.obstacle] = np.einsum("ij,ij->i", n, obs_vel) - self.k_obstacle * h / (2.0 * dist)
+            closing = n[:, 0] * obs_vel[:, 0] + n[:, 1] * obs_vel[:, 1]  # n . v_o, m/s
+            self.lower[self.obstacle] = closing - self.k_obstacle * h / (2.0 * dist)
         x, y = float(p[0]), float(p[1])
         x_low, x_high, y_low, y_high = self._walls
         k = -self.k_wall

@@ -263,7 +263,7 @@ class SafetyFilter:
             result = qp.solve(u_ref / self.robot.u_max, self._Az, self._l_qp, self._u_qp)
         except Exception as err:  # a solver fault must not crash the control loop
             return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
-        if result.x is None or not np.all(np.isfinite(result.x)):
+        if result.x is None or not math.isfinite(result.x @ result.x):
             return _Attempt(None, result)
         u = result.x[:3] * self.robot.u_max
         violation = c.violation(u, checked)

@@ -1,0 +1,294 @@
+"""Safety soak: many shielded episodes on the randomised train station (issue 4, §5).
+
+Each episode draws a fresh station (3 static obstacles and 3 people placed by the env's
+seeded generator, a perturbed start), runs one policy under the ``ShieldWrapper`` for
+the whole horizon (or until the mission is decided or a collision), and counts what the
+*plant* (the env, not the filter) measured:
+
+* ``collisions``: steps whose robot disc overlaps an obstacle disc or leaves the walls
+  (``info["collision"]``);
+* ``speed_violations``: steps faster than the limit of the place the robot is in at
+  either end of the step (``info["speed_violation"]``);
+* ``uncovered_negative_b_steps``: steps with a finite ``b < 0`` (the filter's composite
+  barrier at the step's state) while no reported fallback explains it: no step since
+  ``b`` was last ``>= 0`` on a rung that relaxes the STL constraint (rung 2 or 3). A
+  negative ``b`` after rung 0/1 steps means the discrete-time step broke the
+  continuous-time CBF guarantee without the filter saying so;
+* ``ladder_counts``: steps on each rung 0-3;
+* ``exceptions``: episodes that raised (each listed with its seed and message);
+* ``solver_faults``: steps whose accepted rung says a solve was rejected, raised,
+  returned invalid data or ended in braking (the §2 fault cases, as they occur);
+* per policy: episodes, the rate of steps past rung 0, episodes with any step past
+  rung 0, min clearance (m), min ``b`` (m), max speed / limit.
+
+Policies (``stlcbf_gym.policies``) are assigned round-robin: episode ``i`` runs policy
+``i mod P`` with seed ``seed_start + i``. The default ``--seed-start`` (1 000 000) is
+disjoint from every seed the tests use (< 1000).
+
+People in this variant walk at most 0.95 m/s (``|a w| sqrt(1 + k^2)``), below the
+crowd limit 1.05 m/s: a person faster than the robot is allowed to move can run into
+it whatever the filter does (see ``--fast-people``).
+
+    python benchmarks/soak.py --episodes 10000 --workers 2 [--dt 0.01] [--horizon-scale 1]
+        [--policies random,chase_person,ram,flip,extremes] [--mode adaptive]
+        [--seed-start 1000000] [--fast-people] [--progress]
+
+The last line printed is one JSON object with the keys ``episodes``, ``collisions``,
+``speed_violations``, ``uncovered_negative_b_steps``, ``ladder_counts``, ``exceptions``
+and ``wall_s`` (plus details).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from stlcbf_gym import CONFIG_DIR, Scenario, ShieldWrapper, StationEnv
+from stlcbf_gym.policies import ADVERSARIAL, POLICIES, make_policy
+
+DEFAULT_POLICIES = ("random",) + tuple(ADVERSARIAL)
+DEFAULT_SEED_START = 1_000_000
+FAULT_MARKERS = ("rejected", "solver error", "invalid data", "braking")
+
+#: Random placement of the soak's station: centres 2 m or more inside the walls, people
+#: no faster than 1.2 * 0.25 * sqrt(1 + 3^2) = 0.95 m/s (< the crowd limit 1.05 m/s).
+RANDOM_PLACEMENT = {
+    "region": {"x": [2.0, 32.0], "y": [2.0, 16.0]}, "n_static": 3, "n_moving": 3,
+    "radius": [0.25, 0.35], "amplitude": [0.8, 1.2], "petals": [2.0, 3.0],
+    "angular_speed": [0.1, 0.25], "clearance": 0.5,
+}
+#: ``--fast-people``: the package's RandomPlacement defaults (up to 1.5 * 0.3 * sqrt(17) = 1.86 m/s).
+FAST_PLACEMENT = {"region": {"x": [2.0, 32.0], "y": [2.0, 16.0]}, "n_static": 3, "n_moving": 3, "clearance": 0.5}
+
+
+def randomised_station(dt: float | None = None, horizon_scale: float = 1.0, fast_people: bool = False,
+                       start_perturbation: float = 0.3) -> Scenario:
+    """The train station with seeded random obstacles and start (a new draw every reset).
+
+    Args:
+        dt: control step, s (default: the station's 0.01).
+        horizon_scale: scales every time of the mission (windows and horizon) by this
+            factor (1 = the paper's 60 s mission; 0.5 = a 30 s mission over the same
+            places, for short CI runs).
+        fast_people: use the package's default placement bounds (people up to 1.86 m/s).
+        start_perturbation: half-width of the start box, m.
+    """
+    data = yaml.safe_load((CONFIG_DIR / "train_station.yaml").read_text())
+    data["name"] = "train_station_random"
+    if dt is not None:
+        data["dt"] = float(dt)
+    data["robot"]["start_perturbation"] = start_perturbation
+    data["obstacles"] = {"placement": "random",
+                         "random": copy.deepcopy(FAST_PLACEMENT if fast_people else RANDOM_PLACEMENT)}
+    if horizon_scale != 1.0:
+        windows = [(0, 10), (10, 40), (40, 50), (50, 60)]
+        names = ["home_pose", "platform_1", "corridor", "charge_pose"]
+        data["formula"] = " & ".join(
+            f"F[{a * horizon_scale:g},{b * horizon_scale:g}](dist({n}) <= 0.2)" for (a, b), n in zip(windows, names))
+        data["horizon"] = 60.0 * horizon_scale
+    return Scenario.from_dict(data, source="randomised_station")
+
+
+def run_episode(scenario: Scenario, policy_name: str, seed: int, mode: str = "adaptive",
+                record: bool = False) -> dict:
+    """One shielded episode; returns its counts (and the per-step trace if ``record``)."""
+    env = ShieldWrapper(StationEnv(scenario), mode=mode, timing=False)
+    policy = make_policy(policy_name, env, seed)
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    out = {"policy": policy_name, "seed": seed, "steps": 0, "collisions": 0, "speed_violations": 0,
+           "uncovered_negative_b_steps": 0, "negative_b_steps": 0, "ladder_counts": [0, 0, 0, 0],
+           "solver_faults": 0, "min_clearance": math.inf, "min_wall_clearance": math.inf, "min_b": math.inf,
+           "max_speed_ratio": 0.0,
+           "satisfied": False, "exception": None}
+    trace = []
+    covered = False
+    m, L = scenario.map, scenario.robot.body_radius
+    try:
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy(obs))
+            sf = info["safety_filter"]
+            rung, b = int(sf["ladder"]), float(sf["b"])
+            out["steps"] += 1
+            out["ladder_counts"][rung] += 1
+            out["collisions"] += bool(info["collision"])
+            out["speed_violations"] += bool(info["speed_violation"])
+            out["min_clearance"] = min(out["min_clearance"], float(info["clearance"]))
+            x, y = env.unwrapped.state[:2]
+            out["min_wall_clearance"] = min(out["min_wall_clearance"],
+                                            x - m.x.low - L, m.x.high - x - L, y - m.y.low - L, m.y.high - y - L)
+            if info["v_max_here"] > 0:
+                out["max_speed_ratio"] = max(out["max_speed_ratio"], info["speed"] / info["v_max_here"])
+            if any(m in sf["solver_status"] for m in FAULT_MARKERS):
+                out["solver_faults"] += 1
+            if rung >= 2:
+                covered = True
+            if np.isfinite(b):
+                out["min_b"] = min(out["min_b"], b)
+                if b < 0.0:
+                    out["negative_b_steps"] += 1
+                    out["uncovered_negative_b_steps"] += not covered
+                elif rung < 2:
+                    covered = False
+            if record:
+                trace.append((env.unwrapped.time, *env.unwrapped.state, rung, b, float(info["clearance"])))
+            if terminated or truncated:
+                out["satisfied"] = bool(info["mission_satisfied"])
+                break
+    except Exception as err:  # counted, never hidden
+        out["exception"] = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=4)}"
+    if record:
+        out["trace"] = trace
+    return out
+
+
+def _run_chunk(args) -> list[dict]:
+    dt, horizon_scale, fast_people, mode, jobs = args
+    scenario = randomised_station(dt, horizon_scale, fast_people)
+    return [run_episode(scenario, name, seed, mode) for name, seed in jobs]
+
+
+def aggregate(results: list[dict], wall_s: float) -> dict:
+    """Totals over the episodes and per-policy figures (JSON-ready)."""
+    finite = lambda v: None if not math.isfinite(v) else round(v, 6)  # noqa: E731
+    per_policy = {}
+    for r in results:
+        p = per_policy.setdefault(r["policy"], {"episodes": 0, "steps": 0, "steps_past_rung_0": 0,
+                                                "episodes_past_rung_0": 0, "ladder_counts": [0, 0, 0, 0],
+                                                "collisions": 0, "speed_violations": 0,
+                                                "uncovered_negative_b_steps": 0, "exceptions": 0,
+                                                "satisfied": 0, "min_clearance": math.inf, "min_wall_clearance": math.inf,
+                                                "min_b": math.inf,
+                                                "max_speed_ratio": 0.0})
+        p["episodes"] += 1
+        p["steps"] += r["steps"]
+        past = sum(r["ladder_counts"][1:])
+        p["steps_past_rung_0"] += past
+        p["episodes_past_rung_0"] += past > 0
+        p["ladder_counts"] = [a + b for a, b in zip(p["ladder_counts"], r["ladder_counts"])]
+        for key in ("collisions", "speed_violations", "uncovered_negative_b_steps"):
+            p[key] += r[key]
+        p["exceptions"] += r["exception"] is not None
+        p["satisfied"] += r["satisfied"]
+        p["min_clearance"] = min(p["min_clearance"], r["min_clearance"])
+        p["min_wall_clearance"] = min(p["min_wall_clearance"], r["min_wall_clearance"])
+        p["min_b"] = min(p["min_b"], r["min_b"])
+        p["max_speed_ratio"] = max(p["max_speed_ratio"], r["max_speed_ratio"])
+    for p in per_policy.values():
+        p["rate_steps_past_rung_0"] = p["steps_past_rung_0"] / p["steps"] if p["steps"] else 0.0
+        for key in ("min_clearance", "min_wall_clearance", "min_b"):
+            p[key] = finite(p[key])
+        p["max_speed_ratio"] = round(p["max_speed_ratio"], 6)
+    ladder = [sum(r["ladder_counts"][k] for r in results) for k in range(4)]
+    errors = [{"policy": r["policy"], "seed": r["seed"], "error": r["exception"]}
+              for r in results if r["exception"] is not None]
+    return {
+        "episodes": len(results),
+        "collisions": sum(r["collisions"] for r in results),
+        "speed_violations": sum(r["speed_violations"] for r in results),
+        "uncovered_negative_b_steps": sum(r["uncovered_negative_b_steps"] for r in results),
+        "ladder_counts": {str(k): ladder[k] for k in range(4)},
+        "exceptions": len(errors),
+        "wall_s": round(wall_s, 2),
+        "steps": sum(r["steps"] for r in results),
+        "negative_b_steps": sum(r["negative_b_steps"] for r in results),
+        "solver_faults": sum(r["solver_faults"] for r in results),
+        "satisfied_episodes": sum(r["satisfied"] for r in results),
+        "per_policy": per_policy,
+        "exception_list": errors[:20],
+    }
+
+
+def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale: float = 1.0,
+         policies=DEFAULT_POLICIES, mode: str = "adaptive", seed_start: int = DEFAULT_SEED_START,
+         fast_people: bool = False, progress: bool = False) -> dict:
+    """Run the soak and return :func:`aggregate`'s dict (``wall_s`` included)."""
+    jobs = [(policies[i % len(policies)], seed_start + i) for i in range(episodes)]
+    tic = time.perf_counter()
+    results: list[dict] = []
+    chunk = 10
+    chunks = [(dt, horizon_scale, fast_people, mode, jobs[i:i + chunk]) for i in range(0, len(jobs), chunk)]
+    if workers <= 1:
+        for c in chunks:
+            results += _run_chunk(c)
+            if progress:
+                print(f"  {len(results)}/{episodes} episodes, {time.perf_counter() - tic:.0f} s", file=sys.stderr)
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for part in pool.map(_run_chunk, chunks):
+                results += part
+                if progress:
+                    print(f"  {len(results)}/{episodes} episodes, {time.perf_counter() - tic:.0f} s", file=sys.stderr)
+    return aggregate(results, time.perf_counter() - tic)
+
+
+def _policy_list(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in POLICIES]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(f"--policies: unknown {unknown or '(empty)'}; allowed: {sorted(POLICIES)}")
+    return names
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--episodes", type=int, default=10_000, help="number of episodes (>= 1)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (>= 1)")
+    parser.add_argument("--dt", type=float, default=None, help="control step, s (default: the station's 0.01)")
+    parser.add_argument("--horizon-scale", type=float, default=1.0,
+                        help="scale the mission's windows and horizon (1 = 60 s; 0.5 = 30 s)")
+    parser.add_argument("--policies", type=_policy_list, default=DEFAULT_POLICIES,
+                        help=f"comma-separated, round-robin (default {','.join(DEFAULT_POLICIES)})")
+    parser.add_argument("--mode", choices=("adaptive", "fixed"), default="adaptive")
+    parser.add_argument("--seed-start", type=int, default=DEFAULT_SEED_START,
+                        help="seed of episode 0 (default 1000000, disjoint from the tests' seeds)")
+    parser.add_argument("--fast-people", action="store_true",
+                        help="people up to 1.86 m/s (faster than the robot may move near them)")
+    parser.add_argument("--progress", action="store_true", help="print progress to stderr")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.dt is not None and not args.dt > 0:
+        parser.error(f"--dt must be > 0 s, got {args.dt}")
+    if not args.horizon_scale > 0:
+        parser.error(f"--horizon-scale must be > 0, got {args.horizon_scale}")
+    result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
+                  args.seed_start, args.fast_people, args.progress)
+    print(f"soak: {result['episodes']} episodes ({result['steps']} steps), dt "
+          f"{args.dt if args.dt is not None else 0.01} s, mission x{args.horizon_scale}, mode {args.mode}, "
+          f"{args.workers} workers, {result['wall_s']:.1f} s")
+    print(f"collisions {result['collisions']}, speed violations {result['speed_violations']}, "
+          f"uncovered b < 0 steps {result['uncovered_negative_b_steps']} (all b < 0 steps {result['negative_b_steps']}), "
+          f"exceptions {result['exceptions']}, solver faults {result['solver_faults']}")
+    print(f"ladder counts {result['ladder_counts']}")
+    for name, p in result["per_policy"].items():
+        print(f"  {name:14s} {p['episodes']:6d} ep  past rung 0: {100 * p['rate_steps_past_rung_0']:.3f}% of steps, "
+              f"{p['episodes_past_rung_0']} ep  ladder {p['ladder_counts']}  min clearance {p['min_clearance']} m  "
+              f"min b {p['min_b']} m  max speed ratio {p['max_speed_ratio']}")
+    for e in result["exception_list"]:
+        print(f"  exception {e['policy']} seed {e['seed']}: {e['error'].splitlines()[0]}")
+    summary = {k: result[k] for k in ("episodes", "collisions", "speed_violations", "uncovered_negative_b_steps",
+                                      "ladder_counts", "exceptions", "wall_s")}
+    summary.update({k: result[k] for k in ("steps", "negative_b_steps", "solver_faults", "satisfied_episodes")})
+    summary["per_policy_rate_past_rung_0"] = {k: round(p["rate_steps_past_rung_0"], 6)
+                                              for k, p in result["per_policy"].items()}
+    print(json.dumps(summary))
+    clean = not (result["collisions"] or result["speed_violations"] or result["uncovered_negative_b_steps"]
+                 or result["exceptions"])
+    return 0 if clean else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
