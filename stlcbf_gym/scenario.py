@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
-from .stl import Formula, STLParseError, parse, tasks
+from .stl import Formula, Predicate, STLParseError, parse, tasks
 
 Point = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -251,6 +251,12 @@ class Scenario(_Model):
             formula = parse(self.formula)
         except STLParseError as err:
             raise ValueError(f"field 'formula': {err}") from None
+        tight = sorted({str(pred) for pred in _predicates(formula) if pred.is_upper_bound and pred.threshold <= 0.0})
+        if tight:
+            raise ValueError(
+                f"field 'formula': the tolerance eps of {tight} must be > 0 m (dist(place) <= eps with eps = 0 "
+                f"can only hold at one point, and the barrier needs h_opt = eps > 0)"
+            )
         unknown = sorted(formula.places() - set(self.places))
         if unknown:
             raise ValueError(
@@ -315,6 +321,15 @@ class Scenario(_Model):
             return cls.model_validate(data)
         except ValidationError as err:
             raise ScenarioError(f"scenario {source}:\n" + _format_errors(err)) from None
+
+
+def _predicates(formula: Formula) -> list[Predicate]:
+    """Every predicate in a formula tree."""
+    if isinstance(formula, Predicate):
+        return [formula]
+    children = [getattr(formula, name) for name in ("child", "left", "right") if hasattr(formula, name)]
+    children += list(getattr(formula, "children", ()))
+    return [pred for child in children for pred in _predicates(child)]
 
 
 def _format_errors(err: ValidationError) -> str:

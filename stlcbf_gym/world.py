@@ -107,11 +107,17 @@ class World:
         self.radii = np.array([o.radius for o in static] + [o.radius for o in moving], dtype=float)
         self.n_static, self.n_moving = len(static), len(moving)
         self.static_obstacles, self.moving_obstacles = list(static), list(moving)
-        self._positions = np.zeros((self.n_obstacles, 2))
-        self._positions[: self.n_static] = self.static_centers
-        self._velocities = np.zeros((self.n_obstacles, 2))
+        # Positions and velocities live in complex buffers (x + iy); the (N, 2) float
+        # arrays handed out are views of them.
+        self._z = np.zeros(self.n_obstacles, dtype=complex)
+        self._z[: self.n_static] = self.static_centers[:, 0] + 1j * self.static_centers[:, 1]
+        self._zv = np.zeros(self.n_obstacles, dtype=complex)
+        self._positions = self._z.view(np.float64).reshape(-1, 2)
+        self._velocities = self._zv.view(np.float64).reshape(-1, 2)
+        self._mov_c = self.mov_center[:, 0] + 1j * self.mov_center[:, 1]
+        self._mov_aw = self.mov_amp * self.mov_w
         self._obstacles_t = None
-        self._limit_cache: dict = {}
+        self._geometry_cache: dict = {}
         self._max_obstacle_speed = (
             float(np.max(np.abs(self.mov_amp * self.mov_w) * np.sqrt(1.0 + self.mov_k**2))) if self.n_moving else 0.0
         )
@@ -170,17 +176,13 @@ class World:
         """
         if self.n_moving and t != self._obstacles_t:
             self._obstacles_t = t
+            # p = c + a cos(ks) e^{is},  dp/dt = a w e^{is} (i cos(ks) - k sin(ks))
             s = self.mov_w * t + self.mov_phase
-            cs, ss = np.cos(s), np.sin(s)
-            ck, sk = np.cos(self.mov_k * s), np.sin(self.mov_k * s)
-            ar = self.mov_amp * ck
-            pos = self._positions[self.n_static:]
-            pos[:, 0] = self.mov_center[:, 0] + ar * cs
-            pos[:, 1] = self.mov_center[:, 1] + ar * ss
-            aw = self.mov_amp * self.mov_w
-            vel = self._velocities[self.n_static:]
-            vel[:, 0] = aw * (-self.mov_k * sk * cs - ck * ss)
-            vel[:, 1] = aw * (-self.mov_k * sk * ss + ck * cs)
+            e = np.exp(1j * s)
+            ks = self.mov_k * s
+            ck = np.cos(ks)
+            self._z[self.n_static:] = self._mov_c + self.mov_amp * ck * e
+            self._zv[self.n_static:] = self._mov_aw * e * (1j * ck - self.mov_k * np.sin(ks))
         return self._positions, self._velocities, self.radii
 
     # ---------------------------------------------------------------------- zones
@@ -192,29 +194,38 @@ class World:
             reach: how far the robot may move before the limit is next evaluated, m.
             obstacle_reach: how far any obstacle may move meanwhile, m (widens the crowd).
         """
-        key = (float(p[0]), float(p[1]), t, reach, obstacle_reach)
-        cached = self._limit_cache.get(key)
-        if cached is not None:
-            return cached
+        x, y = float(p[0]), float(p[1])
+        signed, nearest = self._geometry(x, y, t)
         limit = np.inf
         fully_inside_region = False
-        for poly, region_limit in zip(self.regions, self.region_limits):
-            sd = poly.signed_distance(p)
+        for sd, region_limit in zip(signed, self.region_limits):
             if sd < reach:  # the reach disk touches the region
                 limit = min(limit, region_limit)
             if sd <= -reach:  # the reach disk lies inside it
                 fully_inside_region = True
         if not fully_inside_region:
             limit = min(limit, self.default_limit)
+        if nearest < self.crowd_radius + reach + obstacle_reach:
+            limit = min(limit, self.crowd_limit)
+        return float(limit)
+
+    def _geometry(self, x: float, y: float, t: float) -> tuple[list[float], float]:
+        """Signed distances (m) to every region and the distance (m) to the nearest
+        obstacle centre (inf if none, or no crowd zone), cached for the last few points:
+        the env and the filter ask about the same point with different reaches."""
+        key = (x, y, t)
+        cached = self._geometry_cache.get(key)
+        if cached is not None:
+            return cached
+        signed = [poly.signed_distance((x, y)) for poly in self.regions]
+        nearest = np.inf
         if self.n_obstacles and self.crowd_radius > 0.0:
             positions, _, _ = self.obstacles(t)
-            nearest = np.min(np.hypot(positions[:, 0] - key[0], positions[:, 1] - key[1]))
-            if nearest < self.crowd_radius + reach + obstacle_reach:
-                limit = min(limit, self.crowd_limit)
-        if len(self._limit_cache) > 16:  # the env and the filter ask about the same few points
-            self._limit_cache.clear()
-        self._limit_cache[key] = limit = float(limit)
-        return limit
+            nearest = float(np.min(np.hypot(positions[:, 0] - x, positions[:, 1] - y)))
+        if len(self._geometry_cache) > 16:
+            self._geometry_cache.clear()
+        self._geometry_cache[key] = result = (signed, nearest)
+        return result
 
     def max_obstacle_speed(self) -> float:
         """An upper bound of any obstacle's speed, m/s (|a w| sqrt(1 + k^2))."""

@@ -140,3 +140,10 @@ def test_load_roundtrip(tmp_path):
     path = tmp_path / "copy.yaml"
     path.write_text(yaml.safe_dump(BASE))
     assert sg.load_scenario(path).formula == BASE["formula"]
+
+
+def test_zero_tolerance_is_rejected_with_the_field_named():
+    data = yaml.safe_load((sg.CONFIG_DIR / "example1.yaml").read_text())
+    data["formula"] = "F[0,10](dist(goal) <= 0)"
+    with pytest.raises(sg.ScenarioError, match=r"field 'formula'.*eps.*> 0"):
+        sg.Scenario.from_dict(data)

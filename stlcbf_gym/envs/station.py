@@ -120,7 +120,7 @@ class StationEnv(gym.Env):
         sx, sy, sw = self.twist_scale
         vx, vy, w = (min(1.0, max(-1.0, float(v))) for v in a)
         u = self.robot.wheel_speeds(self.state[2], (vx * sx, vy * sy, w * sw))
-        peak = float(np.max(np.abs(u)))
+        peak = max(map(abs, u.tolist()))
         if peak > self.robot.u_max:
             u *= self.robot.u_max / peak
         return u

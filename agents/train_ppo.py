@@ -1,0 +1,212 @@
+"""Train PPO (stable-baselines3) on the station, under the CBF-STL shield or without it.
+
+    python agents/train_ppo.py --config configs/ppo.yaml [--seed S] [--no-shield] [--resume]
+
+Everything goes to ``runs/<name>/`` (``--runs-dir``; ``<name>`` from the config or
+``--name``):
+
+* ``config.yaml``: the exact config used (overrides applied), ``scenario.yaml``: a copy
+  of the scenario file it names;
+* ``checkpoints/ckpt_<steps>_steps.zip`` + ``..._vecnormalize.pkl`` every
+  ``checkpoint_every`` env steps, each written atomically, and ``checkpoints/latest.json``
+  naming the last complete pair;
+* ``final_model.zip`` + ``final_model_vecnormalize.pkl`` (observation normalisation);
+* ``tb/``: tensorboard logs (SB3's ``train/``, ``rollout/`` and this package's
+  ``mission/``, ``shield/``, ``safety/``, ``reward/`` scalars per rollout);
+* ``training_curves.png`` (intervention fraction, satisfaction, mission time, cost per
+  rollout, from the tensorboard data) and ``train_stats.json`` (steps, wall time, fps).
+
+``--no-shield`` without ``--name`` names the run ``<name>_noshield``. ``--resume`` continues from ``checkpoints/latest.json`` with the run's saved config (the
+step count goes on; ``--total-timesteps`` may raise the target). ``--seed`` fixes PPO's,
+torch's and the envs' seeds: the same command repeats a run on the same machine (for one
+process, ``vec_env: dummy``, or up to the envs' process scheduling, ``subproc``; both
+are deterministic here because every env is stepped in lock-step).
+Ctrl-C saves a checkpoint and stops.
+
+Warning: a model zip (and the VecNormalize pickle) can run code when loaded: load only
+files you trust (your own runs, the shipped ``models/``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from stlcbf_gym.rl import (AtomicCheckpointCallback, ConfigError, MissionStatsCallback, atomic_write,
+                           latest_checkpoint, load_train_config, make_vec, plot_training_curves, save_model,
+                           save_vecnormalize, vecnormalize_path, write_json_atomic)
+
+RUN_FILES = ("config.yaml", "final_model.zip", "checkpoints")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", type=Path, help="training config YAML (e.g. configs/ppo.yaml)")
+    parser.add_argument("--name", help="run name (default: the config's 'name')")
+    parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent folder of the run (default runs/)")
+    parser.add_argument("--seed", type=int, help="seed (>= 0); overrides the config's")
+    parser.add_argument("--total-timesteps", type=int, help="env steps in all (>= 1); overrides the config's")
+    parser.add_argument("--n-envs", type=int, help="parallel envs (>= 1); overrides the config's")
+    shield = parser.add_mutually_exclusive_group()
+    shield.add_argument("--shield", dest="shield", action="store_true", default=None,
+                        help="train under the shield (the config's default)")
+    shield.add_argument("--no-shield", dest="shield", action="store_false", help="train without the shield (baseline)")
+    parser.add_argument("--resume", action="store_true", help="continue runs/<name>/ from its last checkpoint")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar (shown in a terminal)")
+    args = parser.parse_args(argv)
+    if args.seed is not None and args.seed < 0:
+        parser.error(f"--seed must be >= 0, got {args.seed}")
+    if args.total_timesteps is not None and args.total_timesteps < 1:
+        parser.error(f"--total-timesteps must be >= 1, got {args.total_timesteps}")
+    if args.n_envs is not None and args.n_envs < 1:
+        parser.error(f"--n-envs must be >= 1, got {args.n_envs}")
+    if args.resume and args.overwrite:
+        parser.error("--resume and --overwrite exclude each other")
+    if not args.resume and args.config is None:
+        parser.error("--config is required (or --resume --name NAME)")
+    if args.resume and args.config is None and args.name is None:
+        parser.error("--resume needs --name NAME or --config (to find runs/<name>/)")
+    if args.resume and (args.seed is not None or args.n_envs is not None or args.shield is not None):
+        parser.error("--resume continues the saved config: --seed, --n-envs and --shield/--no-shield cannot change")
+    return args
+
+
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    overrides = {"seed": args.seed, "total_timesteps": args.total_timesteps, "n_envs": args.n_envs,
+                 "shield": args.shield, "name": args.name}
+    # -------------------------------------------------------- config and run folder
+    try:
+        if args.resume:
+            name = args.name
+            if name is None:
+                name = load_train_config(args.config)[0].name
+            run = args.runs_dir / name
+            if not (run / "config.yaml").is_file():
+                return _fail(f"--resume: {run} holds no config.yaml (no run to resume)")
+            config, scenario_path = load_train_config(run / "config.yaml", total_timesteps=args.total_timesteps)
+            checkpoint = latest_checkpoint(run / "checkpoints")
+            if checkpoint is None:
+                return _fail(f"--resume: {run / 'checkpoints'} holds no complete checkpoint (latest.json)")
+        else:
+            if args.shield is False and args.name is None:  # keep the baseline apart from the shielded run
+                overrides["name"] = load_train_config(args.config)[0].name + "_noshield"
+            config, scenario_path = load_train_config(args.config, **overrides)
+            run = args.runs_dir / config.name
+            existing = [f for f in RUN_FILES if (run / f).exists()]
+            if existing and not args.overwrite:
+                return _fail(f"{run} already holds {', '.join(existing)}; pass --resume to continue it or "
+                             f"--overwrite to replace it")
+            checkpoint = None
+    except ConfigError as err:
+        return _fail(str(err))
+    if checkpoint is not None and checkpoint["num_timesteps"] >= config.total_timesteps:
+        return _fail(f"--resume: the last checkpoint is at {checkpoint['num_timesteps']} steps, not below "
+                     f"total_timesteps = {config.total_timesteps}; pass a larger --total-timesteps")
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)  # small MLP: one thread is fastest, and leaves the cores to the envs
+    if not args.resume:
+        if run.exists() and args.overwrite:
+            shutil.rmtree(run)
+        run.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(scenario_path, run / "scenario.yaml")
+        saved = config.model_dump(mode="json")
+        saved["scenario"] = "scenario.yaml"  # relative to the run folder
+        text = f"# the exact config of this run (from {args.config}; scenario copied to scenario.yaml)\n"
+        text += yaml.safe_dump(saved, sort_keys=False)
+        write_json_atomic(run / "source.json", {"config": str(args.config), "scenario": str(scenario_path)})
+        atomic_write(run / "config.yaml", lambda tmp: Path(tmp).write_text(text))
+
+    # --------------------------------------------------------------- env and model
+    start_steps = checkpoint["num_timesteps"] if checkpoint else 0
+    venv = make_vec(config, run / "scenario.yaml", seed_offset=config.seed * 7919 + start_steps)
+    try:
+        if checkpoint is not None:
+            stats = checkpoint.get("vecnormalize")
+            if stats is None or not Path(stats).is_file():
+                return _fail(f"--resume: the checkpoint's VecNormalize statistics {stats} are missing")
+            venv = VecNormalize.load(str(stats), venv)
+            try:
+                model = PPO.load(checkpoint["model"], env=venv, device=config.ppo.device)
+            except Exception as err:  # a corrupt zip: say which file
+                return _fail(f"--resume: cannot load {checkpoint['model']}: {type(err).__name__}: {err}")
+        else:
+            venv = VecNormalize(venv, norm_obs=config.normalize.obs, norm_reward=config.normalize.reward,
+                                clip_obs=config.normalize.clip_obs, gamma=config.ppo.gamma)
+            p = config.ppo
+            model = PPO("MlpPolicy", venv, learning_rate=p.learning_rate, n_steps=p.n_steps,
+                        batch_size=p.batch_size, n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda,
+                        clip_range=p.clip_range, ent_coef=p.ent_coef, vf_coef=p.vf_coef,
+                        max_grad_norm=p.max_grad_norm, seed=config.seed, device=p.device, verbose=0,
+                        policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init})
+        model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
+        ckpt = AtomicCheckpointCallback(max(config.checkpoint_every // config.n_envs, 1), str(run / "checkpoints"),
+                                        name_prefix="ckpt")
+        progress = not args.no_progress and sys.stderr.isatty()
+        shield = f"shield {config.mode}" if config.shield else "no shield"
+        print(f"training {config.name}: {shield}, {config.n_envs} envs ({config.vec_env}), seed {config.seed}, "
+              f"{start_steps} -> {config.total_timesteps} steps; output {run}", flush=True)
+        tic = time.perf_counter()
+        interrupted = False
+        try:
+            model.learn(total_timesteps=config.total_timesteps - start_steps, callback=[MissionStatsCallback(), ckpt],
+                        reset_num_timesteps=checkpoint is None, progress_bar=progress)
+        except KeyboardInterrupt:
+            interrupted = True
+            print(f"\ninterrupted at {model.num_timesteps} steps: saving a checkpoint", file=sys.stderr)
+            ckpt.save_now()
+        wall = time.perf_counter() - tic
+        done = model.num_timesteps - start_steps
+        if not interrupted:
+            ckpt.save_now()
+            save_model(model, run / "final_model.zip")
+            save_vecnormalize(model.get_vec_normalize_env(), vecnormalize_path(run / "final_model.zip"))
+    finally:
+        venv.close()
+
+    # --------------------------------------------------------------- stats, curves
+    stats_path = run / "train_stats.json"
+    history = json.loads(stats_path.read_text())["segments"] if stats_path.is_file() else []
+    history.append({"command": " ".join(sys.argv), "start_steps": start_steps, "end_steps": int(model.num_timesteps),
+                    "wall_time_s": wall, "fps": done / wall if wall > 0 else None, "interrupted": interrupted})
+    write_json_atomic(stats_path, {
+        "name": config.name, "shield": config.shield, "mode": config.mode if config.shield else None,
+        "seed": config.seed, "n_envs": config.n_envs, "vec_env": config.vec_env,
+        "num_timesteps": int(model.num_timesteps), "wall_time_s": sum(s["wall_time_s"] for s in history),
+        "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpus": _cpus()},
+        "segments": history,
+    })
+    try:
+        plot_training_curves(run / "tb", run / "training_curves.png",
+                             title=f"{config.name} ({shield}, seed {config.seed})")
+    except Exception as err:  # the curves are a convenience: never lose a run over them
+        print(f"warning: could not plot the training curves: {err}", file=sys.stderr)
+    print(f"{done} steps in {wall:.1f} s ({done / wall:.0f} fps); "
+          + ("checkpoint saved" if interrupted else f"wrote {run / 'final_model.zip'}"), flush=True)
+    return 130 if interrupted else 0
+
+
+def _cpus() -> int:
+    import os
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

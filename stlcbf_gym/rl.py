@@ -1,0 +1,508 @@
+"""Reinforcement learning under the shield: the RL reward, env factories, callbacks, config.
+
+The RL reward (:class:`RLRewardWrapper`), per step of ``dt`` seconds::
+
+    r = r_env                                   progress (m) + 10 per task met in its window
+                                                - 10 if the mission fails - 10 on a collision
+                                                - info["cost"]               (StationEnv)
+        - time         * dt * [a task is active]             (finish each task sooner)
+        - intervention * dt * intervention_norm * R          (R: wheel radius, so m/s of rim speed)
+        - jerk         * dt * |j|                            (m/s^3, from the applied motion)
+        - comfort      * dt * sum_people max(0, 1 - s / comfort_distance)
+        - cost         * info["cost"]                        (collisions, speed violations)
+
+* ``intervention_norm`` is ``|u_safe - u_ref|`` from ``info["safety_filter"]``: the policy
+  pays for every rad/s the shield has to change, so it learns to propose safe actions.
+  Without the shield the term is 0.
+* ``j`` is the third finite difference of the robot's positions over ``dt^3`` (the same
+  quantity as ``mean_jerk`` in :mod:`stlcbf_gym.evaluation`); 0 for the first 2 steps.
+* ``s`` is the gap (m) between the robot's disc and a person's disc beyond the hard
+  margin (``obstacle_margin``): inside ``comfort_distance`` of that margin the robot pays,
+  linearly more the closer it gets. People are the moving obstacles.
+* ``cost`` adds to the env's own ``- info["cost"]`` and ``- 10`` per collision: it matters
+  when the shield is off (with it on, the costs are 0).
+
+Penalties are per second (``* dt``), so the weights mean the same at any ``dt``. Every
+term is reported in ``info["reward_terms"]`` (the terms as added to the reward).
+
+Factories (:func:`env_factory`, :func:`make_vec`) build picklable env constructors for
+SB3's ``SubprocVecEnv``/``DummyVecEnv``; the env id ``stlcbf_gym/TrainStation-v0`` with
+``wrappers=[ShieldWrapper, RLRewardWrapper]`` works with ``gymnasium.make_vec``.
+:class:`TrainingSeeds` gives every training episode a seed from a documented range that
+is disjoint from the evaluation's held-out seeds (:data:`HELD_OUT_SEEDS`).
+"""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Annotated, Callable, Literal
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.monitor import Monitor
+
+from .envs import StationEnv
+from .scenario import Scenario, ScenarioError, load_scenario
+from .wrappers import ShieldWrapper
+
+HELD_OUT_SEEDS = (100_000, 100_200)  # [low, high): the evaluation's held-out seeds (README)
+LATEST = "latest.json"
+
+
+class ConfigError(ValueError):
+    """A training config is invalid; the message names the field and what is allowed."""
+
+
+# ------------------------------------------------------------------------ config
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+NonNegative = Annotated[float, Field(ge=0)]
+
+
+class RewardSpec(_Model):
+    """Weights of the RL reward terms (module docstring). All >= 0."""
+
+    time: NonNegative = 0.2           # per s with an active task
+    intervention: NonNegative = 1.0   # per (m/s of rim speed) s
+    jerk: NonNegative = 1e-4          # per (m/s^3) s
+    comfort: NonNegative = 0.5        # per s, summed over people
+    comfort_distance: Annotated[float, Field(gt=0)] = 1.0  # m beyond the hard margin
+    cost: NonNegative = 1.0           # per cost step, on top of the env's -1
+
+
+class NormalizeSpec(_Model):
+    """VecNormalize: running mean/std of observations (and of returns for the reward)."""
+
+    obs: bool = True
+    reward: bool = True
+    clip_obs: Annotated[float, Field(gt=0)] = 10.0
+
+
+class PPOSpec(_Model):
+    """stable-baselines3 PPO hyper-parameters (their meaning: SB3's PPO docs)."""
+
+    learning_rate: Annotated[float, Field(gt=0, le=1)] = 3e-4
+    n_steps: Annotated[int, Field(ge=8)] = 1024
+    batch_size: Annotated[int, Field(ge=2)] = 256
+    n_epochs: Annotated[int, Field(ge=1)] = 10
+    gamma: Annotated[float, Field(gt=0, le=1)] = 0.99
+    gae_lambda: Annotated[float, Field(gt=0, le=1)] = 0.95
+    clip_range: Annotated[float, Field(gt=0, le=1)] = 0.2
+    ent_coef: NonNegative = 0.0
+    vf_coef: Annotated[float, Field(gt=0)] = 0.5
+    max_grad_norm: Annotated[float, Field(gt=0)] = 0.5
+    net_arch: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1)] = [64, 64]
+    log_std_init: Annotated[float, Field(ge=-5, le=2)] = -0.5
+    device: Literal["cpu", "auto"] = "cpu"
+
+
+class TrainConfig(_Model):
+    """One training run (``configs/ppo.yaml``). Relative paths are relative to the config file.
+
+    Attributes:
+        name: the run folder ``runs/<name>/``. scenario: scenario YAML. shield: train under
+        the shield. mode: its barrier mode. seed: the run's seed (PPO, torch, the seed
+        sequence). total_timesteps: env steps in all. n_envs: parallel envs. vec_env:
+        ``subproc`` (SB3 ``SubprocVecEnv``, one process per env) or ``dummy`` (in-process).
+        train_seeds: ``[low, high)`` of the reset seeds, disjoint from the held-out range.
+        checkpoint_every: env steps between checkpoints. reward, normalize, ppo: as above.
+    """
+
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    scenario: str
+    shield: bool = True
+    mode: Literal["adaptive", "fixed"] = "adaptive"
+    seed: Annotated[int, Field(ge=0, lt=2**31)] = 0
+    total_timesteps: Annotated[int, Field(ge=1)]
+    n_envs: Annotated[int, Field(ge=1, le=64)] = 2
+    vec_env: Literal["subproc", "dummy"] = "subproc"
+    train_seeds: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]] = (0, HELD_OUT_SEEDS[0])
+    checkpoint_every: Annotated[int, Field(ge=1)] = 100_000
+    reward: RewardSpec = RewardSpec()
+    normalize: NormalizeSpec = NormalizeSpec()
+    ppo: PPOSpec = PPOSpec()
+
+    @model_validator(mode="after")
+    def _checks(self):
+        lo, hi = self.train_seeds
+        if not lo < hi:
+            raise ValueError(f"field 'train_seeds' = [{lo}, {hi}] must have low < high")
+        if lo < HELD_OUT_SEEDS[1] and HELD_OUT_SEEDS[0] < hi:
+            raise ValueError(f"field 'train_seeds' = [{lo}, {hi}) overlaps the held-out evaluation seeds "
+                             f"[{HELD_OUT_SEEDS[0]}, {HELD_OUT_SEEDS[1]}); choose a disjoint range")
+        rollout = self.ppo.n_steps * self.n_envs
+        if self.ppo.batch_size > rollout:
+            raise ValueError(f"field 'ppo.batch_size' = {self.ppo.batch_size} must be <= ppo.n_steps * n_envs "
+                             f"= {rollout} (one rollout)")
+        return self
+
+
+def load_train_config(path: str | Path, **overrides) -> tuple[TrainConfig, Path]:
+    """Read and validate a training config; return it and the scenario file's resolved path.
+
+    ``overrides`` (e.g. ``seed=3``, ``shield=False``; None values are ignored) replace
+    top-level keys before validation.
+
+    Raises:
+        ConfigError: missing file, YAML error, invalid field, or an invalid scenario file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"training config {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ConfigError(f"training config {str(path)!r}: YAML syntax error{where}: "
+                          f"{getattr(err, 'problem', None) or err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"training config {str(path)!r}: expected a mapping at the top level, got "
+                          f"{type(data).__name__}")
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        config = TrainConfig.model_validate(data)
+    except ValidationError as err:
+        lines = []
+        for e in err.errors():
+            field = ".".join(str(part) for part in e["loc"])
+            msg = e["msg"].removeprefix("Value error, ")
+            lines.append(f"  field '{field}' = {e['input']!r}: {msg}" if field else f"  {msg}")
+        raise ConfigError(f"training config {str(path)!r}:\n" + "\n".join(lines)) from None
+    scenario_path = Path(config.scenario)
+    if not scenario_path.is_absolute():
+        scenario_path = (path.parent / scenario_path).resolve()
+    try:
+        load_scenario(scenario_path)
+    except ScenarioError as err:
+        raise ConfigError(f"training config {str(path)!r}: field 'scenario': {err}") from None
+    return config, scenario_path
+
+
+# ------------------------------------------------------------------------ reward
+class RLRewardWrapper(gym.Wrapper):
+    """Adds the RL reward terms of the module docstring to the env's reward.
+
+    Put it over a :class:`ShieldWrapper` (for the intervention term) or directly over a
+    :class:`StationEnv` (no shield: that term is 0).
+
+    Args:
+        env: the (maybe shielded) station env.
+        weights: a :class:`RewardSpec` (defaults if None).
+    """
+
+    def __init__(self, env: gym.Env, weights: RewardSpec | None = None):
+        super().__init__(env)
+        self.weights = weights or RewardSpec()
+        base = env.unwrapped
+        if not isinstance(base, StationEnv):
+            raise TypeError(f"RLRewardWrapper needs a StationEnv underneath, got {type(base).__name__}")
+        self._margin = base.scenario.filter.obstacle_margin
+        self._velocities: list[np.ndarray] = []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._position = self.env.unwrapped.state[:2].copy()
+        self._velocities = []
+        return obs, info
+
+    def step(self, action):
+        base: StationEnv = self.env.unwrapped
+        task = base.mission.current
+        active = task is not None and task.active
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        w, dt = self.weights, base.dt
+        p = base.state[:2].copy()
+        self._velocities.append((p - self._position) / dt)
+        self._position = p
+        if len(self._velocities) > 3:
+            self._velocities.pop(0)
+        jerk = 0.0
+        if len(self._velocities) == 3:
+            v0, v1, v2 = self._velocities
+            jerk = float(np.hypot(*(v2 - 2.0 * v1 + v0))) / dt**2
+        sf = info.get("safety_filter")
+        rim = sf["intervention_norm"] * base.robot.wheel_radius if sf is not None else 0.0
+        discomfort = 0.0
+        if base.world.n_moving:
+            pos, _, radii = base.world.obstacles(base.time)
+            gaps = np.linalg.norm(pos[base.world.n_static:] - p, axis=1) - radii[base.world.n_static:] \
+                - base.robot.body_radius - self._margin
+            discomfort = float(np.sum(np.maximum(0.0, 1.0 - gaps / w.comfort_distance)))
+        terms = {
+            "env": float(reward),
+            "time": -w.time * dt * active,
+            "intervention": -w.intervention * dt * rim,
+            "jerk": -w.jerk * dt * jerk,
+            "comfort": -w.comfort * dt * discomfort,
+            "cost": -w.cost * info["cost"],
+        }
+        info["reward_terms"] = terms
+        return obs, float(sum(terms.values())), terminated, truncated, info
+
+
+class TrainingSeeds(gym.Wrapper):
+    """Every reset uses the next seed of a deterministic sequence in ``[low, high)``.
+
+    Env ``rank`` of ``n_envs`` uses ``low + (offset + rank + n_envs * k) mod (high - low)``
+    for its k-th episode, so parallel envs never share a seed until the range wraps. A
+    seed passed to ``reset`` is replaced (SB3 passes the run's seed, which could be any
+    number); the evaluation seeds stay out of training whatever ``--seed`` is.
+    """
+
+    def __init__(self, env: gym.Env, low: int, high: int, rank: int = 0, n_envs: int = 1, offset: int = 0):
+        super().__init__(env)
+        if not 0 <= low < high:
+            raise ValueError(f"seed range must satisfy 0 <= low < high, got [{low}, {high})")
+        if not 0 <= rank < n_envs:
+            raise ValueError(f"rank must lie in [0, n_envs = {n_envs}), got {rank}")
+        self.low, self.high, self.rank, self.n_envs, self.offset = low, high, rank, n_envs, offset
+        self.episode = 0
+        self.last_seed: int | None = None
+
+    def reset(self, *, seed=None, options=None):
+        span = self.high - self.low
+        self.last_seed = self.low + (self.offset + self.rank + self.n_envs * self.episode) % span
+        self.episode += 1
+        obs, info = self.env.reset(seed=self.last_seed, options=options)
+        info["seed"] = self.last_seed
+        return obs, info
+
+
+def build_env(scenario: Scenario | str | Path, shield: bool = True, mode: str = "adaptive",
+              reward: RewardSpec | None = None, train_seeds: tuple[int, int] | None = None, rank: int = 0,
+              n_envs: int = 1, seed_offset: int = 0, monitor: bool = True) -> gym.Env:
+    """StationEnv -> ShieldWrapper (if ``shield``) -> RLRewardWrapper (if ``reward``)
+    -> TrainingSeeds (if ``train_seeds``) -> SB3 Monitor (if ``monitor``)."""
+    env: gym.Env = StationEnv(scenario)
+    if shield:
+        env = ShieldWrapper(env, mode=mode)
+    if reward is not None:
+        env = RLRewardWrapper(env, reward)
+    if train_seeds is not None:
+        env = TrainingSeeds(env, train_seeds[0], train_seeds[1], rank, n_envs, seed_offset)
+    if monitor:
+        env = Monitor(env, info_keywords=("mission_satisfied",))
+    return env
+
+
+def env_factory(scenario: Scenario | str | Path, **kwargs) -> Callable[[], gym.Env]:
+    """A picklable no-argument constructor of :func:`build_env` (for SB3 vec envs)."""
+    if isinstance(scenario, Path):
+        scenario = str(scenario)
+    return functools.partial(build_env, scenario, **kwargs)
+
+
+def make_vec(config: TrainConfig, scenario: Scenario | str | Path, seed_offset: int = 0):
+    """The training VecEnv of a config: ``n_envs`` envs in SB3's SubprocVecEnv or DummyVecEnv."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [env_factory(scenario, shield=config.shield, mode=config.mode, reward=config.reward,
+                       train_seeds=tuple(config.train_seeds), rank=i, n_envs=config.n_envs,
+                       seed_offset=seed_offset) for i in range(config.n_envs)]
+    if config.vec_env == "subproc":
+        return SubprocVecEnv(fns)
+    return DummyVecEnv(fns)
+
+
+# --------------------------------------------------------------------- callbacks
+class MissionStatsCallback(BaseCallback):
+    """Per rollout, logs to the SB3 logger (tensorboard scalars):
+
+    * ``mission/satisfaction_rate``, ``mission/collision_rate``, ``mission/mean_total_time``
+      over the episodes that ended in the rollout (the env's own mission flags), and
+      ``mission/episodes``;
+    * ``shield/intervention_fraction`` (steps on which the shield changed the action),
+      ``shield/mean_intervention_norm`` (rad/s), ``shield/fallback_fraction`` (ladder >= 1);
+    * ``safety/cost_rate`` (mean ``info["cost"]`` per step);
+    * ``reward/<term>``: the mean per step of each RL reward term.
+    """
+
+    def _on_rollout_start(self) -> None:
+        self._steps = 0
+        self._interventions = self._fallbacks = 0
+        self._norm = self._cost = 0.0
+        self._episodes = self._satisfied = self._collisions = 0
+        self._times: list[float] = []
+        self._terms: dict[str, float] = {}
+
+    def _on_training_start(self) -> None:
+        self._on_rollout_start()
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            self._steps += 1
+            self._cost += info.get("cost", 0.0)
+            sf = info.get("safety_filter")
+            if sf is not None:
+                self._interventions += bool(sf["intervened"])
+                self._fallbacks += sf["ladder"] >= 1
+                self._norm += sf["intervention_norm"]
+            for k, v in info.get("reward_terms", {}).items():
+                self._terms[k] = self._terms.get(k, 0.0) + v
+            if done:
+                self._episodes += 1
+                self._satisfied += bool(info.get("mission_satisfied", False))
+                self._collisions += bool(info.get("collision", False))
+                durations = [row["duration"] for row in info.get("tasks", [])]
+                if durations and all(d is not None for d in durations):
+                    self._times.append(float(sum(durations)))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        n = max(self._steps, 1)
+        log = self.logger.record
+        log("shield/intervention_fraction", self._interventions / n)
+        log("shield/mean_intervention_norm", self._norm / n)
+        log("shield/fallback_fraction", self._fallbacks / n)
+        log("safety/cost_rate", self._cost / n)
+        log("mission/episodes", self._episodes)
+        if self._episodes:
+            log("mission/satisfaction_rate", self._satisfied / self._episodes)
+            log("mission/collision_rate", self._collisions / self._episodes)
+        if self._times:
+            log("mission/mean_total_time", float(np.mean(self._times)))
+        for k, v in self._terms.items():
+            log(f"reward/{k}", v / n)
+
+
+def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, flush it to disk, then rename:
+    ``path`` is either the old file or the whole new one, never a partial write."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def save_model(model, path: str | Path) -> None:
+    """Save an SB3 model zip atomically."""
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            model.save(fh)
+    atomic_write(path, write)
+
+
+def save_vecnormalize(vecnorm, path: str | Path) -> None:
+    """Save VecNormalize statistics (SB3's pickle) atomically."""
+    atomic_write(path, vecnorm.save)
+
+
+def vecnormalize_path(model_path: str | Path) -> Path:
+    """Where the VecNormalize statistics of a model are kept: ``<stem>_vecnormalize.pkl`` beside it."""
+    model_path = Path(model_path)
+    return model_path.with_name(model_path.stem + "_vecnormalize.pkl")
+
+
+class AtomicCheckpointCallback(CheckpointCallback):
+    """SB3's checkpoint callback, with every file written atomically and a pointer file.
+
+    Every ``save_freq`` calls it writes ``<prefix>_<steps>_steps.zip`` and its
+    ``..._vecnormalize.pkl`` (each to a temporary file, then renamed), then rewrites
+    ``latest.json`` (atomically) to name them. A crash mid-save leaves at most a stray
+    temporary file; ``latest.json`` still names the previous complete checkpoint.
+    """
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            self.save_now()
+        return True
+
+    def save_now(self) -> Path:
+        model_path = Path(self._checkpoint_path(extension="zip"))
+        save_model(self.model, model_path)
+        entry = {"model": model_path.name, "num_timesteps": int(self.model.num_timesteps)}
+        vecnorm = self.model.get_vec_normalize_env()
+        if vecnorm is not None:
+            stats = vecnormalize_path(model_path)
+            save_vecnormalize(vecnorm, stats)
+            entry["vecnormalize"] = stats.name
+        write_json_atomic(Path(self.save_path) / LATEST, entry)
+        return model_path
+
+
+def write_json_atomic(path: str | Path, data: dict) -> None:
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+    atomic_write(path, write)
+
+
+def latest_checkpoint(folder: str | Path) -> dict | None:
+    """The entry of ``latest.json`` in ``folder`` with absolute paths, or None if there is none."""
+    folder = Path(folder)
+    pointer = folder / LATEST
+    if not pointer.is_file():
+        return None
+    entry = json.loads(pointer.read_text())
+    entry["model"] = folder / entry["model"]
+    if "vecnormalize" in entry:
+        entry["vecnormalize"] = folder / entry["vecnormalize"]
+    return entry
+
+
+# ------------------------------------------------------------------------ curves
+def read_scalars(logdir: str | Path, tags: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Tensorboard scalars of every event file under ``logdir``: tag -> (steps, values), by step."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out: dict[str, list] = {tag: [] for tag in tags}
+    for events in sorted(Path(logdir).rglob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in tags:
+            if tag in acc.Tags()["scalars"]:
+                out[tag] += [(e.step, e.value) for e in acc.Scalars(tag)]
+    result = {}
+    for tag, rows in out.items():
+        rows = sorted(dict(rows).items())  # a resumed run may repeat a step: keep the last
+        result[tag] = (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]))
+    return result
+
+
+def plot_training_curves(logdir: str | Path, path: str | Path, title: str = "") -> dict:
+    """PNG of the intervention fraction, satisfaction rate, mission time and cost per rollout
+    (from the tensorboard data). Returns the curves (tag -> (steps, values))."""
+    from .plotting import _figure, save_figure
+
+    tags = ["shield/intervention_fraction", "mission/satisfaction_rate", "mission/mean_total_time",
+            "safety/cost_rate"]
+    curves = read_scalars(logdir, tags)
+    fig = _figure(10, 7)
+    for i, tag in enumerate(tags):
+        ax = fig.add_subplot(2, 2, i + 1)
+        steps, values = curves[tag]
+        ax.plot(steps, values, color="#1971c2", lw=1.0)
+        if len(values) >= 5:
+            k = max(len(values) // 20, 1)
+            smooth = np.convolve(values, np.ones(k) / k, mode="valid")
+            ax.plot(steps[k - 1:], smooth, color="#e03131", lw=1.5, label=f"mean of {k}")
+            ax.legend(fontsize=8)
+        ax.set_title(tag, fontsize=9)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or "training, per rollout")
+    save_figure(fig, path)
+    return curves
+
+
+def nan_to_none(value: float) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
