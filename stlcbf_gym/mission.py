@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .stl import Always, And, Eventually, Formula, Not, Predicate, TrueFormula, Until, tasks
+from .stl.monitor import TIME_TOL  # s, for comparing sample times k * dt with window bounds
 
-TIME_TOL = 1e-9  # s, for comparing sample times k * dt with window bounds
+
 
 
 class Literals:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import re
+from typing import ClassVar
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -225,17 +226,16 @@ class And(Formula):
 
 
 @dataclass(frozen=True)
-class Eventually(Formula):
-    """``F[a,b] child``: child holds at some time in [t+a, t+b] (seconds)."""
+class _UnaryTemporal(Formula):
+    """A unary temporal operator ``OP[a,b] child`` (seconds); ``SYMBOL`` names it."""
 
+    SYMBOL: ClassVar[str]
     a: float
     b: float
     child: Formula
 
     def __post_init__(self):
-        a, b = _check_interval(self.a, self.b, "F")
-        object.__setattr__(self, "a", a)
-        object.__setattr__(self, "b", b)
+        _set_interval(self, self.SYMBOL)
 
     @property
     def horizon(self) -> float:
@@ -245,31 +245,28 @@ class Eventually(Formula):
         return self.child.places()
 
     def __str__(self) -> str:
-        return f"F[{format_number(self.a)},{format_number(self.b)}]" + _spaced(self.child)
+        return f"{self.SYMBOL}[{format_number(self.a)},{format_number(self.b)}]" + _spaced(self.child)
 
 
 @dataclass(frozen=True)
-class Always(Formula):
+class Eventually(_UnaryTemporal):
+    """``F[a,b] child``: child holds at some time in [t+a, t+b] (seconds)."""
+
+    SYMBOL: ClassVar[str] = "F"
+
+
+@dataclass(frozen=True)
+class Always(_UnaryTemporal):
     """``G[a,b] child``: child holds at every time in [t+a, t+b] (seconds)."""
 
-    a: float
-    b: float
-    child: Formula
+    SYMBOL: ClassVar[str] = "G"
 
-    def __post_init__(self):
-        a, b = _check_interval(self.a, self.b, "G")
-        object.__setattr__(self, "a", a)
-        object.__setattr__(self, "b", b)
 
-    @property
-    def horizon(self) -> float:
-        return self.b + self.child.horizon
-
-    def places(self) -> frozenset[str]:
-        return self.child.places()
-
-    def __str__(self) -> str:
-        return f"G[{format_number(self.a)},{format_number(self.b)}]" + _spaced(self.child)
+def _set_interval(node: Formula, symbol: str) -> None:
+    """Validate and normalise a frozen node's ``a, b`` in place."""
+    a, b = _check_interval(node.a, node.b, symbol)
+    object.__setattr__(node, "a", a)
+    object.__setattr__(node, "b", b)
 
 
 @dataclass(frozen=True)
@@ -282,9 +279,7 @@ class Until(Formula):
     right: Formula
 
     def __post_init__(self):
-        a, b = _check_interval(self.a, self.b, "U")
-        object.__setattr__(self, "a", a)
-        object.__setattr__(self, "b", b)
+        _set_interval(self, "U")
 
     @property
     def horizon(self) -> float:
