@@ -6,7 +6,8 @@ the whole shielded env step (``ShieldWrapper.step``), the safety filter alone
 Medians and p99 are over all steps of ``--repeats`` episodes; the episode wall time is
 the median over the repeats. The last line is one JSON object:
 ``shield_step_us_median, shield_step_us_p99, osqp_solve_us_median, ratio, episode_s``
-(``ratio`` = shield step median / OSQP solve median), plus the filter-only figures.
+(``ratio`` = shield step median / OSQP solve median), plus the filter-only figures and
+the cost of a fresh OSQP set-up per step against the in-place update the filter uses.
 
     python benchmarks/bench_shield.py [--config configs/train_station.yaml] [--repeats 5]
 """
@@ -17,8 +18,10 @@ import json
 import time
 
 import numpy as np
+import osqp
 
 from stlcbf_gym import ShieldWrapper, StationEnv, load_scenario
+from stlcbf_gym.shield.backend import OSQP_SETTINGS
 
 
 def main() -> None:
@@ -50,6 +53,7 @@ def main() -> None:
                 break
         if repeat:
             episodes.append((time.perf_counter() - t_episode, n))
+    fresh, updated = fresh_setup_cost(env)
     us = lambda v, q=50: float(np.percentile(v, q) * 1e6)  # noqa: E731
     wall = float(np.median([e[0] for e in episodes]))
     n_steps = episodes[0][1]
@@ -61,6 +65,7 @@ def main() -> None:
         "filter_ratio": us(filters) / us(solves),
         "episode_steps": n_steps, "episode_s_per_60s_at_dt_0.01": wall * 6000 / n_steps * (scenario.dt / 0.01),
         "qp_solves_per_step": len(solves) / len(steps),
+        "fresh_setup_us_median": us(fresh), "update_solve_us_median": us(updated),
     }
     print(f"scenario {scenario.name} ({args.mode}), dt {scenario.dt} s, {args.repeats} episodes of {n_steps} steps")
     print(f"shielded env step : median {result['shield_step_us_median']:7.1f} us   p99 {result['shield_step_us_p99']:7.1f} us")
@@ -69,7 +74,45 @@ def main() -> None:
     print(f"ratio step / solve: {result['ratio']:.2f}   filter / solve: {result['filter_ratio']:.2f}   (target <= 2)")
     print(f"episode wall time : {wall:.3f} s for {n_steps * scenario.dt:.2f} s simulated "
           f"({result['episode_s_per_60s_at_dt_0.01']:.3f} s per 60 s at dt = 0.01; target < 1 s)")
+    print(f"OSQP per QP step  : update+solve {result['update_solve_us_median']:.1f} us, fresh setup+solve "
+          f"{result['fresh_setup_us_median']:.1f} us ({result['fresh_setup_us_median'] / result['update_solve_us_median']:.1f}x)")
     print(json.dumps(result))
+
+
+def fresh_setup_cost(env, n: int = 400) -> tuple[list[float], list[float]]:
+    """Wall time of OSQP update+solve (as the filter does) against a fresh setup+solve of
+    the same problems, on the first ``n`` QPs of an episode."""
+    backend = env.filter.qp.backend
+    problems = []
+    original = backend.solve
+
+    def recording(q, l, u, Ax):
+        if len(problems) < n:
+            problems.append((q.copy(), l.copy(), u.copy(), Ax.copy()))
+        return original(q, l, u, Ax)
+
+    backend.solve = recording
+    env.reset(seed=0)
+    while len(problems) < n:
+        _, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
+        if terminated or truncated:
+            break
+    backend.solve = original
+    P, A, _, _ = backend._data
+    fresh, updated = [], []
+    backend.reset()
+    for q, l, u, Ax in problems:
+        tic = time.perf_counter()
+        original(q, l, u, Ax)
+        updated.append(time.perf_counter() - tic)
+        A_step = A.copy()
+        A_step.data[:] = Ax
+        tic = time.perf_counter()
+        solver = osqp.OSQP()
+        solver.setup(P, q, A_step, l, u, **OSQP_SETTINGS)
+        solver.solve(raise_error=False)
+        fresh.append(time.perf_counter() - tic)
+    return fresh, updated
 
 
 if __name__ == "__main__":

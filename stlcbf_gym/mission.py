@@ -30,8 +30,6 @@ from .stl import Always, And, Eventually, Formula, Not, Predicate, TrueFormula, 
 from .stl.monitor import TIME_TOL  # s, for comparing sample times k * dt with window bounds
 
 
-
-
 class Literals:
     """A conjunction of distance literals ``h_i(p) = s_i (c_i - ||p - q_i||)``.
 
