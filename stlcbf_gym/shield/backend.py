@@ -18,7 +18,7 @@ import scipy.sparse as sp
 #: accepted solution sits on its (tightened) active constraints to ~1e-9.
 OSQP_SETTINGS = dict(
     verbose=False, polishing=True, warm_starting=True, eps_abs=1e-6, eps_rel=1e-6,
-    max_iter=4000, polish_refine_iter=5, check_termination=10,
+    polish_refine_iter=5, check_termination=10,
 )
 
 
@@ -49,10 +49,12 @@ class QPBackend:
         P: cost matrix, (n, n), positive definite (its upper triangle is used).
         A: constraint matrix (m, n) whose stored entries (explicit zeros included) define
             the pattern that :meth:`solve` receives in ``Ax`` (CSC order).
+        max_iter: OSQP's iteration limit.
     """
 
-    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray):
+    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray, max_iter: int = 4000):
         self.n, self.m = A.shape[1], A.shape[0]
+        self._settings = dict(OSQP_SETTINGS, max_iter=max_iter)
         self._data = (sp.triu(P, format="csc"), A.copy(), np.clip(l, -OSQP_INFINITY, OSQP_INFINITY),
                       np.clip(u, -OSQP_INFINITY, OSQP_INFINITY))
         self.reset()
@@ -63,7 +65,7 @@ class QPBackend:
         an episode replay bit for bit whatever ran before it (about 0.1 ms)."""
         P, A, l, u = self._data
         wrapper = osqp.OSQP()
-        wrapper.setup(P, np.zeros(self.n), A, l, u, **OSQP_SETTINGS)
+        wrapper.setup(P, np.zeros(self.n), A, l, u, **self._settings)
         self._wrapper = wrapper
         self._solver = wrapper._solver
 
@@ -123,7 +125,9 @@ class SlackQP:
         self._l = np.concatenate([np.full(m, -OSQP_INFINITY), np.zeros(n_s)])
         self._u = np.full(m + n_s, OSQP_INFINITY)
         self._two_Q = 2.0 * Q
-        self.backend = QPBackend(P, A, self._l, self._u)
+        # The relaxed problems are nearly linear programs on which ADMM converges slowly
+        # (seen: 15,000 iterations); they are rare, so they may take longer.
+        self.backend = QPBackend(P, A, self._l, self._u, max_iter=20_000 if n_s else 4000)
 
     def reset(self) -> None:
         self.backend.reset()
