@@ -1,6 +1,7 @@
 # The paper's Example 2 (Fig. 2): the same 17 m in 10 s (1.7 m/s on average), with an
-# obstacle beside the path; within 1.5 m of it (yellow in the paper) the limit is
-# 1 m/s < 1.7 m/s. The fixed construction cannot satisfy the task; the adaptive one can.
+# obstacle beside the last stretch of the path; within 1.5 m of it (yellow in the
+# paper) the limit is 1 m/s < 1.7 m/s. The fixed construction cannot satisfy the task;
+# the adaptive one can.
 name: example2
 dt: 0.01
 horizon: 10.0
@@ -18,4 +19,4 @@ zones:
   crowd: {radius: 1.5, limit: 1.0}
 obstacles:
   static:
-    - {center: [12.0, 4.3], radius: 0.4}
+    - {center: [16.8, 4.2], radius: 0.4}

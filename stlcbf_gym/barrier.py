@@ -114,6 +114,28 @@ class STLBarrier:
             if task.kind == "F":
                 self.build(task, t, p, v_max)
 
+    def linearisation_loss(self, tasks: list[Task], t: float, p: np.ndarray, step: float) -> float:
+        """Bound (m) on how much ``b`` can fall below its linear prediction over one step
+        that moves the robot at most ``step`` m: the weighted losses of the tasks'
+        predicates plus the smooth minimum's own bend (``gamma`` is concave in t, which
+        only helps). See :meth:`Literals.linearisation_loss`."""
+        n = len(tasks)
+        if n == 0:
+            return 0.0
+        losses = np.array([task.literals.linearisation_loss(p, step) for task in tasks])
+        if n == 1:
+            return float(losses[0])
+        b_l = np.empty(n)
+        grads = np.empty((n, 2))
+        for i, task in enumerate(tasks):
+            h, grads[i] = task.literals.value_and_grad(p)
+            b_l[i] = h - self.barriers[task.index].gamma(t)[0]
+        w = np.exp(-self.eta * (b_l - b_l.min()))
+        w /= w.sum()
+        g = w @ grads
+        spread = float(w @ np.einsum("ij,ij->i", grads, grads) - g @ g)  # sum_l w_l |g_l - g|^2
+        return float(w @ losses) + self.eta * step * step * max(spread, 0.0) / 2.0
+
     def evaluate(self, tasks: list[Task], t: float, p: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
         """Composite barrier over ``tasks`` at (p (2,), t s).
 

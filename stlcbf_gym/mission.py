@@ -76,6 +76,26 @@ class Literals:
         total = w.sum()
         return float(m - np.log(total) / self.eta), (w / total) @ grads
 
+    def linearisation_loss(self, p: np.ndarray, step: float) -> float:
+        """Bound (m) on ``h(p) + dh/dp . D - h(p + D)`` over displacements ``|D| <= step`` (m).
+
+        ``h`` is concave where it matters: a reach literal ``c - |p - q|`` bends by
+        ``|D|^2 / (2 (d - |D|))`` at distance ``d`` (and never by more than ``2 |D|``, its
+        Lipschitz bound, e.g. at the cone's tip); ``dist >= c`` literals are convex (no
+        loss). The smooth minimum of several literals adds ``eta |D|^2 (1 - |grad h|^2) / 2``,
+        with the weights of the current point (first order over a step).
+        """
+        if self.n == 0:
+            return 0.0
+        d = np.hypot(p[0] - self.q[:, 0], p[1] - self.q[:, 1])
+        room = d - step
+        bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
+        loss = float(np.max(np.where(self.reach, np.minimum(bend, 2.0 * step), 0.0)))
+        if self.n > 1:
+            _, grad = self.value_and_grad(p)
+            loss += self.eta * step * step * max(0.0, 1.0 - float(grad @ grad)) / 2.0
+        return loss
+
     def remaining_distance(self, p: np.ndarray) -> float:
         """Delta s (m): straight-line distance to the farthest reach goal's centre, plus
         how far any avoid literal is violated."""

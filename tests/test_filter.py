@@ -155,7 +155,11 @@ def test_impossible_deadline_fixed_mode_relaxes_stl(make_scenario):
     assert np.max(np.abs(u)) <= robot.u_max + 1e-6
     # the STL row by hand: b = b0 = 0.5, db/dp = (1, 0), db/dt = -(gamma_inf - gamma_0)/2
     gamma_0, gamma_inf = (0.2 - 10.0) - 0.5, 0.1
-    needed = -1.0 * 0.5 + (gamma_inf - gamma_0) / 2.0  # v_x >= 4.7 m/s
+    # plus the discrete-time margin: a reach literal at d = 10 m bends by step^2 / (2 (d - step))
+    # over a step of at most v_max dt (omega_ref = 0)
+    step = info["v_max"] * sc.dt
+    margin = step**2 / (2.0 * (10.0 - step)) / sc.dt
+    needed = -1.0 * 0.5 + (gamma_inf - gamma_0) / 2.0 + margin  # v_x >= 4.7 m/s
     assert info["stl_slack"] > 0
     assert info["stl_slack"] == pytest.approx(needed - v[0], abs=1e-4)
     # heavy slack weight: the robot makes as much progress as the speed limit allows

@@ -46,6 +46,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from ..checks import finite_vector
 from ..mission import Mission
 from ..robot import OmniRobot
 from ..scenario import Scenario, load_scenario
@@ -112,11 +113,7 @@ class StationEnv(gym.Env):
     # ------------------------------------------------------------ action mapping
     def action_to_wheels(self, action) -> np.ndarray:
         """Normalised world twist (3,) -> wheel speeds (3,) rad/s (clipped, saturated)."""
-        a = np.asarray(action, dtype=float)
-        if a.shape != (3,):
-            raise ValueError(f"action must have shape (3,) (normalised v_x, v_y, omega), got shape {a.shape}")
-        if not math.isfinite(a @ a):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
+        a = finite_vector(action, "action", 3, "normalised world twist v_x, v_y, omega; clipped to [-1, 1]")
         sx, sy, sw = self.twist_scale
         vx, vy, w = (min(1.0, max(-1.0, float(v))) for v in a)
         u = self.robot.wheel_speeds(self.state[2], (vx * sx, vy * sy, w * sw))

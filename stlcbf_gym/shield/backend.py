@@ -116,6 +116,7 @@ class SlackQP:
             vals.append(np.full(len(r), sign))
         S = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m + n_s, n_s))
         S.sort_indices()
+        self._S_rows = S[:m].toarray()  # (m, n_s): how the slacks enter the rows
         Z = sp.vstack([dense_pattern_csc(m, 3), sp.csc_matrix((n_s, 3))], format="csc")
         A = sp.hstack([Z, S], format="csc")
         weights = np.array([w for _, _, w in slacks], dtype=float)
@@ -131,6 +132,16 @@ class SlackQP:
 
     def reset(self) -> None:
         self.backend.reset()
+
+    def row_violation(self, x: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Per-row violation (m,) (>= 0) of ``l <= A z + S s <= u`` by ``x = [z, s]``, and
+        of ``s >= 0`` folded into the rows the slacks enter."""
+        z, slack = x[:3], x[3:]
+        rows = A @ z + self._S_rows @ slack
+        violation = np.maximum(l - rows, rows - u)
+        if self.n_s:
+            violation = np.maximum(violation, self._S_rows.__abs__() @ np.maximum(-slack, 0.0))
+        return np.maximum(violation, 0.0)
 
     def solve(self, z_ref: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
         """Solve for this step: z_ref (3,), A (m, 3), bounds (m,). ``x`` = [z, s]."""

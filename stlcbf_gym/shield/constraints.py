@@ -7,13 +7,14 @@ Every constraint except the wheel bounds acts on the planar velocity
 =============  =====================================  =========================================
 rows           N row                                  bounds (on ``N_row . v``)
 =============  =====================================  =========================================
-STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt``
+STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt + mu``
 speed (n)      ``[cos 2pi k/n, sin 2pi k/n]``         ``<= v_max cos(pi/n)`` (inscribed polygon)
 obstacle (M)   ``(p - p_o) / |p - p_o|``              ``>= n . v_o - k_o h_o / (2 |p - p_o|)``
 wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L)``
 wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
 =============  =====================================  =========================================
 
+``mu`` is the STL row's discrete-time margin (see :class:`~stlcbf_gym.shield.SafetyFilter`).
 The obstacle row is ``dh_o/dx g u + dh_o/dt >= -k_o h_o`` with
 ``h_o = |p - p_o|^2 - (L + r_o + margin)^2`` divided by ``2 |p - p_o|`` so that it is in
 m/s like the others (the same half-space). Units of the rows: m/s, wheel rows rad/s.
@@ -74,18 +75,18 @@ class ConstraintSet:
         self.h_obstacles = np.zeros(n_obstacles)
 
     def update(self, p: np.ndarray, theta: float, b: float, db_dp: np.ndarray, db_dt: float, v_max: float,
-               obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray) -> None:
+               obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray, stl_margin: float = 0.0) -> None:
         """Fill ``A``, ``lower``, ``upper`` for the robot at (p (2,), theta rad).
 
-        ``b`` = +inf (no active task) disables the STL row. Obstacle arrays: (M, 2) m,
-        (M, 2) m/s, (M,) m.
+        ``b`` = +inf (no active task) disables the STL row; ``stl_margin`` (m/s) raises
+        its bound (the discrete-time margin). Obstacle arrays: (M, 2) m, (M, 2) m/s, (M,) m.
         """
         c, s = math.cos(theta), math.sin(theta)
         np.matmul(((c, -s), (s, c)), self._G0, out=self.G)  # G(theta) = Rot(theta) G(0)
         N = self.N
         if b < np.inf:
             N[0] = db_dp
-            self.lower[0] = -self.k_alpha * b - db_dt
+            self.lower[0] = -self.k_alpha * b - db_dt + stl_margin
         else:
             N[0] = 0.0
             self.lower[0] = -NO_BOUND

@@ -31,6 +31,15 @@ The ladder, when a rung fails (each reported in ``info["ladder"]``):
    fail (a solver fault), the filter brakes (``u = 0``) and says so in ``solver_status``.
 
 The filter never returns NaN and never passes an unchecked input through.
+
+Discrete time. The CBF conditions hold in continuous time, but the input is held for
+``dt``. ``h`` of a reach predicate is concave and a held twist with ``omega != 0`` bends
+the path, so ``b`` can fall below its linear prediction by up to ``loss`` (m) over a step
+(:meth:`STLBarrier.linearisation_loss` for ``|D| <= v_max dt``, plus
+``v_max |omega_ref| dt^2 / 2``: the QP never raises ``|omega|`` above the reference's,
+its cost being separable in ``(v, omega)``). The STL row asks for ``mu = loss / dt``
+more, so that ``b_{k+1} >= (1 - k_alpha dt) b_k`` holds at the samples, not only in the
+limit ``dt -> 0``. The obstacle barriers are convex in ``p`` and need no such term.
 """
 from __future__ import annotations
 
@@ -41,13 +50,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..barrier import STLBarrier
+from ..checks import finite_float, finite_vector
 from ..mission import Mission
 from ..robot import OmniRobot
 from ..scenario import FilterSpec, Scenario
 from ..stl import Formula, parse
 from ..world import World
 from .backend import QPResult, SlackQP
-from .constraints import ConstraintSet
+from .constraints import NO_BOUND, ConstraintSet
 
 MODES = ("adaptive", "fixed")
 HARD_SLACK_FACTOR = 100.0
@@ -88,11 +98,19 @@ class SafetyFilter:
         self.robot, self.world, self.dt, self.mode, self.timing = robot, world, float(dt), mode, timing
         self.params = params = params or FilterSpec()
         formula = parse(formula) if isinstance(formula, str) else formula
-        self.places = {k: np.asarray(v, dtype=float) for k, v in places.items()}
+        missing = sorted(formula.places() - set(places))
+        if missing:
+            raise ValueError(f"places must define every place the formula uses: missing {missing} "
+                             f"(given {sorted(places)})")
+        self.places = {k: finite_vector(v, f"places[{k!r}]", 2, "x, y in m") for k, v in places.items()}
+        bounds = np.asarray(map_bounds, dtype=float) if np.ndim(map_bounds) == 1 else np.zeros(0)
+        if bounds.shape != (4,) or not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
+            raise ValueError(f"map_bounds must be (x_low, x_high, y_low, y_high) in m with low < high, "
+                             f"got {map_bounds!r}")
         self.mission = Mission(formula, self.places, params.eta)
         self.barrier = STLBarrier(mode, params.eta, params.b0, params.P_i, params.P_r, params.P_c_floor)
         n_obs = world.n_obstacles
-        self.cons = ConstraintSet(robot, params.polygon_sides, n_obs, map_bounds, params.k_alpha,
+        self.cons = ConstraintSet(robot, params.polygon_sides, n_obs, tuple(bounds), params.k_alpha,
                                   params.k_obstacle, params.k_wall, params.obstacle_margin)
         self._setup_qps(np.eye(3) if Q is None else np.asarray(Q, dtype=float))
         self.reset()
@@ -111,7 +129,7 @@ class SafetyFilter:
     def _setup_qps(self, Q: np.ndarray) -> None:
         """Three OSQP problems, each set up once: plain, STL-relaxed, emergency."""
         if Q.shape != (3, 3) or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) <= 0:
-            raise ValueError("Q must be a symmetric positive definite (3, 3) matrix")
+            raise ValueError(f"Q must be a symmetric positive definite (3, 3) matrix, got {Q.tolist()}")
         Qz = Q / np.max(np.abs(Q))  # cost in z = u / u_max: same minimiser, O(1) entries
         c, w = self.cons, self.params.slack_weight
         # The QP's rows: planar rows scaled to z, wheel rows as |z_i| <= 1 (well scaled).
@@ -126,7 +144,7 @@ class SafetyFilter:
         stl = (np.array([c.stl]), 1.0, w)
         self.qp = SlackQP(Qz, c.m)
         self.qp_stl_relaxed = SlackQP(Qz, c.m, [stl])
-        self.qp_emergency = SlackQP(Qz, c.m, [stl] + hard)
+        self.qp_emergency = SlackQP(Qz, c.m, hard)  # solved with the STL row switched off
 
     def reset(self, world: World | None = None) -> None:
         """Start a new episode (optionally with the env's freshly drawn world)."""
@@ -158,8 +176,7 @@ class SafetyFilter:
             ``u_safe`` (3,) rad/s, and the info dict (keys in the README's info contract).
         """
         tic = time.perf_counter()
-        state, u_ref = self._check_inputs(state, t, u_ref)
-        t = float(t)
+        state, t, u_ref = self._check_inputs(state, t, u_ref)
         self._last_t = t
         p, theta = state[:2], float(state[2])
         world = self.world
@@ -172,6 +189,7 @@ class SafetyFilter:
             self.barrier.rebuild_adaptive(active, t, p, v_max)
         self._last_v_max = v_max
 
+        self._omega_ref = abs(self.robot.twist(0.0, u_ref)[2])
         b, _ = self._assemble(p, theta, t, v_max, active)
         ladder, attempt = self._ladder(u_ref, p, theta, t, v_max, active, b)
         b, b_tasks = self._last_b
@@ -196,25 +214,24 @@ class SafetyFilter:
             "ladder": ladder, "stl_slack": attempt.slack,
         }
 
-    def _check_inputs(self, state, t, u_ref) -> tuple[np.ndarray, np.ndarray]:
-        state = np.asarray(state, dtype=float)
-        u_ref = np.asarray(u_ref, dtype=float)
-        if state.shape != (3,) or not math.isfinite(state @ state):
-            raise ValueError(f"state must be a finite array of shape (3,) = [p_x m, p_y m, theta rad], got {state!r}")
-        if u_ref.shape != (3,) or not math.isfinite(u_ref @ u_ref):
-            raise ValueError(f"u_ref must be a finite array of shape (3,) (wheel speeds, rad/s), got {u_ref!r}")
-        if not math.isfinite(t):
-            raise ValueError(f"t must be a finite time in s, got {t!r}")
+    def _check_inputs(self, state, t, u_ref) -> tuple[np.ndarray, float, np.ndarray]:
+        state = finite_vector(state, "state", 3, "[p_x m, p_y m, theta rad]")
+        u_ref = finite_vector(u_ref, "u_ref", 3, "wheel speeds, rad/s")
+        t = finite_float(t, "t", "a finite time in s")
         if t < self._last_t:
             raise ValueError(f"time runs backwards: t = {t} s after t = {self._last_t} s; call reset() for a new episode")
-        return state, u_ref
+        return state, t, u_ref
 
     def _assemble(self, p, theta, t, v_max, active) -> tuple[float, np.ndarray]:
         """Barrier and constraint rows at this state; also the QP's tightened, z-scaled
         rows and bounds (``_Az``, ``_l_qp``, ``_u_qp``)."""
         b, db_dp, db_dt, b_tasks = self.barrier.evaluate(active, t, p)
-        c = self.cons
-        c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t))
+        c, dt = self.cons, self.dt
+        margin = 0.0
+        if b < np.inf:  # discrete-time margin of the STL row (class docstring), m/s
+            step = v_max * dt
+            margin = (self.barrier.linearisation_loss(active, t, p, step) + step * self._omega_ref * dt / 2.0) / dt
+        c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t), stl_margin=margin)
         np.multiply(c.A[: c.n_planar], self.robot.u_max, out=self._Az[: c.n_planar])
         tight = self.params.tightening
         np.multiply(c.lower + tight, self._row_scale, out=self._l_qp)
@@ -239,7 +256,7 @@ class SafetyFilter:
             attempt = self._solve(self.qp_stl_relaxed, u_ref, hard)
             if attempt.u is not None:
                 return 2, attempt
-        attempt = self._solve(self.qp_emergency, u_ref, c.wheel)
+        attempt = self._solve(self.qp_emergency, u_ref, c.wheel, stl_off=True)
         if attempt.u is not None:
             return 3, attempt
         status = f"{attempt.result.status}; braking (u = 0)"
@@ -256,18 +273,36 @@ class SafetyFilter:
         tight = self.params.tightening
         return bool(np.all(Au >= self.cons.lower + tight) and np.all(Au <= self.cons.upper - tight))
 
-    def _solve(self, qp: SlackQP, u_ref: np.ndarray, checked: slice) -> _Attempt:
-        """Solve one rung; accept only if OSQP solved it and the ``checked`` rows hold."""
-        c = self.cons
+    def _solve(self, qp: SlackQP, u_ref: np.ndarray, checked: slice, stl_off: bool = False) -> _Attempt:
+        """Solve one rung. Accept only if OSQP solved it, the ``checked`` rows hold with the
+        bounds untightened, and (slack rungs) every row of the rung's own QP holds with the
+        slacks returned. ``stl_off`` drops the STL row (the emergency rung)."""
+        c, scale = self.cons, self._row_scale
+        lower, upper = self._l_qp, self._u_qp
+        if stl_off:
+            lower = lower.copy()
+            lower[c.stl] = -NO_BOUND
         try:
-            result = qp.solve(u_ref / self.robot.u_max, self._Az, self._l_qp, self._u_qp)
+            result = qp.solve(u_ref / self.robot.u_max, self._Az, lower, upper)
         except Exception as err:  # a solver fault must not crash the control loop
             return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
-        if result.x is None or not math.isfinite(result.x @ result.x):
+        x = result.x
+        if x is None or x.shape != (3 + qp.n_s,) or not math.isfinite(x @ x):
+            if x is not None:
+                result.status = f"{result.status}; rejected: non-finite or malformed solution"
             return _Attempt(None, result)
-        u = result.x[:3] * self.robot.u_max
+        u = x[:3] * self.robot.u_max
         violation = c.violation(u, checked)
+        if qp.n_s:  # its own rows, in physical units, against the untightened bounds
+            tight = self.params.tightening
+            own = qp.row_violation(x, self._Az, lower - tight * scale, upper + tight * scale) / scale
+            violation = max(violation, float(own.max()))
         if violation > self.params.feasibility_tol:
             result.status = f"{result.status}; rejected: constraint violated by {violation:.2e}"
             return _Attempt(None, result)
-        return _Attempt(u, result, float(max(result.x[3], 0.0)) if qp.n_s else 0.0)
+        return _Attempt(u, result, self._stl_shortfall(u))
+
+    def _stl_shortfall(self, u: np.ndarray) -> float:
+        """How far (m/s) u falls short of the STL row's bound (0 when it holds)."""
+        c = self.cons
+        return max(0.0, float(c.lower[c.stl] - c.A[c.stl] @ u))
