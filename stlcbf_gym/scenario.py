@@ -295,6 +295,7 @@ class Scenario(_Model):
                 f"field 'robot.u_max' = {self.robot.u_max} rad/s cannot reach the highest speed limit in every "
                 f"direction: need u_max >= limit / wheel_radius"
             )
+        _check_dt_against_margins(self)
         object.__setattr__(self, "_formula", formula)
         return self
 
@@ -332,12 +333,83 @@ def _predicates(formula: Formula) -> list[Predicate]:
     return [pred for child in children for pred in _predicates(child)]
 
 
+def discrete_time_bounds(sc: "Scenario") -> dict:
+    """The quantities behind :func:`_check_dt_against_margins` (SI units).
+
+    Returns ``gains`` (name -> 1/s), ``obstacle_accel`` (largest |p''| of a person,
+    ``a w^2 (1 + k^2)``, m/s^2), ``robot_speed`` (largest speed near an obstacle, m/s),
+    ``robot_turn`` (largest turn rate, ``twist_scale[2]``, rad/s), ``step_error`` (the
+    second-order drift per step at ``sc.dt``, m) and ``dt_max`` (the largest dt that
+    passes, s).
+    """
+    f, zones, L = sc.filter, sc.zones, sc.robot.body_radius
+    gains = {"filter.k_alpha": f.k_alpha, "filter.k_obstacle": f.k_obstacle, "filter.k_wall": f.k_wall}
+    obs = sc.obstacles
+    if obs.placement == "random" and obs.random is not None:
+        r = obs.random
+        w = max(abs(r.angular_speed.low), abs(r.angular_speed.high))
+        accel = r.amplitude.high * w**2 * (1.0 + max(r.petals) ** 2) if r.n_moving else 0.0
+        r_max, any_obstacle = r.radius.high, r.n_static + r.n_moving > 0
+    else:
+        accel = max([m.amplitude * m.angular_speed**2 * (1.0 + m.petals**2) for m in obs.moving], default=0.0)
+        r_max = max([o.radius for o in obs.static] + [o.radius for o in obs.moving], default=0.0)
+        any_obstacle = bool(obs.static or obs.moving)
+    highest = max([zones.default_limit] + [reg.limit for reg in zones.regions])
+    near = L + r_max + f.obstacle_margin
+    speed = zones.crowd.limit if zones.crowd is not None and zones.crowd.radius >= near else highest
+    turn = sc.robot.twist_scale[2]
+    drift = (accel + speed * turn) / 2.0 if any_obstacle else 0.0  # m / s^2
+    dt_max = min(1.0 / g for g in gains.values())
+    if drift > 0.0:
+        dt_max = min(dt_max, math.sqrt(f.obstacle_margin / drift))
+    return {"gains": gains, "obstacle_accel": accel, "robot_speed": speed, "robot_turn": turn,
+            "step_error": drift * sc.dt**2, "dt_max": dt_max}
+
+
+def _check_dt_against_margins(sc: "Scenario") -> None:
+    """Reject a ``dt`` too large for the CBF margins (issue 4, §4).
+
+    The filter enforces each CBF condition ``dh/dt >= -k h`` at the start of a step and
+    the env holds the input for ``dt``. Two things are needed for the held input to keep
+    the clearance positive:
+
+    * ``k dt <= 1`` for every gain (``k_alpha``, ``k_obstacle``, ``k_wall``): with a
+      larger step the linear prediction ``h + dt dh/dt >= (1 - k dt) h`` itself may
+      jump past zero (the wall and static-obstacle rows are then exact: their ``h`` is
+      linear or convex along a straight step);
+    * the second-order drift of one step, ``(a_o + v w) dt^2 / 2`` - a person's
+      acceleration ``a_o = a w_o^2 (1 + k^2)`` (the filter assumes a constant velocity)
+      plus the bend of the robot's arc at speed ``v`` (the crowd limit near people) and
+      turn rate ``w`` (``twist_scale[2]``) - must fit in ``filter.obstacle_margin``.
+
+    The STL barrier has no such threshold (its discrete-time error is O(dt) at every
+    dt; see ``benchmarks/dt_study.py``), so it is not part of this rule.
+    """
+    bounds = discrete_time_bounds(sc)
+    for name, k in bounds["gains"].items():
+        if k * sc.dt > 1.0:
+            raise ValueError(
+                f"field 'dt' = {sc.dt} s is too large for field '{name}' = {k} 1/s: the discrete-time CBF "
+                f"step needs {name.split('.')[1]} * dt <= 1; use dt <= {1.0 / k:.4g} s or lower the gain"
+            )
+    if bounds["step_error"] > sc.filter.obstacle_margin:
+        need = bounds["step_error"]
+        raise ValueError(
+            f"field 'dt' = {sc.dt} s is too large for field 'filter.obstacle_margin' = {sc.filter.obstacle_margin} m: "
+            f"one step can drift {need:.4g} m past the obstacle CBF ((person accel {bounds['obstacle_accel']:.3g} m/s^2 "
+            f"+ robot speed {bounds['robot_speed']:.3g} m/s * turn rate {bounds['robot_turn']:.3g} rad/s) * dt^2 / 2); "
+            f"use dt <= {bounds['dt_max']:.4g} s or raise 'filter.obstacle_margin' to >= {need:.4g} m"
+        )
+
+
 def _format_errors(err: ValidationError) -> str:
     lines = []
     for e in err.errors():
         field = ".".join(str(part) for part in e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
-        if field:
+        if field and e["type"] == "missing":
+            lines.append(f"  field '{field}' is required but missing")
+        elif field:
             lines.append(f"  field '{field}' = {e['input']!r}: {msg}")
         else:
             lines.append(f"  {msg}")

@@ -1,0 +1,272 @@
+"""Bad input (issue 4, §1): every bad case raises an error that names the field or
+argument, the value and what is allowed; nothing surfaces from numpy, OSQP or YAML.
+
+``tests/test_scenario.py`` already covers: negative limits, reversed window, unknown
+place, unknown keys, goal in an obstacle / outside the map, P_i/P_r out of range (inside
+values), 2-point polygon, short horizon, empty file, YAML syntax line, missing file.
+``tests/test_filter.py`` covers NaN state, wrong state/u_ref shape, time backwards, NaN
+time. This file adds the rest; known gaps are in ``tests/regressions/`` (xfail).
+"""
+import copy
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+import stlcbf_gym as sg
+from stlcbf_gym import OmniRobot, SafetyFilter, World
+from stlcbf_gym.scenario import ObstaclesSpec, ZonesSpec, discrete_time_bounds
+
+BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+
+
+def broken(mutate):
+    data = copy.deepcopy(BASE)
+    mutate(data)
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.Scenario.from_dict(data)
+    return str(err.value)
+
+
+# ------------------------------------------------------------------ scenario
+
+
+@pytest.mark.parametrize("key", ["formula", "zones", "dt", "places"])
+def test_missing_top_level_key(key):
+    msg = broken(lambda d: d.pop(key))
+    assert f"field '{key}'" in msg and "required" in msg.lower()
+
+
+@pytest.mark.parametrize("path,value,allowed", [
+    (("dt",), "fast", "valid number"),
+    (("horizon",), None, "valid number"),
+    (("places",), [1, 2], "dictionary"),
+    (("robot", "u_max"), "lots", "valid number"),
+    (("map", "x"), "wide", ""),
+    (("obstacles", "static"), {"center": [1, 1]}, "list"),
+])
+def test_wrong_types(path, value, allowed):
+    def mutate(d):
+        node = d
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+
+    msg = broken(mutate)
+    assert f"field '{'.'.join(path)}" in msg and repr(value)[:10] in msg and allowed in msg
+
+
+@pytest.mark.parametrize("path,value", [
+    (("dt",), 0.0), (("dt",), -0.01),
+    (("obstacles", "static", 0, "radius"), 0.0), (("obstacles", "moving", 1, "radius"), -0.3),
+    (("zones", "crowd", "radius"), -1.0), (("zones", "crowd", "limit"), 0.0), (("zones", "default_limit"), 0.0),
+    (("robot", "u_max"), 0.0), (("robot", "wheel_radius"), -0.02), (("robot", "body_radius"), 0.0),
+    (("filter", "b0"), 0.0), (("filter", "k_alpha"), -1.0),
+])
+def test_zero_or_negative(path, value):
+    def mutate(d):
+        node = d
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+
+    msg = broken(mutate)
+    field = ".".join(str(k) for k in path)
+    assert f"field '{field}' = {value!r}" in msg and "greater than 0" in msg
+
+
+def test_zero_eps_in_formula():
+    msg = broken(lambda d: d.__setitem__("formula", "F[0,60](dist(home_pose) <= 0)"))
+    assert "field 'formula'" in msg and "eps" in msg and "> 0" in msg
+
+
+@pytest.mark.parametrize("field,value", [("P_i", 1.0), ("P_i", 0.49), ("P_r", 0.2), ("P_r", -0.01)])
+def test_percentages_at_the_open_boundaries(field, value):
+    msg = broken(lambda d: d["filter"].__setitem__(field, value))
+    assert f"field 'filter.{field}' = {value}" in msg
+
+
+def test_percentages_at_the_closed_boundary_are_allowed():
+    data = copy.deepcopy(BASE)
+    data["filter"].update(P_i=0.5, P_c_floor=0.5)
+    assert sg.Scenario.from_dict(data).filter.P_i == 0.5
+
+
+def test_comment_only_file_is_empty(tmp_path):
+    path = tmp_path / "comments.yaml"
+    path.write_text("# nothing here\n   \n")
+    with pytest.raises(sg.ScenarioError, match="empty"):
+        sg.load_scenario(path)
+
+
+def test_yaml_python_tags_are_not_executed(tmp_path):
+    """safe_load only: a python/object tag is an error, and its code never runs."""
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.yaml"
+    path.write_text(f"name: !!python/object/apply:os.system ['touch {marker}']\n")
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.load_scenario(path)
+    assert "line 1" in str(err.value)
+    assert not marker.exists()
+
+
+def test_formula_text_is_never_evaluated(tmp_path):
+    marker = tmp_path / "pwned"
+    msg = broken(lambda d: d.__setitem__("formula", f"__import__('os').system('touch {marker}')"))
+    assert "field 'formula'" in msg and "position 0" in msg
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("text,position,words", [
+    ("F[0,60]((dist(home_pose) <= 0.2)", 32, "')'"),                   # unbalanced
+    ("F[0,60](dist(home_pose) <= 0.2))", 31, ""),                      # extra ')'
+    ("F[0,60](dist(home_pose) == 0.2)", 24, "comparison"),            # unknown operator
+    ("X[0,60](dist(home_pose) <= 0.2)", 0, "unknown temporal operator"),  # the token X starts at 0
+    ("F[0,](dist(home_pose) <= 0.2)", 4, "number"),                    # bad interval
+    ("F[0,60](F[0,1](dist(home_pose) <= 0.2))", 8, "F nested inside F"),  # outside the fragment
+    ("   ", 0, "empty"),                                               # empty
+])
+def test_formula_errors_in_a_scenario_give_the_position(text, position, words):
+    msg = broken(lambda d: d.__setitem__("formula", text))
+    assert "field 'formula'" in msg and f"position {position}" in msg and words in msg
+
+
+# --------------------------------------------------- dt against the CBF margins (§4)
+
+
+def test_station_dt_limit_from_hand_computation(station):
+    """Station people: a w^2 (1 + k^2) = 1.2*0.25^2*5, 1.0*0.2^2*10, 1.2*0.3^2*5 -> 0.54 m/s^2;
+    near people the robot runs at <= 1.05 m/s turning <= 1 rad/s: drift (0.54 + 1.05) dt^2 / 2
+    fits in 0.05 m for dt <= sqrt(0.1 / 1.59) = 0.2508 s; the gains allow dt <= 1/2 s."""
+    b = discrete_time_bounds(station)
+    assert b["obstacle_accel"] == pytest.approx(0.54)
+    assert b["robot_speed"] == 1.05 and b["robot_turn"] == 1.0
+    assert b["dt_max"] == pytest.approx(np.sqrt(0.1 / 1.59), rel=1e-9)
+
+
+@pytest.mark.parametrize("dt,ok", [(0.01, True), (0.1, True), (0.25, True), (0.26, False), (0.5, False)])
+def test_dt_too_large_for_margins_is_rejected(dt, ok):
+    data = copy.deepcopy(BASE)
+    data["dt"] = dt
+    if ok:
+        assert sg.Scenario.from_dict(data).dt == dt
+        return
+    msg = broken(lambda d: d.__setitem__("dt", dt))
+    assert f"field 'dt' = {dt} s" in msg and "filter.obstacle_margin" in msg and "dt <= 0.2508 s" in msg
+
+
+def test_raising_the_margin_admits_the_larger_dt():
+    data = copy.deepcopy(BASE)
+    data["dt"] = 0.5
+    data["filter"]["obstacle_margin"] = 0.2  # >= 1.59 * 0.25 / 2 = 0.199 m
+    assert sg.Scenario.from_dict(data).dt == 0.5
+
+
+@pytest.mark.parametrize("gain", ["k_alpha", "k_obstacle", "k_wall"])
+def test_gain_times_dt_above_one_is_rejected(gain):
+    msg = broken(lambda d: d["filter"].__setitem__(gain, 150.0))  # 150 * 0.01 = 1.5 > 1
+    assert f"field 'dt' = 0.01 s" in msg and f"filter.{gain}" in msg and "dt <= 0.006667 s" in msg
+
+
+def test_random_placement_uses_its_bounds():
+    data = copy.deepcopy(BASE)
+    data["obstacles"] = {"placement": "random", "random": {"region": {"x": [2, 32], "y": [2, 16]},
+                                                           "amplitude": [0.8, 1.5], "angular_speed": [0.1, 0.3],
+                                                           "petals": [2, 3, 4]}}
+    sc = sg.Scenario.from_dict(data)
+    assert discrete_time_bounds(sc)["obstacle_accel"] == pytest.approx(1.5 * 0.3**2 * 17)
+
+
+# ------------------------------------------------------------------- actions
+
+
+@pytest.fixture(params=[False, True], ids=["bare", "shielded"])
+def env(request):
+    e = sg.StationEnv(sg.CONFIG_DIR / "train_station.yaml")
+    e = sg.ShieldWrapper(e, timing=False) if request.param else e
+    e.reset(seed=0)
+    return e
+
+
+@pytest.mark.parametrize("action", [[np.inf, 0, 0], [0, -np.inf, 0], [0, 0, np.nan]])
+def test_non_finite_action(env, action):
+    with pytest.raises(ValueError, match=r"action must be .*finite.*got .*(inf|nan)"):
+        env.step(np.array(action))
+
+
+@pytest.mark.parametrize("action", [np.zeros(2), np.zeros((3, 1)), np.zeros(4), np.float32(0.5), None])
+def test_wrong_action_shape(env, action):
+    with pytest.raises(ValueError, match=r"(?s)action must .*shape \(3,\).*got"):
+        env.step(action)
+
+
+def test_out_of_bounds_action_is_clipped_under_the_shield():
+    """Documented: actions outside [-1, 1] are clipped, shielded or not."""
+    runs = []
+    for action in ([7.0, -3.0, 2.0], [1.0, -1.0, 1.0]):
+        e = sg.ShieldWrapper(sg.StationEnv(sg.CONFIG_DIR / "train_station.yaml"), timing=False)
+        e.reset(seed=0)
+        states = []
+        for _ in range(50):
+            e.step(np.array(action))
+            states.append(e.unwrapped.state.copy())
+        runs.append(np.array(states))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+# ------------------------------------------------------- standalone filter
+
+
+@pytest.fixture
+def filt():
+    world = World(ZonesSpec(default_limit=1.5), ObstaclesSpec(static=[{"center": (5, 5), "radius": 0.3}]))
+    return SafetyFilter(OmniRobot(), "F[0,10](dist(goal) <= 0.2)", {"goal": (8.0, 5.0)}, world,
+                        map_bounds=(0, 10, 0, 10), dt=0.01)
+
+
+@pytest.mark.parametrize("state", [[np.inf, 5.0, 0.0], [1.0, 5.0, -np.inf], [[1.0, 5.0, 0.0]]])
+def test_bad_state(filt, state):
+    with pytest.raises(ValueError, match=r"state must be a finite array of shape \(3,\).*got"):
+        filt(np.array(state), 0.0, np.zeros(3))
+
+
+@pytest.mark.parametrize("t", [np.inf, -np.inf])
+def test_infinite_time(filt, t):
+    with pytest.raises(ValueError, match=r"t must be a finite time in s, got -?inf"):
+        filt(np.array([1.0, 5.0, 0.0]), t, np.zeros(3))
+
+
+def test_time_backwards_names_both_times(filt):
+    filt(np.array([1.0, 5.0, 0.0]), 2.0, np.zeros(3))
+    with pytest.raises(ValueError, match=r"t = 1\.99 s after t = 2\.0 s.*reset\(\)"):
+        filt(np.array([1.0, 5.0, 0.0]), 1.99, np.zeros(3))
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan")])
+def test_bad_filter_dt(dt):
+    world = World(ZonesSpec(default_limit=1.5), ObstaclesSpec())
+    with pytest.raises(ValueError, match=r"dt must be > 0 s, got"):
+        SafetyFilter(OmniRobot(), "F[0,10](dist(goal) <= 0.2)", {"goal": (8.0, 5.0)}, world, (0, 10, 0, 10), dt)
+
+
+def test_bad_formula_text_in_filter_gives_position():
+    world = World(ZonesSpec(default_limit=1.5), ObstaclesSpec())
+    with pytest.raises(ValueError, match="position 25"):
+        SafetyFilter(OmniRobot(), "F[0,10](dist(goal) <= 0.2", {"goal": (8.0, 5.0)}, world, (0, 10, 0, 10), 0.01)
+
+
+def test_reset_with_other_world_size():
+    world = World(ZonesSpec(default_limit=1.5), ObstaclesSpec(static=[{"center": (5, 5), "radius": 0.3}]))
+    f = SafetyFilter(OmniRobot(), "F[0,10](dist(goal) <= 0.2)", {"goal": (8.0, 5.0)}, world, (0, 10, 0, 10), 0.01)
+    with pytest.raises(ValueError, match="0 obstacles.*set up for 1"):
+        f.reset(world=World(ZonesSpec(default_limit=1.5), ObstaclesSpec()))
+
+
+def test_no_stray_files_from_bad_input(tmp_path):
+    """Loading bad scenarios writes nothing next to them (no partial caches)."""
+    path = tmp_path / "bad.yaml"
+    path.write_text("dt: [\n")
+    with pytest.raises(sg.ScenarioError):
+        sg.load_scenario(path)
+    assert os.listdir(tmp_path) == ["bad.yaml"]
