@@ -329,7 +329,8 @@ def main(argv=None) -> int:
           f"episode(s), intervention fraction {_fmt(summary['intervention_fraction'])}, mean jerk "
           f"{_fmt(summary['mean_jerk'])} m/s^3, mean min distance to people "
           f"{_fmt(summary['mean_min_distance_to_people'])} m, min clearance {_fmt(summary['min_clearance'])} m")
-    print(f"first episode: robustness {first['robustness']:.4f} m, min b {_fmt(first['min_barrier'])} m, "
+    rho = "-inf" if first["robustness"] is None else f"{first['robustness']:.4f}"
+    print(f"first episode: robustness {rho} m, min b {_fmt(first['min_barrier'])} m, "
           f"max speed / v_max {first['max_speed_ratio']:.4f}, min clearance {_fmt(first['min_clearance'])} m")
     ft = summary["filter_time_us"]
     print(f"ladder counts {summary['ladder_counts']}; first fallback at {_fmt(first['first_fallback_at'])} s; "

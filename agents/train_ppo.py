@@ -16,11 +16,14 @@ Everything goes to ``runs/<name>/`` (``--runs-dir``; ``<name>`` from the config 
 * ``training_curves.png`` (intervention fraction, satisfaction, mission time, cost per
   rollout, from the tensorboard data) and ``train_stats.json`` (steps, wall time, fps).
 
-``--no-shield`` without ``--name`` names the run ``<name>_noshield``. ``--resume`` continues from ``checkpoints/latest.json`` with the run's saved config (the
-step count goes on; ``--total-timesteps`` may raise the target). ``--seed`` fixes PPO's,
-torch's and the envs' seeds: the same command repeats a run on the same machine (for one
-process, ``vec_env: dummy``, or up to the envs' process scheduling, ``subproc``; both
-are deterministic here because every env is stepped in lock-step).
+``--no-shield`` without ``--name`` names the run ``<name>_noshield``. ``--resume``
+continues from ``checkpoints/latest.json`` with the run's saved config (the step count
+goes on; ``--total-timesteps`` may raise the target). ``--seed`` fixes PPO's, torch's and
+the envs' seeds: the same command repeats a run on the same machine (``vec_env: dummy``
+and ``subproc`` alike: the envs are stepped in lock-step, each from its own seeds;
+tested with ``dummy``). A resumed run is not
+bit-identical to an uninterrupted one: the envs' seed sequence restarts at an offset that
+depends on the step count, and the random generators' states are not in a checkpoint.
 Ctrl-C saves a checkpoint and stops.
 
 Warning: a model zip (and the VecNormalize pickle) can run code when loaded: load only
@@ -179,7 +182,10 @@ def main(argv=None) -> int:
             save_model(model, run / "final_model.zip")
             save_vecnormalize(model.get_vec_normalize_env(), vecnormalize_path(run / "final_model.zip"))
     finally:
-        venv.close()
+        try:
+            venv.close()
+        except (EOFError, BrokenPipeError, ConnectionResetError):  # workers already gone (Ctrl-C reached them too)
+            pass
 
     # --------------------------------------------------------------- stats, curves
     stats_path = run / "train_stats.json"

@@ -8,16 +8,17 @@ scenario: train_station_random.yaml
 shield: true
 mode: adaptive             # adaptive | fixed (the shield's barrier mode)
 seed: 0
-total_timesteps: 1000000   # env steps (dt = 0.05 s each)
+total_timesteps: 1000000   # env steps (dt = 0.05 s each): about 20-30 min on 2 shared cores
 n_envs: 2
 vec_env: subproc           # subproc (SB3 SubprocVecEnv) | dummy (one process)
 train_seeds: [0, 100000]   # [low, high) of the reset seeds; held out for evaluation: 100000-100199
 checkpoint_every: 50000    # env steps
 reward:                    # the RL reward's weights (stlcbf_gym/rl.py docstring), all >= 0
+  holding: 1.0             # per m of progress toward the next goal while waiting for its window
   time: 0.2                # per s while a task is active
   intervention: 1.0        # per (m/s of wheel rim speed changed by the shield) s
-  jerk: 0.0001             # per (m/s^3) s
-  comfort: 0.5             # per s and person, linear inside comfort_distance
+  jerk: 0.0005             # per (m/s^3) s
+  comfort: 1.0             # per s and person, linear inside comfort_distance
   comfort_distance: 1.0    # m beyond the hard margin (body + person + obstacle_margin)
   cost: 1.0                # per step with a collision or speed violation (besides the env's -1)
 normalize:                 # SB3 VecNormalize, saved beside every model

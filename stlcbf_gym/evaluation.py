@@ -3,7 +3,8 @@
 Metrics come from the recorded trajectory, not from the barrier or the env's flags:
 
 * robustness: the STL monitor (standard quantitative semantics) on the positions;
-  satisfied when robustness > 0;
+  satisfied when robustness > 0 (stored as None when it is -inf: an episode that ended
+  on a failure before a later task's window opened; JSON has no infinity);
 * per task: the activation time (the mission's switching rule), the first sample in the
   window at which the task's inner formula holds (the monitor), and the phase duration;
   ``total_time`` is the sum of the durations (Table I; None unless every task was met);
@@ -135,7 +136,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     intervened = record.intervened if record.intervened is not None else record.intervention > 0.0
     jerk = mean_jerk(p, env.dt)
     return {
-        "seed": record.seed, "robustness": float(rho), "satisfied": bool(rho > 0),
+        "seed": record.seed, "robustness": float(rho) if np.isfinite(rho) else None, "satisfied": bool(rho > 0),
         "tasks": tasks, "total_time": total, "duration_s": float(record.times[-1]),
         "collision": bool(clearance < 0.0), "min_clearance": float(clearance) if np.isfinite(clearance) else None,
         "speed_violation": bool(np.any(speed_ratio > 1.0 + 1e-9)),

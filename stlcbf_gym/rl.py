@@ -5,12 +5,17 @@ The RL reward (:class:`RLRewardWrapper`), per step of ``dt`` seconds::
     r = r_env                                   progress (m) + 10 per task met in its window
                                                 - 10 if the mission fails - 10 on a collision
                                                 - info["cost"]               (StationEnv)
+        + holding      * progress toward the next task's goal while waiting for its window (m)
         - time         * dt * [a task is active]             (finish each task sooner)
         - intervention * dt * intervention_norm * R          (R: wheel radius, so m/s of rim speed)
         - jerk         * dt * |j|                            (m/s^3, from the applied motion)
         - comfort      * dt * sum_people max(0, 1 - s / comfort_distance)
         - cost         * info["cost"]                        (collisions, speed violations)
 
+* ``holding``: the env rewards progress only while a task is active; between tasks the
+  robot may already head for the next goal (the next formula's window has not opened,
+  the previous one is met), which finishes the next phase sooner. With ``holding = 1``
+  the total progress reward is the same whenever the robot covers the distance.
 * ``intervention_norm`` is ``|u_safe - u_ref|`` from ``info["safety_filter"]``: the policy
   pays for every rad/s the shield has to change, so it learns to propose safe actions.
   Without the shield the term is 0.
@@ -35,7 +40,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -71,10 +75,11 @@ NonNegative = Annotated[float, Field(ge=0)]
 class RewardSpec(_Model):
     """Weights of the RL reward terms (module docstring). All >= 0."""
 
+    holding: NonNegative = 1.0        # per m of progress toward the next goal while holding
     time: NonNegative = 0.2           # per s with an active task
     intervention: NonNegative = 1.0   # per (m/s of rim speed) s
-    jerk: NonNegative = 1e-4          # per (m/s^3) s
-    comfort: NonNegative = 0.5        # per s, summed over people
+    jerk: NonNegative = 5e-4          # per (m/s^3) s
+    comfort: NonNegative = 1.0        # per s, summed over people
     comfort_distance: Annotated[float, Field(gt=0)] = 1.0  # m beyond the hard margin
     cost: NonNegative = 1.0           # per cost step, on top of the env's -1
 
@@ -213,6 +218,7 @@ class RLRewardWrapper(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._position = self.env.unwrapped.state[:2].copy()
         self._velocities = []
+        self._goal_distance = float(np.hypot(obs[5], obs[6]))
         return obs, info
 
     def step(self, action):
@@ -220,6 +226,10 @@ class RLRewardWrapper(gym.Wrapper):
         task = base.mission.current
         active = task is not None and task.active
         obs, reward, terminated, truncated, info = self.env.step(action)
+        distance = float(np.hypot(obs[5], obs[6]))
+        still_holding = task is not None and not active and base.mission.current is task and not task.active
+        holding = self._goal_distance - distance if still_holding else 0.0
+        self._goal_distance = distance
         w, dt = self.weights, base.dt
         p = base.state[:2].copy()
         self._velocities.append((p - self._position) / dt)
@@ -240,6 +250,7 @@ class RLRewardWrapper(gym.Wrapper):
             discomfort = float(np.sum(np.maximum(0.0, 1.0 - gaps / w.comfort_distance)))
         terms = {
             "env": float(reward),
+            "holding": w.holding * holding,
             "time": -w.time * dt * active,
             "intervention": -w.intervention * dt * rim,
             "jerk": -w.jerk * dt * jerk,
@@ -278,11 +289,29 @@ class TrainingSeeds(gym.Wrapper):
         return obs, info
 
 
+INFO_KEYS = ("time", "cost", "collision", "speed_violation", "mission_satisfied", "mission_failed", "tasks",
+             "reward_terms", "seed")
+FILTER_KEYS = ("intervened", "intervention_norm", "ladder")
+
+
+class CompactInfo(gym.Wrapper):
+    """Keeps only the info entries that training logs (:data:`INFO_KEYS`, and :data:`FILTER_KEYS`
+    of ``info["safety_filter"]``): vec envs copy or pickle every info, every step."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        small = {k: info[k] for k in INFO_KEYS if k in info}
+        if "safety_filter" in info:
+            small["safety_filter"] = {k: info["safety_filter"][k] for k in FILTER_KEYS}
+        return obs, reward, terminated, truncated, small
+
+
 def build_env(scenario: Scenario | str | Path, shield: bool = True, mode: str = "adaptive",
               reward: RewardSpec | None = None, train_seeds: tuple[int, int] | None = None, rank: int = 0,
-              n_envs: int = 1, seed_offset: int = 0, monitor: bool = True) -> gym.Env:
+              n_envs: int = 1, seed_offset: int = 0, monitor: bool = True, compact_info: bool = False) -> gym.Env:
     """StationEnv -> ShieldWrapper (if ``shield``) -> RLRewardWrapper (if ``reward``)
-    -> TrainingSeeds (if ``train_seeds``) -> SB3 Monitor (if ``monitor``)."""
+    -> TrainingSeeds (if ``train_seeds``) -> CompactInfo (if ``compact_info``) -> SB3 Monitor
+    (if ``monitor``)."""
     env: gym.Env = StationEnv(scenario)
     if shield:
         env = ShieldWrapper(env, mode=mode)
@@ -290,6 +319,8 @@ def build_env(scenario: Scenario | str | Path, shield: bool = True, mode: str = 
         env = RLRewardWrapper(env, reward)
     if train_seeds is not None:
         env = TrainingSeeds(env, train_seeds[0], train_seeds[1], rank, n_envs, seed_offset)
+    if compact_info:
+        env = CompactInfo(env)
     if monitor:
         env = Monitor(env, info_keywords=("mission_satisfied",))
     return env
@@ -308,7 +339,7 @@ def make_vec(config: TrainConfig, scenario: Scenario | str | Path, seed_offset: 
 
     fns = [env_factory(scenario, shield=config.shield, mode=config.mode, reward=config.reward,
                        train_seeds=tuple(config.train_seeds), rank=i, n_envs=config.n_envs,
-                       seed_offset=seed_offset) for i in range(config.n_envs)]
+                       seed_offset=seed_offset, compact_info=True) for i in range(config.n_envs)]
     if config.vec_env == "subproc":
         return SubprocVecEnv(fns)
     return DummyVecEnv(fns)
@@ -500,9 +531,7 @@ def plot_training_curves(logdir: str | Path, path: str | Path, title: str = "") 
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
     fig.suptitle(title or "training, per rollout")
+    fig.subplots_adjust(hspace=0.45, wspace=0.25)
     save_figure(fig, path)
     return curves
 
-
-def nan_to_none(value: float) -> float | None:
-    return None if value is None or not math.isfinite(value) else float(value)

@@ -5,7 +5,7 @@ argument, the value and what is allowed; nothing surfaces from numpy, OSQP or YA
 place, unknown keys, goal in an obstacle / outside the map, P_i/P_r out of range (inside
 values), 2-point polygon, short horizon, empty file, YAML syntax line, missing file.
 ``tests/test_filter.py`` covers NaN state, wrong state/u_ref shape, time backwards, NaN
-time. This file adds the rest; known gaps are in ``tests/regressions/`` (xfail).
+time. This file adds the rest; the bugs found have regression tests in ``tests/regressions/``.
 """
 import copy
 import os
