@@ -204,8 +204,9 @@ def run_episodes(args, seeds: list[int]):
                     bar.update()
         except KeyboardInterrupt:
             partial = True
+            workers_alive = list((getattr(pool, "_processes", None) or {}).values())  # before shutdown clears it
             pool.shutdown(wait=False, cancel_futures=True)
-            for proc in list(getattr(pool, "_processes", {}).values()):  # our own workers, by object
+            for proc in workers_alive:  # our own workers, by object
                 proc.terminate()
         else:
             pool.shutdown()

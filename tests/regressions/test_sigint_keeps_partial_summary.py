@@ -1,0 +1,35 @@
+"""Ctrl-C during an evaluation keeps the finished episodes in a summary marked
+``"partial": true`` (issue 4, §1).
+
+Regression: with a worker pool (``--workers 2``) the interrupt handler read the pool's
+process table after ``shutdown()`` had cleared it, crashed with an AttributeError, and
+wrote nothing."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_sigint_keeps_finished_episodes_as_partial(tmp_path, workers):
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "agents" / "evaluate.py"), "--config", str(ROOT / "configs" / "example1.yaml"),
+           "--controller", "nominal", "--episodes", "400", "--workers", str(workers), "--out", str(out),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(12.0)  # an Example 1 episode takes well under a second: some have finished, not 400
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True, err
+    assert 1 <= summary["episodes"] < 400
+    assert len(summary["per_episode"]) == summary["episodes"]
+    assert not [f for f in os.listdir(out) if f.startswith(".")]  # no temporary files left behind
