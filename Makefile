@@ -1,12 +1,13 @@
 # Two entry points for a new user; each creates the virtual environment on first use.
 #   make reproduce   the paper's train-station result (nominal controller), fixed vs adaptive, Examples 1-2
 #   make test        the test suite
+# and, for the RL and reliability sections of the README: make rl-table, make soak, make bench
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 RESULTS ?= results
 
-.PHONY: reproduce test bench clean
+.PHONY: reproduce test bench rl-table soak clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +32,19 @@ test: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_shield.py
+
+# The README's RL table: 200 held-out episodes per row on the randomised station (about 15 min on 2 cores).
+EVAL := $(PY) agents/evaluate.py --config configs/train_station_random.yaml --episodes 200 --seed-start 100000 --overwrite --no-progress
+rl-table: $(VENV)/.installed
+	$(EVAL) --controller nominal --mode adaptive --out $(RESULTS)/rl_nominal_adaptive
+	$(EVAL) --controller nominal --mode fixed --out $(RESULTS)/rl_nominal_fixed
+	$(EVAL) --controller ppo --model models/ppo_train_station.zip --out $(RESULTS)/rl_ppo_shield
+	$(EVAL) --controller ppo --model models/ppo_train_station.zip --no-shield --out $(RESULTS)/rl_ppo_noshield
+	$(EVAL) --controller random --out $(RESULTS)/rl_random
+	$(PY) agents/evaluate.py --compare $(RESULTS)/rl_nominal_adaptive/summary.json $(RESULTS)/rl_nominal_fixed/summary.json $(RESULTS)/rl_ppo_shield/summary.json $(RESULTS)/rl_ppo_noshield/summary.json $(RESULTS)/rl_random/summary.json
+
+soak: $(VENV)/.installed
+	$(PY) benchmarks/soak.py --episodes 10000 --workers 2 --progress
 
 clean:
 	rm -rf $(VENV) $(RESULTS)
