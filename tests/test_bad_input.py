@@ -21,6 +21,14 @@ from stlcbf_gym.scenario import ObstaclesSpec, ZonesSpec, discrete_time_bounds
 BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
 
 
+def set_path(data: dict, path: tuple, value) -> None:
+    """Set ``data[path[0]][path[1]]... = value`` in a nested scenario dict."""
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+
+
 def broken(mutate):
     data = copy.deepcopy(BASE)
     mutate(data)
@@ -47,13 +55,7 @@ def test_missing_top_level_key(key):
     (("obstacles", "static"), {"center": [1, 1]}, "list"),
 ])
 def test_wrong_types(path, value, allowed):
-    def mutate(d):
-        node = d
-        for k in path[:-1]:
-            node = node[k]
-        node[path[-1]] = value
-
-    msg = broken(mutate)
+    msg = broken(lambda d: set_path(d, path, value))
     assert f"field '{'.'.join(path)}" in msg and repr(value)[:10] in msg and allowed in msg
 
 
@@ -65,13 +67,7 @@ def test_wrong_types(path, value, allowed):
     (("filter", "b0"), 0.0), (("filter", "k_alpha"), -1.0),
 ])
 def test_zero_or_negative(path, value):
-    def mutate(d):
-        node = d
-        for k in path[:-1]:
-            node = node[k]
-        node[path[-1]] = value
-
-    msg = broken(mutate)
+    msg = broken(lambda d: set_path(d, path, value))
     field = ".".join(str(k) for k in path)
     assert f"field '{field}' = {value!r}" in msg and "greater than 0" in msg
 
