@@ -122,9 +122,9 @@ class STLBarrier:
         n = len(tasks)
         if n == 0:
             return 0.0
-        losses = np.array([task.literals.linearisation_loss(p, step) for task in tasks])
         if n == 1:
-            return float(losses[0])
+            return tasks[0].literals.linearisation_loss(p, step)
+        losses = np.array([task.literals.linearisation_loss(p, step) for task in tasks])
         b_l = np.empty(n)
         grads = np.empty((n, 2))
         for i, task in enumerate(tasks):

@@ -87,6 +87,11 @@ class Literals:
         """
         if self.n == 0:
             return 0.0
+        if self.n == 1:  # the common case, in plain floats
+            if self._s0 < 0:
+                return 0.0
+            room = math.hypot(p[0] - self._q0[0], p[1] - self._q0[1]) - step
+            return min(step * step / (2.0 * room), 2.0 * step) if room > 0.0 else 2.0 * step
         d = np.hypot(p[0] - self.q[:, 0], p[1] - self.q[:, 1])
         room = d - step
         bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
