@@ -41,9 +41,10 @@ from pathlib import Path
 
 import yaml
 
-from stlcbf_gym.rl import (AtomicCheckpointCallback, ConfigError, MissionStatsCallback, atomic_write,
+from stlcbf_gym.atomic import atomic_write, write_json
+from stlcbf_gym.rl import (AtomicCheckpointCallback, ConfigError, MissionStatsCallback,
                            latest_checkpoint, load_train_config, make_vec, plot_training_curves, save_model,
-                           save_vecnormalize, vecnormalize_path, write_json_atomic)
+                           save_vecnormalize, vecnormalize_path)
 
 RUN_FILES = ("config.yaml", "final_model.zip", "checkpoints")
 
@@ -134,7 +135,7 @@ def main(argv=None) -> int:
         saved["scenario"] = "scenario.yaml"  # relative to the run folder
         text = f"# the exact config of this run (from {args.config}; scenario copied to scenario.yaml)\n"
         text += yaml.safe_dump(saved, sort_keys=False)
-        write_json_atomic(run / "source.json", {"config": str(args.config), "scenario": str(scenario_path)})
+        write_json({"config": str(args.config), "scenario": str(scenario_path)}, run / "source.json")
         atomic_write(run / "config.yaml", lambda tmp: Path(tmp).write_text(text))
 
     # --------------------------------------------------------------- env and model
@@ -192,13 +193,13 @@ def main(argv=None) -> int:
     history = json.loads(stats_path.read_text())["segments"] if stats_path.is_file() else []
     history.append({"command": " ".join(sys.argv), "start_steps": start_steps, "end_steps": int(model.num_timesteps),
                     "wall_time_s": wall, "fps": done / wall if wall > 0 else None, "interrupted": interrupted})
-    write_json_atomic(stats_path, {
+    write_json({
         "name": config.name, "shield": config.shield, "mode": config.mode if config.shield else None,
         "seed": config.seed, "n_envs": config.n_envs, "vec_env": config.vec_env,
         "num_timesteps": int(model.num_timesteps), "wall_time_s": sum(s["wall_time_s"] for s in history),
         "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpus": _cpus()},
         "segments": history,
-    })
+    }, stats_path)
     try:
         plot_training_curves(run / "tb", run / "training_curves.png",
                              title=f"{config.name} ({shield}, seed {config.seed})")

@@ -29,16 +29,13 @@ Rates get a 95% Wilson score interval (``scipy.stats.binomtest(...).proportion_c
 """
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 from scipy.stats import binomtest
 
+from .atomic import write_json  # noqa: F401  (re-exported: evaluation.write_json)
 from .envs import StationEnv
 from .stl import Eventually, monitor
 
@@ -240,27 +237,6 @@ def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | 
     if partial:
         summary["partial"] = True
     return summary
-
-
-def write_json(data: dict, path: str | Path) -> None:
-    """Write JSON atomically: a temporary file in the same folder, then ``os.replace``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=False, default=_json_default)
-            fh.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 def format_table_one(metrics: dict, horizon: float) -> str:

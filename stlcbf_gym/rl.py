@@ -40,8 +40,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Annotated, Callable, Literal
 
@@ -52,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
 
+from .atomic import atomic_write, write_json
 from .envs import StationEnv
 from .scenario import Scenario, ScenarioError, load_scenario
 from .wrappers import ShieldWrapper
@@ -406,23 +405,6 @@ class MissionStatsCallback(BaseCallback):
             log(f"reward/{k}", v / n)
 
 
-def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, flush it to disk, then rename:
-    ``path`` is either the old file or the whole new one, never a partial write."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def save_model(model, path: str | Path) -> None:
     """Save an SB3 model zip atomically."""
     def write(tmp):
@@ -465,16 +447,8 @@ class AtomicCheckpointCallback(CheckpointCallback):
             stats = vecnormalize_path(model_path)
             save_vecnormalize(vecnorm, stats)
             entry["vecnormalize"] = stats.name
-        write_json_atomic(Path(self.save_path) / LATEST, entry)
+        write_json(entry, Path(self.save_path) / LATEST)
         return model_path
-
-
-def write_json_atomic(path: str | Path, data: dict) -> None:
-    def write(tmp):
-        with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-    atomic_write(path, write)
 
 
 def latest_checkpoint(folder: str | Path) -> dict | None:

@@ -162,7 +162,7 @@ def test_raising_the_margin_admits_the_larger_dt():
 @pytest.mark.parametrize("gain", ["k_alpha", "k_obstacle", "k_wall"])
 def test_gain_times_dt_above_one_is_rejected(gain):
     msg = broken(lambda d: d["filter"].__setitem__(gain, 150.0))  # 150 * 0.01 = 1.5 > 1
-    assert f"field 'dt' = 0.01 s" in msg and f"filter.{gain}" in msg and "dt <= 0.006667 s" in msg
+    assert "field 'dt' = 0.01 s" in msg and f"filter.{gain}" in msg and "dt <= 0.006667 s" in msg
 
 
 def test_random_placement_uses_its_bounds():

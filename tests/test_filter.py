@@ -9,7 +9,6 @@ from scipy.optimize import minimize, nnls
 import stlcbf_gym as sg
 from stlcbf_gym.shield.constraints import NO_BOUND
 from stlcbf_gym.robot import OmniRobot
-from stlcbf_gym.world import World
 
 pytestmark = pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")
 

@@ -148,7 +148,6 @@ class StationEnv(gym.Env):
 
     def step(self, action):
         u = self.action_to_wheels(action)
-        p0, t0 = self.state[:2].copy(), self.time
         current = self.mission.current
         self.state = self.robot.step(self.state, u, self.dt)
         self.step_index += 1

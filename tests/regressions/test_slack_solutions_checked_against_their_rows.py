@@ -14,7 +14,6 @@ reports solved and every constraint holds within tolerance". Expected: both answ
 rejected; with every rung rejected the filter brakes (u = 0) and says so.
 """
 import numpy as np
-import pytest
 
 import stlcbf_gym as sg
 from stlcbf_gym.robot import OmniRobot
