@@ -89,13 +89,6 @@ def test_percentages_at_the_closed_boundary_are_allowed():
     assert sg.Scenario.from_dict(data).filter.P_i == 0.5
 
 
-def test_comment_only_file_is_empty(tmp_path):
-    path = tmp_path / "comments.yaml"
-    path.write_text("# nothing here\n   \n")
-    with pytest.raises(sg.ScenarioError, match="empty"):
-        sg.load_scenario(path)
-
-
 def test_yaml_python_tags_are_not_executed(tmp_path):
     """safe_load only: a python/object tag is an error, and its code never runs."""
     marker = tmp_path / "pwned"

@@ -101,9 +101,10 @@ def test_top_level_not_a_mapping():
         sg.Scenario.from_dict([1, 2, 3])
 
 
-def test_empty_file(tmp_path):
+@pytest.mark.parametrize("text", ["", "# nothing here\n   \n"])  # empty, or comments only
+def test_empty_file(tmp_path, text):
     path = tmp_path / "empty.yaml"
-    path.write_text("")
+    path.write_text(text)
     with pytest.raises(sg.ScenarioError, match="empty"):
         sg.load_scenario(path)
 
