@@ -44,7 +44,7 @@ rl-table: $(VENV)/.installed
 	$(PY) agents/evaluate.py --compare $(RESULTS)/rl_nominal_adaptive/summary.json $(RESULTS)/rl_nominal_fixed/summary.json $(RESULTS)/rl_ppo_shield/summary.json $(RESULTS)/rl_ppo_noshield/summary.json $(RESULTS)/rl_random/summary.json
 
 soak: $(VENV)/.installed
-	$(PY) benchmarks/soak.py --episodes 10000 --workers 2 --progress
+	$(PY) benchmarks/soak.py --episodes 10000 --workers 2 --progress --journal $(RESULTS)/soak/journal.jsonl
 
 clean:
 	rm -rf $(VENV) $(RESULTS)

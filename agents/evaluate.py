@@ -33,15 +33,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from stlcbf_gym import ScenarioError, ShieldWrapper, StationEnv, load_scenario
+from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.evaluation import episode_metrics, format_table_one, run_episode, summarize, write_json
 from stlcbf_gym.plotting import plot_barrier, plot_speed, plot_trajectory
 
@@ -148,9 +147,7 @@ _WORKER: dict = {}
 
 
 def _init_worker(config: str, controller: str, shield: bool, mode: str | None, model: str | None,
-                 stats: str | None, ignore_sigint: bool) -> None:
-    if ignore_sigint:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process handles Ctrl-C
+                 stats: str | None) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -162,7 +159,8 @@ def _init_worker(config: str, controller: str, shield: bool, mode: str | None, m
     _WORKER.update(env=env, controller=controller, policy=policy)
 
 
-def _run(seed: int, keep_record: bool):
+def _run(job: tuple[int, bool]):
+    seed, keep_record = job
     env, controller = _WORKER["env"], _WORKER["controller"]
     if controller == "ppo":
         policy = _WORKER["policy"]
@@ -184,32 +182,13 @@ def run_episodes(args, seeds: list[int]):
     partial = False
     bar = tqdm(total=len(seeds), desc=f"{Path(args.config).stem} {args.controller}/"
                f"{args.mode if args.shield else 'noshield'}", unit="episode", disable=args.no_progress)
-    if workers == 1:  # in-process: no pool to start
-        _init_worker(*init, ignore_sigint=False)
-        try:
-            for seed in seeds:
-                results[seed] = _run(seed, seed == seeds[0])[1:]
-                bar.update()
-        except KeyboardInterrupt:
-            partial = True
-    else:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(*init, True))
-        try:
-            pending = {pool.submit(_run, seed, seed == seeds[0]) for seed in seeds}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    seed, *rest = future.result()
-                    results[seed] = tuple(rest)
-                    bar.update()
-        except KeyboardInterrupt:
-            partial = True
-            workers_alive = list((getattr(pool, "_processes", None) or {}).values())  # before shutdown clears it
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in workers_alive:  # our own workers, by object
-                proc.terminate()
-        else:
-            pool.shutdown()
+    jobs = [(seed, seed == seeds[0]) for seed in seeds]  # the first episode's record is kept
+    try:
+        for seed, *rest in run_unordered(_run, jobs, workers, _init_worker, init):
+            results[seed] = tuple(rest)
+            bar.update()
+    except KeyboardInterrupt:
+        partial = True
     bar.close()
     if partial:
         print(f"\ninterrupted: keeping the {len(results)} finished episode(s)", file=sys.stderr)

@@ -47,12 +47,14 @@ import os
 import sys
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import yaml
+from tqdm import tqdm
 
 from stlcbf_gym import CONFIG_DIR, Scenario, ShieldWrapper, StationEnv
+from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, make_policy
 
 DEFAULT_POLICIES = ("random",) + tuple(ADVERSARIAL)
@@ -208,27 +210,130 @@ def aggregate(results: list[dict], wall_s: float) -> dict:
     }
 
 
+def code_fingerprint() -> str:
+    """sha256 (hex, 16 chars) of the code a soak episode runs: the package's sources, its
+    configs, this script, and the numpy/osqp/scipy versions. A journal written by other
+    code is never resumed (README and test edits do not count)."""
+    import hashlib
+    import importlib.metadata as md
+    import stlcbf_gym
+    package = Path(stlcbf_gym.__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted([*package.rglob("*.py"), *CONFIG_DIR.glob("*.yaml"), Path(__file__).resolve()]):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    for dist in ("numpy", "osqp", "scipy"):
+        digest.update(f"{dist}=={md.version(dist)}".encode())
+    return digest.hexdigest()[:16]
+
+
+class Journal:
+    """Append-only record of finished episodes, so that a long soak survives an interrupt.
+
+    The file is JSON lines: a header ``{"soak_journal": 1, "settings": ..., "code": ...}``,
+    then one line per finished episode (its :func:`run_episode` counts plus
+    ``"run"``, ``"run_elapsed_s"``), each flushed and fsynced as it is written. Opening an
+    existing journal checks that its settings and :func:`code_fingerprint` match (else
+    :class:`ValueError` naming what differs), drops a torn last line, and yields the
+    episodes already done; episodes are seeded one by one, so a resumed soak counts
+    exactly what an uninterrupted one would.
+
+    Args:
+        path: the journal file (created with its folder if absent).
+        settings: the soak's arguments that change what an episode does (JSON-ready).
+    """
+
+    def __init__(self, path: str | Path, settings: dict):
+        self.path = Path(path)
+        self.done: dict[int, dict] = {}
+        header = {"soak_journal": 1, "settings": settings, "code": code_fingerprint()}
+        if self.path.exists() and self.path.stat().st_size:
+            self._load(header)
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.write_text(json.dumps(header) + "\n")
+        self.run = 1 + max((r["run"] for r in self.done.values()), default=0)
+        self._fh = open(self.path, "a")
+
+    def _load(self, header: dict) -> None:
+        raw = self.path.read_bytes()
+        complete = raw[: raw.rfind(b"\n") + 1]  # a torn last line (killed mid-write) is dropped
+        lines = complete.decode().splitlines()
+        try:
+            found = json.loads(lines[0]) if lines else {}
+        except json.JSONDecodeError:
+            found = {}
+        if found.get("soak_journal") != 1:
+            raise ValueError(f"--journal {self.path}: not a soak journal (first line {lines[:1]})")
+        for key in ("settings", "code"):
+            if found.get(key) != header[key]:
+                raise ValueError(f"--journal {self.path}: written with {key} {found.get(key)}, this run has "
+                                 f"{header[key]}; use a new journal file to start afresh")
+        for line in lines[1:]:
+            episode = json.loads(line)
+            self.done[episode["seed"]] = episode
+        if len(complete) != len(raw):
+            with open(self.path, "r+b") as fh:
+                fh.truncate(len(complete))
+
+    def append(self, episode: dict, run_elapsed_s: float) -> None:
+        episode = dict(episode, run=self.run, run_elapsed_s=round(run_elapsed_s, 3))
+        self._fh.write(json.dumps(episode) + "\n")
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self.done[episode["seed"]] = episode
+
+    def wall_s(self) -> float:
+        """Wall time over every run that wrote to this journal, s (each up to its last episode)."""
+        runs: dict[int, float] = {}
+        for e in self.done.values():
+            runs[e["run"]] = max(runs.get(e["run"], 0.0), e["run_elapsed_s"])
+        return sum(runs.values())
+
+    def close(self) -> None:
+        self._fh.close()
+
+
 def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale: float = 1.0,
          policies=DEFAULT_POLICIES, mode: str = "adaptive", seed_start: int = DEFAULT_SEED_START,
-         fast_people: bool = False, progress: bool = False) -> dict:
-    """Run the soak and return :func:`aggregate`'s dict (``wall_s`` included)."""
+         fast_people: bool = False, progress: bool = False, journal: str | Path | None = None) -> dict:
+    """Run the soak and return :func:`aggregate`'s dict (``wall_s`` included).
+
+    With ``journal``, finished episodes are recorded as they end and a re-run with the same
+    arguments skips them (:class:`Journal`); ``wall_s`` then sums every run's wall time.
+    ``KeyboardInterrupt`` returns the episodes finished so far with ``"partial": True``.
+    """
+    policies = tuple(policies)
     jobs = [(policies[i % len(policies)], seed_start + i) for i in range(episodes)]
+    record = None
+    if journal is not None:
+        settings = {"dt": dt, "horizon_scale": horizon_scale, "policies": list(policies), "mode": mode,
+                    "seed_start": seed_start, "fast_people": fast_people}
+        record = Journal(journal, settings)
+    wanted = {seed for _, seed in jobs}
+    results = [] if record is None else [e for s, e in record.done.items() if s in wanted]
+    todo = [job for job in jobs if record is None or job[1] not in record.done]
+    chunk = 5
+    chunks = [(dt, horizon_scale, fast_people, mode, todo[i:i + chunk]) for i in range(0, len(todo), chunk)]
     tic = time.perf_counter()
-    results: list[dict] = []
-    chunk = 10
-    chunks = [(dt, horizon_scale, fast_people, mode, jobs[i:i + chunk]) for i in range(0, len(jobs), chunk)]
-    if workers <= 1:
-        for c in chunks:
-            results += _run_chunk(c)
-            if progress:
-                print(f"  {len(results)}/{episodes} episodes, {time.perf_counter() - tic:.0f} s", file=sys.stderr)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for part in pool.map(_run_chunk, chunks):
-                results += part
-                if progress:
-                    print(f"  {len(results)}/{episodes} episodes, {time.perf_counter() - tic:.0f} s", file=sys.stderr)
-    return aggregate(results, time.perf_counter() - tic)
+    partial = False
+    bar = tqdm(total=episodes, initial=len(results), desc="soak", unit="episode", disable=not progress)
+    try:
+        for part in run_unordered(_run_chunk, chunks, min(workers, len(chunks))):
+            for episode in part:
+                results.append(episode)
+                if record is not None:
+                    record.append(episode, time.perf_counter() - tic)
+            bar.update(len(part))
+    except KeyboardInterrupt:
+        partial = True
+    finally:
+        bar.close()
+        if record is not None:
+            record.close()
+    wall_s = time.perf_counter() - tic if record is None else record.wall_s()
+    out = aggregate(sorted(results, key=lambda r: r["seed"]), wall_s)
+    out["partial"] = partial or len(results) < episodes
+    return out
 
 
 def _policy_list(text: str) -> tuple[str, ...]:
@@ -253,7 +358,10 @@ def main(argv=None) -> int:
                         help="seed of episode 0 (default 1000000, disjoint from the tests' seeds)")
     parser.add_argument("--fast-people", action="store_true",
                         help="people up to 1.86 m/s (faster than the robot may move near them)")
-    parser.add_argument("--progress", action="store_true", help="print progress to stderr")
+    parser.add_argument("--progress", action="store_true", help="a progress bar on stderr")
+    parser.add_argument("--journal", type=Path, default=None,
+                        help="record each finished episode in this JSON-lines file and skip, on a re-run with the "
+                             "same arguments and code, those already recorded (a long soak survives Ctrl-C)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
@@ -263,8 +371,12 @@ def main(argv=None) -> int:
         parser.error(f"--dt must be > 0 s, got {args.dt}")
     if not args.horizon_scale > 0:
         parser.error(f"--horizon-scale must be > 0, got {args.horizon_scale}")
-    result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
-                  args.seed_start, args.fast_people, args.progress)
+    try:
+        result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
+                      args.seed_start, args.fast_people, args.progress, args.journal)
+    except ValueError as err:  # a journal written with other arguments or code
+        print(f"soak.py: error: {err}", file=sys.stderr)
+        return 2
     print(f"soak: {result['episodes']} episodes ({result['steps']} steps), dt "
           f"{args.dt if args.dt is not None else 0.01} s, mission x{args.horizon_scale}, mode {args.mode}, "
           f"{args.workers} workers, {result['wall_s']:.1f} s")
@@ -283,7 +395,12 @@ def main(argv=None) -> int:
     summary.update({k: result[k] for k in ("steps", "negative_b_steps", "solver_faults", "satisfied_episodes")})
     summary["per_policy_rate_past_rung_0"] = {k: round(p["rate_steps_past_rung_0"], 6)
                                               for k, p in result["per_policy"].items()}
+    summary["partial"] = result["partial"]
     print(json.dumps(summary))
+    if result["partial"]:
+        print(f"partial: {result['episodes']} of {args.episodes} episodes"
+              + (f"; re-run the same command to resume from {args.journal}" if args.journal else ""), file=sys.stderr)
+        return 130
     clean = not (result["collisions"] or result["speed_violations"] or result["uncovered_negative_b_steps"]
                  or result["exceptions"])
     return 0 if clean else 1

@@ -35,6 +35,7 @@ class QPResult:
 
 OSQP_INFINITY = 1e30  # OSQP treats bounds beyond this as absent
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
+_SIGINT = osqp.SolverStatus.OSQP_SIGINT
 
 
 class QPBackend:
@@ -74,6 +75,11 @@ class QPBackend:
 
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
         every later solve): such a call returns status ``"invalid data"`` instead.
+
+        Raises:
+            KeyboardInterrupt: Ctrl-C arrived during the solve. OSQP's C code catches
+                SIGINT while it iterates and reports "interrupted"; that is the user
+                stopping the run, not a solver fault for the ladder, so it is re-raised.
         """
         # A sum of squares is finite iff every entry is (absent bounds are +-1e30).
         if not math.isfinite(q @ q + Ax @ Ax + l @ l + u @ u):
@@ -85,6 +91,8 @@ class QPBackend:
         solver.solve()
         elapsed = time.perf_counter() - tic
         info = solver.info
+        if info.status_val == _SIGINT:
+            raise KeyboardInterrupt("OSQP was interrupted by SIGINT")
         x = solver.solution.x if info.status_val == _SOLVED else None
         return QPResult(x, info.status, int(info.iter), elapsed)
 
