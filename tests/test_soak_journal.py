@@ -1,0 +1,77 @@
+"""The soak's journal (``benchmarks/soak.py --journal``): a long soak survives an interrupt.
+
+Checked against an uninterrupted run of the same seeds: the resumed totals are identical
+(episodes are seeded one by one), a journal from other arguments is refused by name, and
+a torn last line (a kill mid-write) is dropped and re-run. Tiny, coarse episodes (a
+18 s mission at dt = 0.2 s) keep this fast; the counts only need to be comparable.
+"""
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import soak  # noqa: E402
+
+ARGS = dict(dt=0.2, horizon_scale=0.3, seed_start=3_000_000)
+COUNTS = ("episodes", "steps", "collisions", "speed_violations", "uncovered_negative_b_steps", "ladder_counts",
+          "negative_b_steps", "solver_faults", "satisfied_episodes", "exceptions", "per_policy")
+
+
+def counts(result: dict) -> dict:
+    return {k: result[k] for k in COUNTS}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted():
+    return soak.soak(6, workers=1, **ARGS)
+
+
+def test_resumed_soak_counts_what_an_uninterrupted_one_does(tmp_path, uninterrupted):
+    journal = tmp_path / "soak.jsonl"
+    first = soak.soak(4, workers=1, journal=journal, **ARGS)
+    assert first["episodes"] == 4 and not first["partial"]
+    resumed = soak.soak(6, workers=2, journal=journal, **ARGS)
+    assert counts(resumed) == counts(uninterrupted) and not resumed["partial"]
+    lines = journal.read_text().splitlines()
+    assert json.loads(lines[0])["soak_journal"] == 1 and len(lines) == 1 + 6
+    assert sorted(json.loads(line)["run"] for line in lines[1:]) == [1, 1, 1, 1, 2, 2]
+    # nothing is run twice: a third call only reads
+    assert counts(soak.soak(6, workers=1, journal=journal, **ARGS)) == counts(uninterrupted)
+    assert len(journal.read_text().splitlines()) == 1 + 6
+
+
+def test_torn_last_line_is_dropped_and_rerun(tmp_path, uninterrupted):
+    journal = tmp_path / "soak.jsonl"
+    soak.soak(3, workers=1, journal=journal, **ARGS)
+    text = journal.read_text()
+    journal.write_text(text[: len(text) - 40])  # killed while writing episode 3
+    resumed = soak.soak(6, workers=1, journal=journal, **ARGS)
+    assert counts(resumed) == counts(uninterrupted)
+    assert len(journal.read_text().splitlines()) == 1 + 6
+
+
+@pytest.mark.parametrize("change,named", [({"dt": 0.1}, "settings"), ({"seed_start": 7}, "settings")])
+def test_journal_from_other_arguments_is_refused(tmp_path, change, named):
+    journal = tmp_path / "soak.jsonl"
+    soak.soak(1, workers=1, journal=journal, **ARGS)
+    with pytest.raises(ValueError, match=f"written with {named}.*use a new journal file"):
+        soak.soak(1, workers=1, journal=journal, **{**ARGS, **change})
+
+
+def test_journal_from_other_code_is_refused(tmp_path, monkeypatch):
+    journal = tmp_path / "soak.jsonl"
+    soak.soak(1, workers=1, journal=journal, **ARGS)
+    monkeypatch.setattr(soak, "code_fingerprint", lambda: "0123456789abcdef")
+    with pytest.raises(ValueError, match="written with code .* this run has 0123456789abcdef"):
+        soak.soak(1, workers=1, journal=journal, **ARGS)
+
+
+def test_a_file_that_is_not_a_journal_is_refused(tmp_path):
+    journal = tmp_path / "notes.txt"
+    journal.write_text("my notes\n")
+    with pytest.raises(ValueError, match="not a soak journal"):
+        soak.soak(1, workers=1, journal=journal, **ARGS)
+    assert journal.read_text() == "my notes\n"  # left untouched
