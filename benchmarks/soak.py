@@ -31,7 +31,12 @@ it whatever the filter does (see ``--fast-people``).
 
     python benchmarks/soak.py --episodes 10000 --workers 2 [--dt 0.01] [--horizon-scale 1]
         [--policies random,chase_person,ram,flip,extremes] [--mode adaptive]
-        [--seed-start 1000000] [--fast-people] [--progress]
+        [--seed-start 1000000] [--fast-people] [--progress] [--journal results/soak/journal.jsonl]
+
+With ``--journal`` every finished episode is recorded at once (:class:`Journal`), and the
+same command run again resumes where an interrupt (Ctrl-C, a lost session) left off; the
+10,000-episode soak at dt = 0.01 takes about 4 h on two cores. Ctrl-C prints the summary
+of the finished episodes with ``"partial": true`` and exits with 130.
 
 The last line printed is one JSON object with the keys ``episodes``, ``collisions``,
 ``speed_violations``, ``uncovered_negative_b_steps``, ``ladder_counts``, ``exceptions``
@@ -212,15 +217,20 @@ def aggregate(results: list[dict], wall_s: float) -> dict:
 
 def code_fingerprint() -> str:
     """sha256 (hex, 16 chars) of the code a soak episode runs: the package's sources, its
-    configs, this script, and the numpy/osqp/scipy versions. A journal written by other
-    code is never resumed (README and test edits do not count)."""
+    configs, this script's episode code (:func:`randomised_station`, :func:`run_episode`,
+    the placements) and the numpy/osqp/scipy versions. A journal written by other code is
+    never resumed; edits elsewhere (README, tests, this script's CLI) do not count."""
     import hashlib
     import importlib.metadata as md
+    import inspect
     import stlcbf_gym
     package = Path(stlcbf_gym.__file__).parent
     digest = hashlib.sha256()
-    for path in sorted([*package.rglob("*.py"), *CONFIG_DIR.glob("*.yaml"), Path(__file__).resolve()]):
+    for path in sorted([*package.rglob("*.py"), *CONFIG_DIR.glob("*.yaml")]):
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    for part in (inspect.getsource(randomised_station), inspect.getsource(run_episode),
+                 json.dumps([RANDOM_PLACEMENT, FAST_PLACEMENT, FAULT_MARKERS], sort_keys=True)):
+        digest.update(part.encode())
     for dist in ("numpy", "osqp", "scipy"):
         digest.update(f"{dist}=={md.version(dist)}".encode())
     return digest.hexdigest()[:16]

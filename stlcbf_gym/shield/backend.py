@@ -7,7 +7,9 @@ single seam through which the filter calls the solver (tests replace it to injec
 from __future__ import annotations
 
 import math
+import signal
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +37,29 @@ class QPResult:
 
 OSQP_INFINITY = 1e30  # OSQP treats bounds beyond this as absent
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
-_SIGINT = osqp.SolverStatus.OSQP_SIGINT
+_CAN_BLOCK = hasattr(signal, "pthread_sigmask")
+_SIGINT_ONLY = {signal.SIGINT}
+
+
+@contextmanager
+def _sigint_deferred():
+    """Hold Ctrl-C back from OSQP's C code and deliver it to Python afterwards.
+
+    OSQP installs its own SIGINT handler while it works and, when the signal lands,
+    stops with status "interrupted", or finishes without noticing: either way the
+    user's Ctrl-C is swallowed (and the filter would see a solver fault). With SIGINT
+    blocked in this thread the signal stays pending and reaches Python's handler
+    (``KeyboardInterrupt``) as soon as the call returns. Two ``pthread_sigmask``
+    calls, about 1 us; where the platform has none (Windows), OSQP keeps the signal.
+    """
+    if not _CAN_BLOCK:
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGINT_ONLY)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 class QPBackend:
@@ -66,7 +90,8 @@ class QPBackend:
         an episode replay bit for bit whatever ran before it (about 0.1 ms)."""
         P, A, l, u = self._data
         wrapper = osqp.OSQP()
-        wrapper.setup(P, np.zeros(self.n), A, l, u, **self._settings)
+        with _sigint_deferred():
+            wrapper.setup(P, np.zeros(self.n), A, l, u, **self._settings)
         self._wrapper = wrapper
         self._solver = wrapper._solver
 
@@ -75,11 +100,8 @@ class QPBackend:
 
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
         every later solve): such a call returns status ``"invalid data"`` instead.
-
-        Raises:
-            KeyboardInterrupt: Ctrl-C arrived during the solve. OSQP's C code catches
-                SIGINT while it iterates and reports "interrupted"; that is the user
-                stopping the run, not a solver fault for the ladder, so it is re-raised.
+        A Ctrl-C during the solve raises ``KeyboardInterrupt`` when it returns
+        (:func:`_sigint_deferred`), never an "interrupted" status.
         """
         # A sum of squares is finite iff every entry is (absent bounds are +-1e30).
         if not math.isfinite(q @ q + Ax @ Ax + l @ l + u @ u):
@@ -88,11 +110,10 @@ class QPBackend:
         solver.update_data_vec(q=q, l=l, u=u)
         solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
         tic = time.perf_counter()
-        solver.solve()
+        with _sigint_deferred():
+            solver.solve()
         elapsed = time.perf_counter() - tic
         info = solver.info
-        if info.status_val == _SIGINT:
-            raise KeyboardInterrupt("OSQP was interrupted by SIGINT")
         x = solver.solution.x if info.status_val == _SOLVED else None
         return QPResult(x, info.status, int(info.iter), elapsed)
 

@@ -1,12 +1,14 @@
 """Ctrl-C while OSQP iterates stops the run; it is not a solver fault.
 
-Regression: OSQP's C code installs its own SIGINT handler during ``solve()`` and reports
-status "interrupted". The filter took that for a failed solve and climbed the ladder, so
-in one process a Ctrl-C that landed inside a solve (a third to a half of a step's time)
-was swallowed and the run went on. Found by a soak whose main process ignored SIGINT
-while its workers' OSQP caught it: the episodes in flight recorded "interrupted" solves.
-Now the backend re-raises it as ``KeyboardInterrupt``, and pool workers block SIGINT
-(the main process stops them).
+Regression: OSQP's C code installs its own SIGINT handler during ``solve()``. A Ctrl-C
+that landed inside a solve (a third to a half of a step's time) was swallowed: OSQP
+reported "interrupted", which the filter took for a failed solve and climbed the ladder,
+or finished without noticing; either way the run went on (``--workers 1`` evaluations
+ran to the end: a flaky failure of ``test_sigint_keeps_partial_summary.py``). Found by a
+soak whose main process ignored SIGINT while its workers' OSQP caught it: the episodes
+in flight recorded "interrupted" solves. Now SIGINT is blocked around OSQP's calls and
+delivered to Python as they return, and pool workers block it (the main process stops
+them).
 
 The first test fails without the fix; the second guards what an interrupted pooled soak
 keeps: the journal resumes to the same totals as an uninterrupted run.
@@ -30,24 +32,32 @@ from stlcbf_gym.shield.backend import QPBackend
 ROOT = Path(__file__).resolve().parents[2]
 
 
-class _InterruptedSolver:
-    """Stands in for OSQP's compiled solver: every solve ends as OSQP ends one on SIGINT."""
+class _SwallowingSolver:
+    """Stands in for OSQP's compiled solver: while it solves, its own SIGINT handler is
+    installed (as OSQP's C code does) and a Ctrl-C arrives."""
 
-    info = SimpleNamespace(status_val=osqp.SolverStatus.OSQP_SIGINT, status="interrupted", iter=7)
+    info = SimpleNamespace(status_val=osqp.SolverStatus.OSQP_SOLVED, status="solved", iter=7)
     solution = SimpleNamespace(x=np.zeros(1))
 
     def update_data_vec(self, **_): pass
 
     def update_data_mat(self, **_): pass
 
-    def solve(self): pass
+    def solve(self):
+        previous = signal.signal(signal.SIGINT, lambda *_: None)  # OSQP's listener: note it, go on
+        try:
+            signal.raise_signal(signal.SIGINT)  # the user's Ctrl-C, mid-solve
+        finally:
+            signal.signal(signal.SIGINT, previous)
 
 
-def test_interrupted_solve_raises_keyboard_interrupt():
+def test_ctrl_c_during_a_solve_raises_keyboard_interrupt_after_it():
     backend = QPBackend(sp.csc_matrix(np.eye(1)), sp.csc_matrix(np.eye(1)), np.array([-1.0]), np.array([1.0]))
-    backend._solver = _InterruptedSolver()
+    backend._solver = _SwallowingSolver()
     with pytest.raises(KeyboardInterrupt):
         backend.solve(np.zeros(1), np.array([-1.0]), np.array([1.0]), np.array([1.0]))
+    # and the signal mask is as it was: a later Ctrl-C is not held back
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
 
 
 def _soak(journal, episodes):
