@@ -33,7 +33,7 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_shield.py
 
-# The README's RL table: 200 held-out episodes per row on the randomised station (about 15 min on 2 cores).
+# The README's RL table: 200 held-out episodes per row on the randomised station (about 10 min on 2 cores).
 EVAL := $(PY) agents/evaluate.py --config configs/train_station_random.yaml --episodes 200 --seed-start 100000 --overwrite --no-progress
 rl-table: $(VENV)/.installed
 	$(EVAL) --controller nominal --mode adaptive --out $(RESULTS)/rl_nominal_adaptive
