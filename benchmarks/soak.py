@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import fcntl
 import json
 import math
 import os
@@ -247,24 +248,44 @@ class Journal:
     episodes already done; episodes are seeded one by one, so a resumed soak counts
     exactly what an uninterrupted one would.
 
+    A writer holds an exclusive ``flock`` on the file: a second soak on the same journal
+    is refused (:class:`ValueError`) instead of interleaving its lines.
+
     Args:
         path: the journal file (created with its folder if absent).
         settings: the soak's arguments that change what an episode does (JSON-ready).
+        read_only: only read what is there (it may be being written): no lock, no repair.
     """
 
-    def __init__(self, path: str | Path, settings: dict):
+    def __init__(self, path: str | Path, settings: dict, read_only: bool = False):
         self.path = Path(path)
         self.done: dict[int, dict] = {}
+        self._fh = None
         header = {"soak_journal": 1, "settings": settings, "code": code_fingerprint()}
-        if self.path.exists() and self.path.stat().st_size:
-            self._load(header)
-        else:
+        exists = self.path.exists() and self.path.stat().st_size > 0
+        if read_only:
+            if not exists:
+                raise ValueError(f"--journal {self.path}: no such journal to report on")
+            self._load(header, repair=False)
+            return
+        if not exists:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.path.write_text(json.dumps(header) + "\n")
-        self.run = 1 + max((r["run"] for r in self.done.values()), default=0)
         self._fh = open(self.path, "a")
+        try:
+            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._fh.close()
+            raise ValueError(f"--journal {self.path}: another soak is writing it") from None
+        if exists:
+            try:
+                self._load(header, repair=True)
+            except ValueError:
+                self._fh.close()
+                raise
+        self.run = 1 + max((r["run"] for r in self.done.values()), default=0)
 
-    def _load(self, header: dict) -> None:
+    def _load(self, header: dict, repair: bool) -> None:
         raw = self.path.read_bytes()
         complete = raw[: raw.rfind(b"\n") + 1]  # a torn last line (killed mid-write) is dropped
         lines = complete.decode().splitlines()
@@ -281,9 +302,8 @@ class Journal:
         for line in lines[1:]:
             episode = json.loads(line)
             self.done[episode["seed"]] = episode
-        if len(complete) != len(raw):
-            with open(self.path, "r+b") as fh:
-                fh.truncate(len(complete))
+        if repair and len(complete) != len(raw):
+            self._fh.truncate(len(complete))
 
     def append(self, episode: dict, run_elapsed_s: float) -> None:
         episode = dict(episode, run=self.run, run_elapsed_s=round(run_elapsed_s, 3))
@@ -300,28 +320,33 @@ class Journal:
         return sum(runs.values())
 
     def close(self) -> None:
-        self._fh.close()
+        if self._fh is not None:
+            self._fh.close()
 
 
 def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale: float = 1.0,
          policies=DEFAULT_POLICIES, mode: str = "adaptive", seed_start: int = DEFAULT_SEED_START,
-         fast_people: bool = False, progress: bool = False, journal: str | Path | None = None) -> dict:
+         fast_people: bool = False, progress: bool = False, journal: str | Path | None = None,
+         report_only: bool = False) -> dict:
     """Run the soak and return :func:`aggregate`'s dict (``wall_s`` included).
 
     With ``journal``, finished episodes are recorded as they end and a re-run with the same
     arguments skips them (:class:`Journal`); ``wall_s`` then sums every run's wall time.
+    ``report_only`` (with a journal) runs nothing and summarises what it holds.
     ``KeyboardInterrupt`` returns the episodes finished so far with ``"partial": True``.
     """
+    if report_only and journal is None:
+        raise ValueError("report_only needs a journal")
     policies = tuple(policies)
     jobs = [(policies[i % len(policies)], seed_start + i) for i in range(episodes)]
     record = None
     if journal is not None:
         settings = {"dt": dt, "horizon_scale": horizon_scale, "policies": list(policies), "mode": mode,
                     "seed_start": seed_start, "fast_people": fast_people}
-        record = Journal(journal, settings)
+        record = Journal(journal, settings, read_only=report_only)
     wanted = {seed for _, seed in jobs}
     results = [] if record is None else [e for s, e in record.done.items() if s in wanted]
-    todo = [job for job in jobs if record is None or job[1] not in record.done]
+    todo = [] if report_only else [job for job in jobs if record is None or job[1] not in record.done]
     chunk = 5
     chunks = [(dt, horizon_scale, fast_people, mode, todo[i:i + chunk]) for i in range(0, len(todo), chunk)]
     tic = time.perf_counter()
@@ -372,6 +397,9 @@ def main(argv=None) -> int:
     parser.add_argument("--journal", type=Path, default=None,
                         help="record each finished episode in this JSON-lines file and skip, on a re-run with the "
                              "same arguments and code, those already recorded (a long soak survives Ctrl-C)")
+    parser.add_argument("--report", action="store_true",
+                        help="with --journal: run nothing, summarise the episodes the journal holds (while a soak "
+                             "writes it, too)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
@@ -381,9 +409,11 @@ def main(argv=None) -> int:
         parser.error(f"--dt must be > 0 s, got {args.dt}")
     if not args.horizon_scale > 0:
         parser.error(f"--horizon-scale must be > 0, got {args.horizon_scale}")
+    if args.report and args.journal is None:
+        parser.error("--report needs --journal")
     try:
         result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
-                      args.seed_start, args.fast_people, args.progress, args.journal)
+                      args.seed_start, args.fast_people, args.progress, args.journal, args.report)
     except ValueError as err:  # a journal written with other arguments or code
         print(f"soak.py: error: {err}", file=sys.stderr)
         return 2
@@ -407,7 +437,7 @@ def main(argv=None) -> int:
                                               for k, p in result["per_policy"].items()}
     summary["partial"] = result["partial"]
     print(json.dumps(summary))
-    if result["partial"]:
+    if result["partial"] and not args.report:
         print(f"partial: {result['episodes']} of {args.episodes} episodes"
               + (f"; re-run the same command to resume from {args.journal}" if args.journal else ""), file=sys.stderr)
         return 130

@@ -63,7 +63,8 @@ def test_soak_cli_last_line_is_the_json_summary():
 @pytest.mark.parametrize("args,message", [(["--episodes", "0"], "--episodes must be >= 1, got 0"),
                                           (["--workers", "0"], "--workers must be >= 1, got 0"),
                                           (["--dt", "-1"], "--dt must be > 0 s, got -1"),
-                                          (["--policies", "ram,nope"], "unknown ['nope']")])
+                                          (["--policies", "ram,nope"], "unknown ['nope']"),
+                                          (["--report"], "--report needs --journal")])
 def test_soak_cli_rejects_bad_arguments(args, message):
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "soak.py"), *args], capture_output=True,
                          text=True, timeout=60, cwd=ROOT)

@@ -75,3 +75,33 @@ def test_a_file_that_is_not_a_journal_is_refused(tmp_path):
     with pytest.raises(ValueError, match="not a soak journal"):
         soak.soak(1, workers=1, journal=journal, **ARGS)
     assert journal.read_text() == "my notes\n"  # left untouched
+
+
+def test_report_runs_nothing_and_leaves_the_file_alone(tmp_path, uninterrupted):
+    journal = tmp_path / "soak.jsonl"
+    soak.soak(6, workers=1, journal=journal, **ARGS)
+    text = journal.read_text()
+    torn = text + '{"policy": "random", "se'  # a writer mid-line: report must not repair it
+    journal.write_text(torn)
+    report = soak.soak(10, workers=1, journal=journal, report_only=True, **ARGS)
+    assert journal.read_text() == torn
+    assert report["partial"] is True and report["episodes"] == 6
+    assert {k: report[k] for k in COUNTS if k != "episodes"} == {k: uninterrupted[k] for k in COUNTS if k != "episodes"}
+
+
+def test_report_without_a_journal_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="no such journal"):
+        soak.soak(1, workers=1, journal=tmp_path / "absent.jsonl", report_only=True, **ARGS)
+
+
+def test_a_second_writer_is_refused(tmp_path):
+    journal = tmp_path / "soak.jsonl"
+    settings = {"any": 1}
+    first = soak.Journal(journal, settings)
+    try:
+        with pytest.raises(ValueError, match="another soak is writing it"):
+            soak.Journal(journal, settings)
+        assert soak.Journal(journal, settings, read_only=True).done == {}  # a reader may look
+    finally:
+        first.close()
+    soak.Journal(journal, settings).close()  # free again once the first is closed
