@@ -40,8 +40,8 @@ import numpy as np
 from tqdm import tqdm
 
 from stlcbf_gym import ScenarioError, ShieldWrapper, StationEnv, load_scenario
-from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.evaluation import episode_metrics, format_table_one, run_episode, summarize, write_json
+from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.plotting import plot_barrier, plot_speed, plot_trajectory
 
 CONTROLLERS = ("nominal", "ppo", "random", "zero")
