@@ -366,9 +366,44 @@ def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale
         if record is not None:
             record.close()
     wall_s = time.perf_counter() - tic if record is None else record.wall_s()
-    out = aggregate(sorted(results, key=lambda r: r["seed"]), wall_s)
+    results.sort(key=lambda r: r["seed"])
+    out = aggregate(results, wall_s)
     out["partial"] = partial or len(results) < episodes
+    out["episode_results"] = results
     return out
+
+
+def plot_soak(results: list[dict], path: str | Path) -> None:
+    """Per policy: each episode's min clearance to obstacles (m) and min ``b`` (m), and the
+    share of steps past rung 0 (PNG, written atomically)."""
+    from matplotlib.figure import Figure
+
+    from stlcbf_gym.plotting import save_figure
+
+    names = list(dict.fromkeys(r["policy"] for r in results))
+    fig = Figure(figsize=(13, 3.8), dpi=100, layout="constrained")
+    axes = fig.subplots(1, 3)
+    rng = np.random.default_rng(0)  # horizontal jitter only
+    for i, name in enumerate(names):
+        mine = [r for r in results if r["policy"] == name]
+        for ax, key in zip(axes[:2], ("min_clearance", "min_b")):
+            y = np.array([r[key] for r in mine if math.isfinite(r[key])])
+            ax.scatter(i + rng.uniform(-0.3, 0.3, len(y)), y, s=3, alpha=0.4)
+        steps = sum(r["steps"] for r in mine)
+        past = np.sum([r["ladder_counts"][1:] for r in mine], axis=0) / max(steps, 1)
+        for rung, share in enumerate(past, start=1):
+            axes[2].bar(i + (rung - 2) * 0.27, 100 * share, width=0.27, color=f"C{rung}",
+                        label=f"rung {rung}" if i == 0 else None)
+    for ax, label in zip(axes, ("min clearance to obstacles [m]", "min b [m]", "steps on rung [%]")):
+        ax.set_xticks(range(len(names)), names, rotation=20)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].axhline(0.0, color="k", lw=0.8)
+    axes[1].axhline(0.0, color="k", lw=0.8)
+    axes[2].set_yscale("log")
+    axes[2].legend()
+    fig.suptitle(f"soak: {len(results)} shielded episodes, {sum(r['steps'] for r in results):,} steps")
+    save_figure(fig, path)
 
 
 def _policy_list(text: str) -> tuple[str, ...]:
@@ -397,6 +432,8 @@ def main(argv=None) -> int:
     parser.add_argument("--journal", type=Path, default=None,
                         help="record each finished episode in this JSON-lines file and skip, on a re-run with the "
                              "same arguments and code, those already recorded (a long soak survives Ctrl-C)")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="write a PNG of per-episode min clearance and min b, and the rung shares, per policy")
     parser.add_argument("--report", action="store_true",
                         help="with --journal: run nothing, summarise the episodes the journal holds (while a soak "
                              "writes it, too)")
@@ -436,6 +473,9 @@ def main(argv=None) -> int:
     summary["per_policy_rate_past_rung_0"] = {k: round(p["rate_steps_past_rung_0"], 6)
                                               for k, p in result["per_policy"].items()}
     summary["partial"] = result["partial"]
+    if args.plot is not None and result["episode_results"]:
+        plot_soak(result["episode_results"], args.plot)
+        print(f"plot: {args.plot}")
     print(json.dumps(summary))
     if result["partial"] and not args.report:
         print(f"partial: {result['episodes']} of {args.episodes} episodes"

@@ -105,3 +105,10 @@ def test_a_second_writer_is_refused(tmp_path):
     finally:
         first.close()
     soak.Journal(journal, settings).close()  # free again once the first is closed
+
+
+def test_plot_is_a_png_written_whole(tmp_path, uninterrupted):
+    path = tmp_path / "soak.png"
+    soak.plot_soak(uninterrupted["episode_results"], path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["soak.png"]  # no temporary file left
