@@ -46,6 +46,7 @@ from stlcbf_gym.plotting import plot_barrier, plot_speed, plot_trajectory
 
 CONTROLLERS = ("nominal", "ppo", "random", "zero")
 OUTPUTS = ("summary.json", "trajectory.png", "speed.png", "barrier.png")
+MAX_EPISODES = 10_000_000
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -80,6 +81,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--config is required (or --compare SUMMARY ...)")
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.episodes > MAX_EPISODES:
+        parser.error(f"--episodes must be <= {MAX_EPISODES:,}, got {args.episodes}")
     if args.seed_start < 0:
         parser.error(f"--seed-start must be >= 0, got {args.seed_start}")
     if args.workers is not None and args.workers < 1:
@@ -210,16 +213,27 @@ COLUMNS = (
 )
 
 
+#: What ``--compare`` reads of each summary.
+SUMMARY_KEYS = ("scenario", "controller", "mode", "episodes", "satisfaction_rate", "collision_rate",
+                "speed_violation_rate", "mean_total_time", "min_barrier", "ladder_counts", "per_episode")
+
+
 def compare(paths: list[Path]) -> int:
     """Print one row per summary: rates (with Wilson CI), mission time, intervention, jerk, room to people,
     barrier, fallbacks and, for the first episode, the missed tasks."""
     rows = []
     for path in paths:
         try:
-            rows.append(json.loads(Path(path).read_text()))
-        except (OSError, json.JSONDecodeError) as err:
+            row = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
             print(f"error: cannot read summary {path}: {err}", file=sys.stderr)
             return 2
+        missing = [k for k in SUMMARY_KEYS if not isinstance(row, dict) or k not in row]
+        if missing or not row["per_episode"]:
+            print(f"error: {path} is not a summary.json of agents/evaluate.py (missing {missing or ['per_episode entries']})",
+                  file=sys.stderr)
+            return 2
+        rows.append(row)
     print(f"{'scenario':22s} " + " ".join(f"{name:>{w}s}" for name, w in COLUMNS) + "  missed (first episode)")
     for r in rows:
         first = r["per_episode"][0]
@@ -265,7 +279,11 @@ def main(argv=None) -> int:
         print(f"error: {out} already holds {', '.join(existing)}; pass --overwrite to replace them",
               file=sys.stderr)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # a file of that name, a read-only place, ...
+        print(f"error: --out {out}: cannot create the output folder: {err.strerror or err}", file=sys.stderr)
+        return 2
 
     seeds = list(range(args.seed_start, args.seed_start + args.episodes))
     episodes, rec, filter_times, partial = run_episodes(args, seeds)

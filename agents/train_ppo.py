@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import shutil
 import sys
 import time
@@ -71,6 +72,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--total-timesteps must be >= 1, got {args.total_timesteps}")
     if args.n_envs is not None and args.n_envs < 1:
         parser.error(f"--n-envs must be >= 1, got {args.n_envs}")
+    if args.name is not None and (args.name in (".", "..") or not re.fullmatch(r"[A-Za-z0-9_.-]+", args.name)):
+        parser.error(f"--name must be a folder name of letters, digits, '_', '.' or '-' (not '.' or '..'), "
+                     f"got {args.name!r}")
     if args.resume and args.overwrite:
         parser.error("--resume and --overwrite exclude each other")
     if not args.resume and args.config is None:
@@ -92,6 +96,8 @@ def main(argv=None) -> int:
     overrides = {"seed": args.seed, "total_timesteps": args.total_timesteps, "n_envs": args.n_envs,
                  "shield": args.shield, "name": args.name}
     # -------------------------------------------------------- config and run folder
+    if args.runs_dir.exists() and not args.runs_dir.is_dir():
+        return _fail(f"--runs-dir {args.runs_dir} is not a folder")
     try:
         if args.resume:
             name = args.name
@@ -102,6 +108,7 @@ def main(argv=None) -> int:
                 return _fail(f"--resume: {run} holds no config.yaml (no run to resume)")
             config, scenario_path = load_train_config(run / "config.yaml", total_timesteps=args.total_timesteps)
             checkpoint = latest_checkpoint(run / "checkpoints")
+            existing = ()
             if checkpoint is None:
                 return _fail(f"--resume: {run / 'checkpoints'} holds no complete checkpoint (latest.json)")
         else:
@@ -127,7 +134,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)  # small MLP: one thread is fastest, and leaves the cores to the envs
     if not args.resume:
-        if run.exists() and args.overwrite:
+        if existing and args.overwrite:  # only a folder that holds a run is ever deleted
             shutil.rmtree(run)
         run.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(scenario_path, run / "scenario.yaml")

@@ -59,7 +59,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from stlcbf_gym import CONFIG_DIR, Scenario, ShieldWrapper, StationEnv
+from stlcbf_gym import CONFIG_DIR, Scenario, ScenarioError, ShieldWrapper, StationEnv
 from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, make_policy
 
@@ -262,16 +262,21 @@ class Journal:
         self.done: dict[int, dict] = {}
         self._fh = None
         header = {"soak_journal": 1, "settings": settings, "code": code_fingerprint()}
+        if self.path.exists() and not self.path.is_file():
+            raise ValueError(f"--journal {self.path}: not a regular file")
         exists = self.path.exists() and self.path.stat().st_size > 0
         if read_only:
             if not exists:
                 raise ValueError(f"--journal {self.path}: no such journal to report on")
             self._load(header, repair=False)
             return
-        if not exists:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.write_text(json.dumps(header) + "\n")
-        self._fh = open(self.path, "a")
+        try:
+            if not exists:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self.path.write_text(json.dumps(header) + "\n")
+            self._fh = open(self.path, "a")
+        except OSError as err:
+            raise ValueError(f"--journal {self.path}: cannot write it: {err.strerror or err}") from None
         try:
             fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -288,10 +293,12 @@ class Journal:
     def _load(self, header: dict, repair: bool) -> None:
         raw = self.path.read_bytes()
         complete = raw[: raw.rfind(b"\n") + 1]  # a torn last line (killed mid-write) is dropped
-        lines = complete.decode().splitlines()
         try:
+            lines = complete.decode("utf-8").splitlines()
             found = json.loads(lines[0]) if lines else {}
-        except json.JSONDecodeError:
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            lines, found = [], {}
+        if not isinstance(found, dict):
             found = {}
         if found.get("soak_journal") != 1:
             raise ValueError(f"--journal {self.path}: not a soak journal (first line {lines[:1]})")
@@ -299,9 +306,13 @@ class Journal:
             if found.get(key) != header[key]:
                 raise ValueError(f"--journal {self.path}: written with {key} {found.get(key)}, this run has "
                                  f"{header[key]}; use a new journal file to start afresh")
-        for line in lines[1:]:
-            episode = json.loads(line)
-            self.done[episode["seed"]] = episode
+        for number, line in enumerate(lines[1:], start=2):
+            try:
+                episode = json.loads(line)
+                self.done[int(episode["seed"])] = episode
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                raise ValueError(f"--journal {self.path}: line {number} is not an episode record: {line[:80]!r}; "
+                                 f"the file is damaged (remove that line, or use a new journal)") from None
         if repair and len(complete) != len(raw):
             self._fh.truncate(len(complete))
 
@@ -442,10 +453,18 @@ def main(argv=None) -> int:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.seed_start < 0:
+        parser.error(f"--seed-start must be >= 0, got {args.seed_start}")
     if args.dt is not None and not args.dt > 0:
         parser.error(f"--dt must be > 0 s, got {args.dt}")
-    if not args.horizon_scale > 0:
-        parser.error(f"--horizon-scale must be > 0, got {args.horizon_scale}")
+    if not 0 < args.horizon_scale < math.inf:
+        parser.error(f"--horizon-scale must be a finite number > 0, got {args.horizon_scale}")
+    try:  # the scenario every worker builds, checked once here
+        randomised_station(args.dt, args.horizon_scale, args.fast_people)
+    except ScenarioError as err:
+        parser.error(f"--dt {args.dt} / --horizon-scale {args.horizon_scale} give an invalid station: {err}")
+    if args.plot is not None and not args.plot.parent.is_dir():
+        parser.error(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
     if args.report and args.journal is None:
         parser.error("--report needs --journal")
     try:

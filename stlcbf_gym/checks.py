@@ -8,14 +8,19 @@ import numpy as np
 
 
 def finite_vector(value, name: str, length: int, meaning: str) -> np.ndarray:
-    """``value`` as a float array of shape (length,), or ValueError naming ``name``."""
+    """``value`` as a float array of shape (length,), or ValueError naming ``name``.
+
+    Real numbers only: strings, booleans and complex numbers are refused (numpy would
+    convert ``"1"`` silently and drop an imaginary part with only a warning).
+    """
     try:
-        arr = np.asarray(value, dtype=float)
-        ok = arr.shape == (length,) and math.isfinite(arr @ arr)
+        raw = np.asarray(value)
+        arr = raw.astype(float, copy=False) if raw.dtype.kind in "iuf" else None
+        ok = arr is not None and arr.shape == (length,) and all(map(math.isfinite, arr.tolist()))
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise ValueError(f"{name} must be a finite array of shape ({length},) ({meaning}), got {value!r}")
+        raise ValueError(f"{name} must be a finite array of shape ({length},) of real numbers ({meaning}), got {value!r}")
     return arr
 
 

@@ -45,12 +45,12 @@ from typing import Annotated, Callable, Literal
 
 import gymnasium as gym
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
 
 from .atomic import atomic_write, write_json
+from .config_files import format_validation_errors, read_yaml_mapping
 from .envs import StationEnv
 from .scenario import Scenario, ScenarioError, load_scenario
 from .wrappers import ShieldWrapper
@@ -137,6 +137,8 @@ class TrainConfig(_Model):
 
     @model_validator(mode="after")
     def _checks(self):
+        if self.name in (".", ".."):
+            raise ValueError(f"field 'name' = {self.name!r} must name a folder inside the runs folder, not '.' or '..'")
         lo, hi = self.train_seeds
         if not lo < hi:
             raise ValueError(f"field 'train_seeds' = [{lo}, {hi}] must have low < high")
@@ -159,29 +161,13 @@ def load_train_config(path: str | Path, **overrides) -> tuple[TrainConfig, Path]
     Raises:
         ConfigError: missing file, YAML error, invalid field, or an invalid scenario file.
     """
+    data = read_yaml_mapping(path, "training config", ConfigError)
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"training config {str(path)!r} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ConfigError(f"training config {str(path)!r}: YAML syntax error{where}: "
-                          f"{getattr(err, 'problem', None) or err}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"training config {str(path)!r}: expected a mapping at the top level, got "
-                          f"{type(data).__name__}")
     data.update({k: v for k, v in overrides.items() if v is not None})
     try:
         config = TrainConfig.model_validate(data)
     except ValidationError as err:
-        lines = []
-        for e in err.errors():
-            field = ".".join(str(part) for part in e["loc"])
-            msg = e["msg"].removeprefix("Value error, ")
-            lines.append(f"  field '{field}' = {e['input']!r}: {msg}" if field else f"  {msg}")
-        raise ConfigError(f"training config {str(path)!r}:\n" + "\n".join(lines)) from None
+        raise ConfigError(f"training config {str(path)!r}:\n" + format_validation_errors(err)) from None
     scenario_path = Path(config.scenario)
     if not scenario_path.is_absolute():
         scenario_path = (path.parent / scenario_path).resolve()

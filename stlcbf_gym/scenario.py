@@ -2,9 +2,9 @@
 
 A scenario holds the named places, the STL mission as text, the robot, the speed
 zones, the obstacles, the filter parameters, ``dt`` and the horizon. Files are read
-with ``yaml.safe_load`` only and validated on load: every bad value raises
-:class:`ScenarioError`, whose message names the field, the value given and what is
-allowed. Validation is done with pydantic models (``extra="forbid"``, so unknown keys
+with a ``yaml.SafeLoader`` that refuses duplicate keys (``config_files``) and validated
+on load: every bad value raises :class:`ScenarioError`, whose message names the field,
+the value given and what is allowed. No number may be NaN or infinite. Validation is done with pydantic models (``extra="forbid"``, so unknown keys
 are errors too), plus cross-field checks that pydantic cannot express (the formula
 parses, its places exist, the horizon covers it, goals are clear of obstacles, ...).
 
@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
+from .config_files import format_validation_errors, read_yaml_mapping
 from .stl import Formula, Predicate, STLParseError, parse, tasks
 
 Point = tuple[float, float]
@@ -32,7 +32,15 @@ class ScenarioError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+#: Limits that keep the arithmetic far from overflow (float32 observations, the QP's
+#: rows scaled by u_max): coordinates within 1e6 m, wheel speeds within 1e5 rad/s, and
+#: episodes of at most 1e8 steps.
+MAX_COORDINATE = 1e6
+MAX_WHEEL_SPEED = 1e5
+MAX_STEPS = 1e8
 
 
 class Interval(_Model):
@@ -70,6 +78,15 @@ class MapSpec(_Model):
     x: Interval
     y: Interval
 
+    @model_validator(mode="after")
+    def _bounded(self):
+        for axis in ("x", "y"):
+            iv = getattr(self, axis)
+            if max(abs(iv.low), abs(iv.high)) > MAX_COORDINATE:
+                raise ValueError(f"field '{axis}' = [{iv.low}, {iv.high}] must lie within "
+                                 f"[-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] m")
+        return self
+
     def contains(self, p, margin: float = 0.0) -> bool:
         return self.x.low + margin <= p[0] <= self.x.high - margin and self.y.low + margin <= p[1] <= self.y.high - margin
 
@@ -88,7 +105,7 @@ class RobotSpec(_Model):
 
     wheel_radius: PositiveFloat = 0.02
     body_radius: PositiveFloat = 0.2
-    u_max: PositiveFloat = 200.0
+    u_max: Annotated[float, Field(gt=0, le=MAX_WHEEL_SPEED)] = 200.0
     start_place: str
     start_heading: float = 0.0
     start_perturbation: NonNegativeFloat = 0.0
@@ -99,7 +116,9 @@ class Region(_Model):
     """A polygonal speed zone (e.g. the corridor).
 
     Attributes:
-        name: label. polygon: vertices (>= 3), m, in order. limit: v_max inside, m/s.
+        name: label. polygon: vertices (>= 3 distinct), m, in order; a last vertex equal
+            to the first (a closed ring, as many tools write it) is dropped.
+        limit: v_max inside, m/s.
         obstacle_free: random placement keeps obstacles (and their crowd) out of it.
     """
 
@@ -107,6 +126,25 @@ class Region(_Model):
     polygon: Annotated[list[Point], Field(min_length=3)]
     limit: PositiveFloat
     obstacle_free: bool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _open_ring(cls, value):
+        ring = value.get("polygon") if isinstance(value, dict) else None
+        if isinstance(ring, list) and len(ring) > 3 and ring[0] == ring[-1]:
+            value = {**value, "polygon": ring[:-1]}
+        return value
+
+    @model_validator(mode="after")
+    def _proper(self):
+        pts = self.polygon
+        for i, (a, b) in enumerate(zip(pts, pts[1:] + pts[:1])):
+            if a == b:
+                raise ValueError(f"field 'polygon': vertices {i} and {(i + 1) % len(pts)} are the same point {list(a)}")
+        area = 0.5 * abs(sum(ax * by - bx * ay for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])))
+        if area <= 1e-9:
+            raise ValueError(f"field 'polygon' = {[list(p) for p in pts]} encloses no area (collinear vertices)")
+        return self
 
 
 class Crowd(_Model):
@@ -251,12 +289,10 @@ class Scenario(_Model):
             formula = parse(self.formula)
         except STLParseError as err:
             raise ValueError(f"field 'formula': {err}") from None
-        tight = sorted({str(pred) for pred in _predicates(formula) if pred.is_upper_bound and pred.threshold <= 0.0})
-        if tight:
-            raise ValueError(
-                f"field 'formula': the tolerance eps of {tight} must be > 0 m (dist(place) <= eps with eps = 0 "
-                f"can only hold at one point, and the barrier needs h_opt = eps > 0)"
-            )
+        try:
+            check_reach_tolerances(formula)
+        except ValueError as err:
+            raise ValueError(f"field 'formula': {err}") from None
         unknown = sorted(formula.places() - set(self.places))
         if unknown:
             raise ValueError(
@@ -266,6 +302,9 @@ class Scenario(_Model):
             raise ValueError(
                 f"field 'horizon' = {self.horizon} s is shorter than the formula's horizon {formula.horizon} s"
             )
+        if self.horizon / self.dt > MAX_STEPS:
+            raise ValueError(f"fields 'horizon' = {self.horizon} s and 'dt' = {self.dt} s make "
+                             f"{self.horizon / self.dt:.3g} steps; at most {MAX_STEPS:g} are allowed")
         if self.robot.start_place not in self.places:
             raise ValueError(
                 f"field 'robot.start_place' = {self.robot.start_place!r} is not in 'places' ({sorted(self.places)})"
@@ -277,6 +316,12 @@ class Scenario(_Model):
                     f"field 'places.{name}' = {list(p)} lies outside the map x in [{self.map.x.low + L}, "
                     f"{self.map.x.high - L}], y in [{self.map.y.low + L}, {self.map.y.high - L}] (map less body radius)"
                 )
+        start, half = self.places[self.robot.start_place], self.robot.start_perturbation
+        room = min(start[0] - self.map.x.low, self.map.x.high - start[0],
+                   start[1] - self.map.y.low, self.map.y.high - start[1]) - L
+        if half > room:
+            raise ValueError(f"field 'robot.start_perturbation' = {half} m can start the robot outside the map: "
+                             f"the start {list(start)} leaves room for at most {max(room, 0.0):.4g} m")
         for kind, obstacles in (("static", self.obstacles.static), ("moving", self.obstacles.moving)):
             for i, ob in enumerate(obstacles):
                 reach = ob.radius + getattr(ob, "amplitude", 0.0) + L
@@ -321,7 +366,15 @@ class Scenario(_Model):
         try:
             return cls.model_validate(data)
         except ValidationError as err:
-            raise ScenarioError(f"scenario {source}:\n" + _format_errors(err)) from None
+            raise ScenarioError(f"scenario {source}:\n" + format_validation_errors(err)) from None
+
+
+def check_reach_tolerances(formula: Formula) -> None:
+    """ValueError unless every ``dist(place) <= eps`` (or ``<``) of ``formula`` has ``eps > 0`` m."""
+    tight = sorted({str(pred) for pred in _predicates(formula) if pred.is_upper_bound and pred.threshold <= 0.0})
+    if tight:
+        raise ValueError(f"the tolerance eps of {tight} must be > 0 m (dist(place) <= eps with eps = 0 can only "
+                         f"hold at one point, and the barrier needs h_opt = eps > 0)")
 
 
 def _predicates(formula: Formula) -> list[Predicate]:
@@ -402,38 +455,12 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
         )
 
 
-def _format_errors(err: ValidationError) -> str:
-    lines = []
-    for e in err.errors():
-        field = ".".join(str(part) for part in e["loc"])
-        msg = e["msg"].removeprefix("Value error, ")
-        if field and e["type"] == "missing":
-            lines.append(f"  field '{field}' is required but missing")
-        elif field:
-            lines.append(f"  field '{field}' = {e['input']!r}: {msg}")
-        else:
-            lines.append(f"  {msg}")
-    return "\n".join(lines)
-
-
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario YAML file (``yaml.safe_load`` only).
+    """Read and validate a scenario YAML file (a ``yaml.SafeLoader``: no Python objects).
 
     Raises:
-        ScenarioError: missing or empty file, YAML syntax error (with its line), or any
-            invalid field.
+        ScenarioError: a missing, empty, non-UTF-8 or non-mapping file, a YAML syntax
+            error or duplicate key (with its line), or any invalid field.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"scenario file {str(path)!r} does not exist")
-    text = path.read_text()
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(err, "problem", None) or str(err)
-        raise ScenarioError(f"scenario file {str(path)!r}: YAML syntax error{where}: {problem}") from None
-    if data is None:
-        raise ScenarioError(f"scenario file {str(path)!r} is empty")
+    data = read_yaml_mapping(path, "scenario file", ScenarioError)
     return Scenario.from_dict(data, source=repr(str(path)))

@@ -93,6 +93,7 @@ class StationEnv(gym.Env):
         self._renderer = None
         self.state = np.zeros(3)
         self.step_index = 0
+        self._trail = None  # set by reset(); step() refuses to run before it
 
     def _observation_bounds(self) -> gym.spaces.Box:
         m, T = self.scenario.map, self.horizon
@@ -147,6 +148,8 @@ class StationEnv(gym.Env):
         return self._observation(), {"time": 0.0}
 
     def step(self, action):
+        if self._trail is None:
+            raise RuntimeError("StationEnv.step() was called before reset(); call reset(seed=...) first")
         u = self.action_to_wheels(action)
         current = self.mission.current
         self.state = self.robot.step(self.state, u, self.dt)

@@ -53,13 +53,19 @@ from ..barrier import STLBarrier
 from ..checks import finite_float, finite_vector
 from ..mission import Mission
 from ..robot import OmniRobot
-from ..scenario import FilterSpec, Scenario
+from ..scenario import FilterSpec, Scenario, check_reach_tolerances
 from ..stl import Formula, parse
 from ..world import World
 from .backend import QPResult, SlackQP
 from .constraints import NO_BOUND, ConstraintSet
 
 MODES = ("adaptive", "fixed")
+#: A reference may ask for at most this many times the wheel bound (``ValueError``
+#: beyond: OSQP's data would lose precision, and no policy means it). The env's actions
+#: stay within about 1.1 u_max. Far outside the wheel box ADMM converges slowly: with
+#: random directions at 10 u_max the plain QP missed its iteration limit on 13 of 40
+#: draws (rung 2 then answered, safely), at 100 u_max on all of them.
+U_REF_LIMIT = 1e3
 HARD_SLACK_FACTOR = 100.0
 
 
@@ -93,11 +99,21 @@ class SafetyFilter:
                  mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = True):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        dt = finite_float(dt, "dt", "> 0 s")  # finite, a number
         if not dt > 0:
             raise ValueError(f"dt must be > 0 s, got {dt!r}")
-        self.robot, self.world, self.dt, self.mode, self.timing = robot, world, float(dt), mode, timing
+        for name, value, cls in (("robot", robot, OmniRobot), ("world", world, World),
+                                 ("params", params if params is not None else FilterSpec(), FilterSpec)):
+            if not isinstance(value, cls):
+                raise TypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__} {value!r:.80}")
+        if not isinstance(formula, (str, Formula)):
+            raise TypeError(f"formula must be STL text or a parsed Formula, got {type(formula).__name__} {formula!r:.80}")
+        if not isinstance(places, dict):
+            raise TypeError(f"places must be a dict name -> (x, y) in m, got {type(places).__name__} {places!r:.80}")
+        self.robot, self.world, self.dt, self.mode, self.timing = robot, world, dt, mode, timing
         self.params = params = params or FilterSpec()
         formula = parse(formula) if isinstance(formula, str) else formula
+        check_reach_tolerances(formula)
         missing = sorted(formula.places() - set(places))
         if missing:
             raise ValueError(f"places must define every place the formula uses: missing {missing} "
@@ -112,7 +128,7 @@ class SafetyFilter:
         n_obs = world.n_obstacles
         self.cons = ConstraintSet(robot, params.polygon_sides, n_obs, tuple(bounds), params.k_alpha,
                                   params.k_obstacle, params.k_wall, params.obstacle_margin)
-        self._setup_qps(np.eye(3) if Q is None else np.asarray(Q, dtype=float))
+        self._setup_qps(np.eye(3) if Q is None else self._matrix(Q))
         self.reset()
 
     @classmethod
@@ -126,9 +142,16 @@ class SafetyFilter:
                    (m.x.low, m.x.high, m.y.low, m.y.high), scenario.dt, scenario.filter, mode, timing=timing)
 
     # ------------------------------------------------------------------ set-up
+    @staticmethod
+    def _matrix(Q) -> np.ndarray:
+        try:
+            return np.asarray(Q, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"Q must be a symmetric positive definite (3, 3) matrix, got {Q!r:.80}") from None
+
     def _setup_qps(self, Q: np.ndarray) -> None:
         """Three OSQP problems, each set up once: plain, STL-relaxed, emergency."""
-        if Q.shape != (3, 3) or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) <= 0:
+        if Q.shape != (3, 3) or not np.isfinite(Q).all() or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) <= 0:
             raise ValueError(f"Q must be a symmetric positive definite (3, 3) matrix, got {Q.tolist()}")
         Qz = Q / np.max(np.abs(Q))  # cost in z = u / u_max: same minimiser, O(1) entries
         c, w = self.cons, self.params.slack_weight
@@ -171,7 +194,7 @@ class SafetyFilter:
         Args:
             state: ``[p_x, p_y, theta]``, shape (3,), m, m, rad.
             t: time, s (non-decreasing over an episode).
-            u_ref: reference wheel speeds, shape (3,), rad/s.
+            u_ref: reference wheel speeds, shape (3,), rad/s, within +-``U_REF_LIMIT`` u_max.
         Returns:
             ``u_safe`` (3,) rad/s, and the info dict (keys in the README's info contract).
         """
@@ -217,6 +240,9 @@ class SafetyFilter:
     def _check_inputs(self, state, t, u_ref) -> tuple[np.ndarray, float, np.ndarray]:
         state = finite_vector(state, "state", 3, "[p_x m, p_y m, theta rad]")
         u_ref = finite_vector(u_ref, "u_ref", 3, "wheel speeds, rad/s")
+        if max(map(abs, u_ref.tolist())) > U_REF_LIMIT * self.robot.u_max:
+            raise ValueError(f"u_ref must lie within +-{U_REF_LIMIT:g} u_max = +-{U_REF_LIMIT * self.robot.u_max:g} "
+                             f"rad/s (the QP's numbers stay well scaled), got {u_ref.tolist()}")
         t = finite_float(t, "t", "a finite time in s")
         if t < self._last_t:
             raise ValueError(f"time runs backwards: t = {t} s after t = {self._last_t} s; call reset() for a new episode")

@@ -60,6 +60,11 @@ _UNSUPPORTED = {
 }
 
 
+#: Deepest nesting of operators and parentheses a formula may have (the parser and the
+#: tree's walks are recursive; missions need a handful of levels).
+MAX_DEPTH = 100
+
+
 class STLParseError(ValueError):
     """Syntax error at 0-based character ``position`` of ``text``; ``expected`` says what fits there."""
 
@@ -98,6 +103,7 @@ class _Parser:
         self.text = text
         self.tokens = _tokenize(text)
         self.index = 0
+        self.depth = 0
         self.positions: dict[int, int] = {}  # id(node) -> position of its operator/atom (not And)
 
     # -- token helpers -------------------------------------------------------
@@ -139,6 +145,13 @@ class _Parser:
             raise self.fail(token, f"a finite number ({what})")
         return value, self.advance()
 
+    def nest(self, token: _Token) -> None:
+        """One level deeper (an operator or a parenthesis); the tree's recursive walks stay shallow."""
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            raise STLParseError(self.text, token.position, "a less deeply nested formula",
+                                f"the formula nests deeper than {MAX_DEPTH} levels of operators and parentheses")
+
     def record(self, node: Formula, position: int) -> Formula:
         self.positions.setdefault(id(node), position)
         return node
@@ -158,7 +171,10 @@ class _Parser:
             return left
         operator = self.advance()
         a, b = self.interval("U")
-        return self.record(Until(a, b, left, self.until()), operator.position)
+        self.nest(operator)
+        node = self.record(Until(a, b, left, self.until()), operator.position)
+        self.depth -= 1
+        return node
 
     def conj(self) -> Formula:
         children = [self.unary()]
@@ -171,20 +187,27 @@ class _Parser:
         token = self.peek()
         if self.at("!") or self.at("not"):
             self.advance()
-            return self.record(Not(self.unary()), token.position)
-        if self.at_keyword("F") or self.at_keyword("G"):
+            self.nest(token)
+            node = self.record(Not(self.unary()), token.position)
+        elif self.at_keyword("F") or self.at_keyword("G"):
             self.advance()
             a, b = self.interval(token.text)
             cls = Eventually if token.text == "F" else Always
-            return self.record(cls(a, b, self.unary()), token.position)
-        return self.primary()
+            self.nest(token)
+            node = self.record(cls(a, b, self.unary()), token.position)
+        else:
+            return self.primary()
+        self.depth -= 1
+        return node
 
     def primary(self) -> Formula:
         token = self.peek()
         if self.at("("):
             self.advance()
+            self.nest(token)
             node = self.until()
             self.expect(")", f"to close '(' at position {token.position}")
+            self.depth -= 1
             return node
         if self.at("true"):
             self.advance()

@@ -1,0 +1,31 @@
+"""Regression: scenario numbers accepted ``.nan`` and ``.inf`` (pydantic allows them by
+default). ``robot.twist_scale: [.inf, 3, 1]`` or ``robot.start_heading: .nan`` put NaN
+into the unshielded robot's state without any error; ``u_max: .inf``, a map side at
+``.inf`` or an obstacle centre at ``.nan`` left the filter braking on every step."""
+import copy
+
+import pytest
+import yaml
+
+import stlcbf_gym as sg
+
+BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("path,value", [
+    (("robot", "twist_scale"), [INF, 3.0, 1.0]), (("robot", "start_heading"), NAN), (("robot", "u_max"), INF),
+    (("map", "x"), [0.0, INF]), (("obstacles", "static", 0, "center"), [NAN, 9.6]),
+    (("obstacles", "moving", 0, "phase"), NAN), (("obstacles", "moving", 0, "angular_speed"), NAN),
+    (("zones", "crowd", "radius"), INF), (("horizon",), INF), (("filter", "b0"), NAN),
+])
+def test_nan_and_inf_are_refused_by_name(path, value):
+    data = copy.deepcopy(BASE)
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.Scenario.from_dict(data)
+    msg = str(err.value)
+    assert f"field '{'.'.join(str(k) for k in path)}" in msg and "finite number" in msg

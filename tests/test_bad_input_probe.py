@@ -1,0 +1,191 @@
+"""Bad input found by an adversarial probe (issue 4, §1), each refused by name.
+
+Every case here got past validation before, or failed deep inside numpy, pydantic,
+YAML or OSQP. The NaN/inf ones let NaN reach the robot unshielded (they have a
+regression test too: ``tests/regressions/test_nan_and_inf_in_scenarios.py``).
+"""
+import copy
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+import stlcbf_gym as sg
+from stlcbf_gym import OmniRobot, SafetyFilter, World
+from stlcbf_gym.scenario import FilterSpec, ObstaclesSpec, ZonesSpec
+from stlcbf_gym.stl import STLParseError, parse
+from stlcbf_gym.stl.parser import MAX_DEPTH
+
+BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+
+
+def broken(mutate) -> str:
+    data = copy.deepcopy(BASE)
+    mutate(data)
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.Scenario.from_dict(data)
+    return str(err.value)
+
+
+# ------------------------------------------------------------------ scenario values
+@pytest.mark.parametrize("where,value", [
+    (("robot", "u_max"), 1e6), (("map", "x"), [0.0, 2e6]),
+])
+def test_values_that_overflow_the_arithmetic(where, value):
+    def mutate(d):
+        d[where[0]][where[1]] = value
+    msg = broken(mutate)
+    named = f"field '{where[0]}.{where[1]}'" in msg or (f"field '{where[0]}'" in msg and f"field '{where[1]}'" in msg)
+    assert named and repr(value)[:6] in msg and ("100000" in msg or "1e+06" in msg)
+
+
+@pytest.mark.parametrize("horizon,dt", [(1e300, 0.01), (60.0, 1e-300), (2e6, 0.01)])
+def test_episodes_of_more_than_1e8_steps(horizon, dt):
+    msg = broken(lambda d: d.update(horizon=horizon, dt=dt))
+    assert "'horizon'" in msg and "'dt'" in msg and "at most 1e+08" in msg
+
+
+def test_start_perturbation_that_leaves_the_map():
+    msg = broken(lambda d: d["robot"].__setitem__("start_perturbation", 100.0))
+    assert "field 'robot.start_perturbation' = 100.0" in msg and "outside the map" in msg
+
+
+def test_closed_polygon_ring_is_opened():
+    data = copy.deepcopy(BASE)
+    ring = data["zones"]["regions"][0]["polygon"]
+    data["zones"]["regions"][0]["polygon"] = ring + [ring[0]]
+    sc = sg.Scenario.from_dict(data)
+    assert [list(p) for p in sc.zones.regions[0].polygon] == ring
+    env = sg.StationEnv(sc)  # the zone geometry divided by the closing edge's zero length
+    env.reset(seed=0)
+    env.step(np.zeros(3))
+
+
+@pytest.mark.parametrize("polygon,problem", [
+    ([[8, 1], [8, 1], [32, 1], [32, 4]], "same point"),
+    ([[0, 0], [1, 1], [2, 2]], "no area"),
+])
+def test_degenerate_polygons(polygon, problem):
+    msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("polygon", polygon))
+    assert "field 'zones.regions.0'" in msg and "field 'polygon'" in msg and problem in msg
+
+
+# ------------------------------------------------------------------ files
+def write(tmp_path, text: bytes | str, name="s.yaml"):
+    path = tmp_path / name
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return path
+
+
+def test_duplicate_key_is_refused_with_its_line(tmp_path):
+    text = (sg.CONFIG_DIR / "train_station.yaml").read_text() + "\ndt: 0.02\n"
+    with pytest.raises(sg.ScenarioError, match=r"duplicate key 'dt'.*|line \d+.*duplicate key 'dt'"):
+        sg.load_scenario(write(tmp_path, text))
+
+
+def test_non_utf8_file_names_the_file(tmp_path):
+    path = write(tmp_path, b"name: caf\xe9\n")
+    with pytest.raises(sg.ScenarioError, match=r"s\.yaml' is not UTF-8 text \(byte 9"):
+        sg.load_scenario(path)
+
+
+@pytest.mark.parametrize("bad", [None, 5, ["a.yaml"]])
+def test_path_of_the_wrong_type(bad):
+    with pytest.raises(sg.ScenarioError, match=r"scenario file must be a path \(str or os.PathLike\), got"):
+        sg.load_scenario(bad)
+
+
+def test_a_folder_is_not_a_scenario(tmp_path):
+    with pytest.raises(sg.ScenarioError, match="is not a regular file"):
+        sg.load_scenario(tmp_path)
+
+
+def test_yaml_nested_too_deeply(tmp_path):
+    path = write(tmp_path, "a: " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(sg.ScenarioError, match="nested too deeply"):
+        sg.load_scenario(path)
+
+
+def test_alias_bomb_gives_a_short_message(tmp_path):
+    levels = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    levels += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 9)]  # 9^9 leaves
+    path = write(tmp_path, "\n".join(levels) + "\n")
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.load_scenario(path)
+    assert len(str(err.value)) < 5000 and "a8" in str(err.value)
+
+
+# ------------------------------------------------------------------ formulas
+@pytest.mark.parametrize("text", ["(" * 300 + "true" + ")" * 300, "!" * 400 + "true",
+                                  " U[0,1] ".join(["true"] * 2000)])
+def test_formula_nested_too_deeply(text):
+    with pytest.raises(STLParseError, match=f"nests deeper than {MAX_DEPTH} levels") as err:
+        parse(text, fragment=False)
+    assert err.value.position == MAX_DEPTH or err.value.position > 0
+
+
+def test_formula_just_within_the_depth_limit():
+    assert parse("(" * (MAX_DEPTH - 1) + "true" + ")" * (MAX_DEPTH - 1), fragment=False) is not None
+
+
+# ------------------------------------------------------------------ env and arrays
+def test_step_before_reset_on_a_bare_env():
+    env = sg.StationEnv(sg.load_scenario(sg.CONFIG_DIR / "train_station.yaml"))
+    with pytest.raises(RuntimeError, match=r"step\(\) was called before reset\(\)"):
+        env.step(np.zeros(3))
+
+
+@pytest.mark.parametrize("action", [["1", "0", "0"], [1 + 1j, 0, 0], [True, False, True]])
+def test_actions_that_are_not_real_numbers(action):
+    env = sg.StationEnv(sg.load_scenario(sg.CONFIG_DIR / "train_station.yaml"))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must be a finite array of shape \(3,\) of real numbers"):
+        env.step(action)
+
+
+def test_huge_finite_action_is_clipped_not_called_infinite():
+    """|a| > 1.3e154 overflowed the sum of squares that checked finiteness."""
+    env = sg.StationEnv(sg.load_scenario(sg.CONFIG_DIR / "train_station.yaml"))
+    env.reset(seed=0)
+    np.testing.assert_array_equal(env.action_to_wheels(np.array([1e200, 0.0, 0.0])),
+                                  env.action_to_wheels(np.array([1.0, 0.0, 0.0])))
+
+
+# ------------------------------------------------------------------ the standalone filter
+WORLD = World(ZonesSpec(default_limit=1.5), ObstaclesSpec())
+ARGS = dict(robot=OmniRobot(), formula="F[0,10](dist(goal) <= 0.2)", places={"goal": (8.0, 5.0)}, world=WORLD,
+            map_bounds=(0, 10, 0, 10), dt=0.01)
+
+
+@pytest.mark.parametrize("change,error,message", [
+    ({"Q": np.diag([np.inf, 1.0, 1.0])}, ValueError, r"Q must be a symmetric positive definite .* got .*inf"),
+    ({"Q": "eye"}, ValueError, r"Q must be .* got 'eye'"),
+    ({"dt": "0.01"}, ValueError, r"dt must be > 0 s, got '0.01'"),
+    ({"dt": None}, ValueError, r"dt must be > 0 s, got None"),
+    ({"dt": math.inf}, ValueError, r"dt must be > 0 s, got inf"),
+    ({"formula": 5}, TypeError, r"formula must be STL text or a parsed Formula, got int 5"),
+    ({"world": None}, TypeError, r"world must be a World, got NoneType"),
+    ({"robot": None}, TypeError, r"robot must be a OmniRobot, got NoneType"),
+    ({"params": {"k_alpha": 1.0}}, TypeError, r"params must be a FilterSpec, got dict"),
+    ({"places": None}, TypeError, r"places must be a dict name -> \(x, y\) in m, got NoneType"),
+    ({"formula": "F[0,10](dist(goal) <= 0)"}, ValueError, r"tolerance eps .* must be > 0 m"),
+])
+def test_filter_constructor_arguments(change, error, message):
+    with pytest.raises(error, match=message):
+        SafetyFilter(**{**ARGS, **change})
+
+
+@pytest.mark.parametrize("field,value", [("u_max", 0.0), ("wheel_radius", "a"), ("body_radius", math.nan)])
+def test_robot_parameters(field, value):
+    with pytest.raises(ValueError, match=f"{field} must be a finite number > 0"):
+        OmniRobot(**{field: value})
+
+
+def test_filter_refuses_a_reference_beyond_its_limit_and_takes_one_within():
+    shield = SafetyFilter(**ARGS, params=FilterSpec())
+    state = np.array([1.0, 5.0, 0.0])
+    with pytest.raises(ValueError, match=r"u_ref must lie within \+-1000 u_max"):
+        shield(state, 0.0, np.array([1e100, 0.0, 0.0]))
+    u, info = shield(state, 0.0, np.array([1e5, 0.0, 0.0]))  # 500 u_max: projected, bounded
+    assert np.all(np.abs(u) <= shield.robot.u_max * (1 + 1e-6)) and np.all(np.isfinite(u))
