@@ -4,9 +4,10 @@ A scenario holds the named places, the STL mission as text, the robot, the speed
 zones, the obstacles, the filter parameters, ``dt`` and the horizon. Files are read
 with a ``yaml.SafeLoader`` that refuses duplicate keys (``config_files``) and validated
 on load: every bad value raises :class:`ScenarioError`, whose message names the field,
-the value given and what is allowed. No number may be NaN or infinite. Validation is done with pydantic models (``extra="forbid"``, so unknown keys
-are errors too), plus cross-field checks that pydantic cannot express (the formula
-parses, its places exist, the horizon covers it, goals are clear of obstacles, ...).
+the value given and what is allowed. No number may be NaN or infinite. Validation is
+done with pydantic models (``extra="forbid"``, so unknown keys are errors too), plus
+cross-field checks that pydantic cannot express (the formula parses, its places exist,
+the horizon covers it, goals are clear of obstacles, ...).
 
 Units: metres, seconds, radians; speeds m/s; wheel speeds rad/s.
 """
