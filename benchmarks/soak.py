@@ -254,7 +254,8 @@ class Journal:
     Args:
         path: the journal file (created with its folder if absent).
         settings: the soak's arguments that change what an episode does (JSON-ready).
-        read_only: only read what is there (it may be being written): no lock, no repair.
+        read_only: only read what is there (it may be being written): no lock, no repair,
+            and a journal of other code is read too (``code`` says whose it is).
     """
 
     def __init__(self, path: str | Path, settings: dict, read_only: bool = False):
@@ -262,13 +263,14 @@ class Journal:
         self.done: dict[int, dict] = {}
         self._fh = None
         header = {"soak_journal": 1, "settings": settings, "code": code_fingerprint()}
+        self.code = header["code"]  # whose episodes these are (an old journal's, once read)
         if self.path.exists() and not self.path.is_file():
             raise ValueError(f"--journal {self.path}: not a regular file")
         exists = self.path.exists() and self.path.stat().st_size > 0
         if read_only:
             if not exists:
                 raise ValueError(f"--journal {self.path}: no such journal to report on")
-            self._load(header, repair=False)
+            self._load(header, read_only=True)
             return
         try:
             if not exists:
@@ -284,13 +286,13 @@ class Journal:
             raise ValueError(f"--journal {self.path}: another soak is writing it") from None
         if exists:
             try:
-                self._load(header, repair=True)
+                self._load(header, read_only=False)
             except ValueError:
                 self._fh.close()
                 raise
         self.run = 1 + max((r["run"] for r in self.done.values()), default=0)
 
-    def _load(self, header: dict, repair: bool) -> None:
+    def _load(self, header: dict, read_only: bool) -> None:
         raw = self.path.read_bytes()
         complete = raw[: raw.rfind(b"\n") + 1]  # a torn last line (killed mid-write) is dropped
         try:
@@ -302,7 +304,8 @@ class Journal:
             found = {}
         if found.get("soak_journal") != 1:
             raise ValueError(f"--journal {self.path}: not a soak journal (first line {lines[:1]})")
-        for key in ("settings", "code"):
+        self.code = found.get("code")
+        for key in ("settings",) if read_only else ("settings", "code"):
             if found.get(key) != header[key]:
                 raise ValueError(f"--journal {self.path}: written with {key} {found.get(key)}, this run has "
                                  f"{header[key]}; use a new journal file to start afresh")
@@ -313,7 +316,7 @@ class Journal:
             except (json.JSONDecodeError, KeyError, TypeError, ValueError):
                 raise ValueError(f"--journal {self.path}: line {number} is not an episode record: {line[:80]!r}; "
                                  f"the file is damaged (remove that line, or use a new journal)") from None
-        if repair and len(complete) != len(raw):
+        if not read_only and len(complete) != len(raw):
             self._fh.truncate(len(complete))
 
     def append(self, episode: dict, run_elapsed_s: float) -> None:
@@ -381,6 +384,7 @@ def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale
     out = aggregate(results, wall_s)
     out["partial"] = partial or len(results) < episodes
     out["episode_results"] = results
+    out["journal_code"] = None if record is None else record.code
     return out
 
 
@@ -470,6 +474,9 @@ def main(argv=None) -> int:
     try:
         result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
                       args.seed_start, args.fast_people, args.progress, args.journal, args.report)
+        if args.report and result["journal_code"] != code_fingerprint():
+            print(f"note: the journal was written by code {result['journal_code']}; this code is "
+                  f"{code_fingerprint()}", file=sys.stderr)
     except ValueError as err:  # a journal written with other arguments or code
         print(f"soak.py: error: {err}", file=sys.stderr)
         return 2

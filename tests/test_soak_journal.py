@@ -112,3 +112,15 @@ def test_plot_is_a_png_written_whole(tmp_path, uninterrupted):
     soak.plot_soak(uninterrupted["episode_results"], path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in tmp_path.iterdir()] == ["soak.png"]  # no temporary file left
+
+
+def test_report_reads_a_journal_of_other_code_and_says_whose(tmp_path, monkeypatch, capsys):
+    journal = tmp_path / "soak.jsonl"
+    soak.soak(2, workers=1, journal=journal, **ARGS)
+    written_by = soak.code_fingerprint()
+    monkeypatch.setattr(soak, "code_fingerprint", lambda: "0123456789abcdef")
+    report = soak.soak(2, workers=1, journal=journal, report_only=True, **ARGS)
+    assert report["episodes"] == 2 and report["journal_code"] == written_by
+    code = soak.main(["--episodes", "2", "--dt", "0.2", "--horizon-scale", "0.3", "--seed-start", "3000000",
+                      "--journal", str(journal), "--report"])
+    assert code in (0, 1) and f"written by code {written_by}" in capsys.readouterr().err
