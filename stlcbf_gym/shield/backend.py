@@ -109,10 +109,10 @@ class QPBackend:
         solver = self._solver
         solver.update_data_vec(q=q, l=l, u=u)
         solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
-        tic = time.perf_counter()
         with _sigint_deferred():
+            tic = time.perf_counter()  # OSQP's own time, without the signal-mask calls
             solver.solve()
-        elapsed = time.perf_counter() - tic
+            elapsed = time.perf_counter() - tic
         info = solver.info
         x = solver.solution.x if info.status_val == _SOLVED else None
         return QPResult(x, info.status, int(info.iter), elapsed)
