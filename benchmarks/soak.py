@@ -388,6 +388,20 @@ def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale
     return out
 
 
+def replay(results: list[dict], count: int, dt: float | None = None, horizon_scale: float = 1.0,
+           fast_people: bool = False, mode: str = "adaptive") -> list[int]:
+    """Re-run ``count`` recorded episodes (evenly spread) with this code; return the seeds
+    whose counts differ from the record in any way (floats compared exactly)."""
+    scenario = randomised_station(dt, horizon_scale, fast_people)
+    picked = results[:: max(1, len(results) // count)][:count]
+    differ = []
+    for old in picked:
+        new = run_episode(scenario, old["policy"], old["seed"], mode)
+        if any(old[key] != new[key] for key in new):
+            differ.append(old["seed"])
+    return differ
+
+
 def plot_soak(results: list[dict], path: str | Path) -> None:
     """Per policy: each episode's min clearance to obstacles (m) and min ``b`` (m), and the
     share of steps past rung 0 (PNG, written atomically)."""
@@ -449,6 +463,9 @@ def main(argv=None) -> int:
                              "same arguments and code, those already recorded (a long soak survives Ctrl-C)")
     parser.add_argument("--plot", type=Path, default=None,
                         help="write a PNG of per-episode min clearance and min b, and the rung shares, per policy")
+    parser.add_argument("--replay", type=int, default=0, metavar="N",
+                        help="with --report: re-run N of the journal's episodes with this code and check that every "
+                             "recorded count is identical (a journal written by other code)")
     parser.add_argument("--report", action="store_true",
                         help="with --journal: run nothing, summarise the episodes the journal holds (while a soak "
                              "writes it, too)")
@@ -471,12 +488,22 @@ def main(argv=None) -> int:
         parser.error(f"--plot {args.plot}: folder {args.plot.parent} does not exist")
     if args.report and args.journal is None:
         parser.error("--report needs --journal")
+    if args.replay and not args.report:
+        parser.error("--replay needs --report (it re-runs a journal's episodes)")
+    if args.replay < 0:
+        parser.error(f"--replay must be >= 0, got {args.replay}")
     try:
         result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
                       args.seed_start, args.fast_people, args.progress, args.journal, args.report)
         if args.report and result["journal_code"] != code_fingerprint():
             print(f"note: the journal was written by code {result['journal_code']}; this code is "
                   f"{code_fingerprint()}", file=sys.stderr)
+        if args.replay and result["episode_results"]:
+            differ = replay(result["episode_results"], args.replay, args.dt, args.horizon_scale, args.fast_people,
+                            args.mode)
+            print(f"replay: {min(args.replay, len(result['episode_results'])) - len(differ)} of "
+                  f"{min(args.replay, len(result['episode_results']))} episodes identical with this code"
+                  + (f"; differ: seeds {differ}" if differ else ""))
     except ValueError as err:  # a journal written with other arguments or code
         print(f"soak.py: error: {err}", file=sys.stderr)
         return 2

@@ -124,3 +124,10 @@ def test_report_reads_a_journal_of_other_code_and_says_whose(tmp_path, monkeypat
     code = soak.main(["--episodes", "2", "--dt", "0.2", "--horizon-scale", "0.3", "--seed-start", "3000000",
                       "--journal", str(journal), "--report"])
     assert code in (0, 1) and f"written by code {written_by}" in capsys.readouterr().err
+
+
+def test_replay_finds_identical_episodes_and_catches_a_changed_one(uninterrupted):
+    results = [dict(r) for r in uninterrupted["episode_results"]]
+    assert soak.replay(results, 3, **{k: ARGS[k] for k in ("dt", "horizon_scale")}) == []
+    results[0]["steps"] += 1  # a record that this code would not reproduce
+    assert soak.replay(results, 6, **{k: ARGS[k] for k in ("dt", "horizon_scale")}) == [results[0]["seed"]]
