@@ -9,7 +9,6 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 
 import stlcbf_gym as sg
 from stlcbf_gym import OmniRobot, SafetyFilter, World
@@ -17,15 +16,7 @@ from stlcbf_gym.scenario import FilterSpec, ObstaclesSpec, ZonesSpec
 from stlcbf_gym.stl import STLParseError, parse
 from stlcbf_gym.stl.parser import MAX_DEPTH
 
-BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
-
-
-def broken(mutate) -> str:
-    data = copy.deepcopy(BASE)
-    mutate(data)
-    with pytest.raises(sg.ScenarioError) as err:
-        sg.Scenario.from_dict(data)
-    return str(err.value)
+from test_bad_input import BASE, broken  # noqa: E402  (the scenario-mutation helper)
 
 
 # ------------------------------------------------------------------ scenario values
