@@ -12,13 +12,12 @@ import os
 
 import numpy as np
 import pytest
-import yaml
 
 import stlcbf_gym as sg
 from stlcbf_gym import OmniRobot, SafetyFilter, World
 from stlcbf_gym.scenario import ObstaclesSpec, ZonesSpec, discrete_time_bounds
 
-BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+from test_scenario import BASE, broken  # noqa: E402  (the scenario-mutation helper)
 
 
 def set_path(data: dict, path: tuple, value) -> None:
@@ -27,14 +26,6 @@ def set_path(data: dict, path: tuple, value) -> None:
     for key in path[:-1]:
         node = node[key]
     node[path[-1]] = value
-
-
-def broken(mutate):
-    data = copy.deepcopy(BASE)
-    mutate(data)
-    with pytest.raises(sg.ScenarioError) as err:
-        sg.Scenario.from_dict(data)
-    return str(err.value)
 
 
 # ------------------------------------------------------------------ scenario
