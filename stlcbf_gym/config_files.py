@@ -67,6 +67,14 @@ def read_yaml_mapping(path, what: str, error: type[Exception]) -> dict:
     return data
 
 
+def _yaml_bool_hint(error: dict) -> str:
+    """A hint for a boolean where text was expected: YAML 1.1 (PyYAML) reads the bare
+    words on/off/yes/no/true/false as booleans, so a place named ``on:`` arrives as True."""
+    if isinstance(error["input"], bool) and error["type"] == "string_type":
+        return " (YAML reads bare on/off/yes/no/true/false as booleans: quote the name, e.g. 'on')"
+    return ""
+
+
 def format_validation_errors(err: ValidationError) -> str:
     """One line per pydantic error: the field, the value given (shortened) and what is allowed."""
     lines = []
@@ -76,6 +84,9 @@ def format_validation_errors(err: ValidationError) -> str:
         msg = e["msg"].removeprefix("Value error, ")
         if field and e["type"] == "missing":
             lines.append(f"  field '{field}' is required but missing")
+        elif e["loc"][-1:] == ("[key]",):  # a bad mapping key: pydantic's loc holds it mangled
+            parent = ".".join(str(part) for part in e["loc"][:-2])
+            lines.append(f"  field '{parent}' has key {_REPR.repr(e['input'])}: {msg}{_yaml_bool_hint(e)}")
         elif field:
             lines.append(f"  field '{field}' = {_REPR.repr(e['input'])}: {msg}")
         else:

@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 import pytest
+import yaml
 
 import stlcbf_gym as sg
 from stlcbf_gym import OmniRobot, SafetyFilter, World
@@ -89,6 +90,17 @@ def test_yaml_python_tags_are_not_executed(tmp_path):
         sg.load_scenario(path)
     assert "line 1" in str(err.value)
     assert not marker.exists()
+
+
+def test_a_place_named_on_gets_the_yaml_boolean_hint(tmp_path):
+    """PyYAML (YAML 1.1) reads a bare ``on:`` key as True; the message says to quote it."""
+    text = yaml.safe_dump(BASE).replace("places:\n", "places:\n  on: [1.0, 1.0]\n", 1)
+    path = tmp_path / "on.yaml"
+    path.write_text(text)
+    with pytest.raises(sg.ScenarioError, match=r"field 'places' has key True: .*quote the name"):
+        sg.load_scenario(path)
+    path.write_text(text.replace("  on:", "  'on':"))
+    assert sg.load_scenario(path).place("on").tolist() == [1.0, 1.0]  # quoted: a real place
 
 
 def test_formula_text_is_never_evaluated(tmp_path):

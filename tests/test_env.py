@@ -2,6 +2,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import yaml
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -27,6 +28,15 @@ def test_env_checkers(shielded):
 def test_make_with_config_keyword():
     env = gym.make("stlcbf_gym/TrainStation-v0", config=str(CONFIG_DIR / "example1.yaml"))
     assert env.unwrapped.scenario.name == "example1"
+
+
+def test_make_with_a_dict_config_validates_it_as_a_file():
+    data = yaml.safe_load((CONFIG_DIR / "example1.yaml").read_text())
+    env = gym.make("stlcbf_gym/TrainStation-v0", config=data)
+    assert env.unwrapped.scenario == load_scenario(CONFIG_DIR / "example1.yaml")
+    data["dt"] = -1.0
+    with pytest.raises(stlcbf_gym.ScenarioError, match=r"(?s)given as a dict.*field 'dt' = -1\.0: .*greater than 0"):
+        gym.make("stlcbf_gym/TrainStation-v0", config=data)
 
 
 def test_info_contract_every_step():

@@ -62,14 +62,20 @@ class StationEnv(gym.Env):
     """Navigation under an STL mission in a scenario (the train station by default).
 
     Args:
-        config: a scenario file path, or a :class:`~stlcbf_gym.scenario.Scenario`.
+        config: a scenario file path, a :class:`~stlcbf_gym.scenario.Scenario`, or a dict
+            with a scenario file's fields (validated as the file would be).
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
 
-    def __init__(self, config: str | Path | Scenario, render_mode: str | None = None):
-        self.scenario = config if isinstance(config, Scenario) else load_scenario(config)
+    def __init__(self, config: str | Path | Scenario | dict, render_mode: str | None = None):
+        if isinstance(config, Scenario):
+            self.scenario = config
+        elif isinstance(config, dict):
+            self.scenario = Scenario.from_dict(config, source="given as a dict")
+        else:
+            self.scenario = load_scenario(config)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
