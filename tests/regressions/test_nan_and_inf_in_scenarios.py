@@ -5,11 +5,12 @@ into the unshielded robot's state without any error; ``u_max: .inf``, a map side
 import copy
 
 import pytest
-import yaml
 
 import stlcbf_gym as sg
 
-BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+from test_bad_input import set_path  # noqa: E402  (tests/ is on sys.path: its conftest)
+from test_scenario import BASE  # noqa: E402
+
 NAN, INF = float("nan"), float("inf")
 
 
@@ -21,10 +22,7 @@ NAN, INF = float("nan"), float("inf")
 ])
 def test_nan_and_inf_are_refused_by_name(path, value):
     data = copy.deepcopy(BASE)
-    node = data
-    for key in path[:-1]:
-        node = node[key]
-    node[path[-1]] = value
+    set_path(data, path, value)
     with pytest.raises(sg.ScenarioError) as err:
         sg.Scenario.from_dict(data)
     msg = str(err.value)
