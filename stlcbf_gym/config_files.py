@@ -3,7 +3,7 @@
 YAML is read with a subclass of ``yaml.SafeLoader`` (no tags that build Python objects)
 that also refuses duplicate keys, which plain YAML resolves silently, last one wins.
 Every failure raises the caller's error class with the file name and, where YAML knows
-it, the line: a missing path, a folder, a file that is not UTF-8, a syntax error, a
+it, the line: a missing path, a folder, an unreadable file, a file that is not UTF-8, a syntax error, a
 nesting too deep to read, an empty file, or a top level that is not a mapping.
 """
 from __future__ import annotations
@@ -30,6 +30,10 @@ class _UniqueKeySafeLoader(yaml.SafeLoader):
             seen = set()
             for key_node, _ in node.value:
                 key = self.construct_object(key_node, deep=True)
+                try:
+                    hash(key)
+                except TypeError:  # a list or mapping as a key: SafeLoader's own error follows
+                    break
                 if key in seen:
                     raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}",
                                                             key_node.start_mark)
@@ -51,6 +55,8 @@ def read_yaml_mapping(path, what: str, error: type[Exception]) -> dict:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as err:
         raise error(f"{label} is not UTF-8 text (byte {err.start}: {err.object[err.start:err.start + 1]!r})") from None
+    except OSError as err:
+        raise error(f"{label} cannot be read: {err.strerror or err}") from None
     try:
         data = yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as err:

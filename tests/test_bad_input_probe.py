@@ -50,7 +50,8 @@ def test_closed_polygon_ring_is_opened():
     assert [list(p) for p in sc.zones.regions[0].polygon] == ring
     env = sg.StationEnv(sc)  # the zone geometry divided by the closing edge's zero length
     env.reset(seed=0)
-    env.step(np.zeros(3))
+    obs, *_ = env.step(np.zeros(3))
+    assert np.all(np.isfinite(obs))
 
 
 @pytest.mark.parametrize("polygon,problem", [
@@ -70,9 +71,27 @@ def write(tmp_path, text: bytes | str, name="s.yaml"):
 
 
 def test_duplicate_key_is_refused_with_its_line(tmp_path):
-    text = (sg.CONFIG_DIR / "train_station.yaml").read_text() + "\ndt: 0.02\n"
-    with pytest.raises(sg.ScenarioError, match=r"duplicate key 'dt'.*|line \d+.*duplicate key 'dt'"):
+    original = (sg.CONFIG_DIR / "train_station.yaml").read_text()
+    text = original.rstrip("\n") + "\ndt: 0.02\n"
+    line = original.rstrip("\n").count("\n") + 2  # the appended key's line, 1-based
+    with pytest.raises(sg.ScenarioError, match=rf"line {line}, column 1: duplicate key 'dt'"):
         sg.load_scenario(write(tmp_path, text))
+
+
+def test_a_list_as_a_yaml_key_is_a_yaml_error(tmp_path):
+    with pytest.raises(sg.ScenarioError, match=r"line 1, column 3: found unhashable key"):
+        sg.load_scenario(write(tmp_path, "? [1, 2]\n: 3\n"))  # the key starts at column 3
+
+
+def test_an_unreadable_file_names_the_file(tmp_path, monkeypatch):
+    """Injected (chmod 0 does not stop root, who runs CI): the read fails as without permission."""
+    path = write(tmp_path, "name: x\n")
+
+    def refuse(self):
+        raise PermissionError(13, "Permission denied", str(self))
+    monkeypatch.setattr(type(path), "read_bytes", refuse)
+    with pytest.raises(sg.ScenarioError, match=r"s\.yaml' cannot be read: Permission denied"):
+        sg.load_scenario(path)
 
 
 def test_non_utf8_file_names_the_file(tmp_path):
@@ -108,12 +127,15 @@ def test_alias_bomb_gives_a_short_message(tmp_path):
 
 
 # ------------------------------------------------------------------ formulas
-@pytest.mark.parametrize("text", ["(" * 300 + "true" + ")" * 300, "!" * 400 + "true",
-                                  " U[0,1] ".join(["true"] * 2000)])
-def test_formula_nested_too_deeply(text):
+@pytest.mark.parametrize("text,position", [
+    ("(" * 300 + "true" + ")" * 300, MAX_DEPTH),  # the (MAX_DEPTH+1)-th "(" is at index MAX_DEPTH
+    ("!" * 400 + "true", MAX_DEPTH),
+    (" U[0,1] ".join(["true"] * 2000), 12 * MAX_DEPTH + 5),  # U nests rightwards; the k-th "U" is at 12k + 5
+])
+def test_formula_nested_too_deeply(text, position):
     with pytest.raises(STLParseError, match=f"nests deeper than {MAX_DEPTH} levels") as err:
         parse(text, fragment=False)
-    assert err.value.position == MAX_DEPTH or err.value.position > 0
+    assert err.value.position == position
 
 
 def test_formula_just_within_the_depth_limit():
