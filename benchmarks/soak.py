@@ -225,10 +225,10 @@ def code_fingerprint() -> str:
     import importlib.metadata as md
     import inspect
     import stlcbf_gym
-    package = Path(stlcbf_gym.__file__).parent
+    package = Path(stlcbf_gym.__file__).resolve().parent
     digest = hashlib.sha256()
     for path in sorted([*package.rglob("*.py"), *CONFIG_DIR.glob("*.yaml")]):
-        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+        digest.update(str(path.relative_to(package.parent)).encode() + b"\0" + path.read_bytes())
     for part in (inspect.getsource(randomised_station), inspect.getsource(run_episode),
                  json.dumps([RANDOM_PLACEMENT, FAST_PLACEMENT, FAULT_MARKERS], sort_keys=True)):
         digest.update(part.encode())
@@ -266,17 +266,14 @@ class Journal:
         self.code = header["code"]  # whose episodes these are (an old journal's, once read)
         if self.path.exists() and not self.path.is_file():
             raise ValueError(f"--journal {self.path}: not a regular file")
-        exists = self.path.exists() and self.path.stat().st_size > 0
         if read_only:
-            if not exists:
+            if not (self.path.exists() and self.path.stat().st_size > 0):
                 raise ValueError(f"--journal {self.path}: no such journal to report on")
             self._load(header, read_only=True)
             return
         try:
-            if not exists:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self.path.write_text(json.dumps(header) + "\n")
-            self._fh = open(self.path, "a")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "a")  # created if absent; nothing is written before the lock
         except OSError as err:
             raise ValueError(f"--journal {self.path}: cannot write it: {err.strerror or err}") from None
         try:
@@ -284,7 +281,11 @@ class Journal:
         except BlockingIOError:
             self._fh.close()
             raise ValueError(f"--journal {self.path}: another soak is writing it") from None
-        if exists:
+        header_line = json.dumps(header) + "\n"
+        if header_line.encode().startswith(self.path.read_bytes()):  # new, or its header torn
+            self._fh.truncate(0)
+            self._write(header_line)
+        else:
             try:
                 self._load(header, read_only=False)
             except ValueError:
@@ -312,8 +313,10 @@ class Journal:
         for number, line in enumerate(lines[1:], start=2):
             try:
                 episode = json.loads(line)
+                int(episode["run"]), float(episode["run_elapsed_s"])
+                aggregate([episode], 0.0)  # every count the totals need is there, of the right kind
                 self.done[int(episode["seed"])] = episode
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
                 raise ValueError(f"--journal {self.path}: line {number} is not an episode record: {line[:80]!r}; "
                                  f"the file is damaged (remove that line, or use a new journal)") from None
         if not read_only and len(complete) != len(raw):
@@ -321,10 +324,13 @@ class Journal:
 
     def append(self, episode: dict, run_elapsed_s: float) -> None:
         episode = dict(episode, run=self.run, run_elapsed_s=round(run_elapsed_s, 3))
-        self._fh.write(json.dumps(episode) + "\n")
+        self._write(json.dumps(episode) + "\n")
+        self.done[episode["seed"]] = episode
+
+    def _write(self, line: str) -> None:
+        self._fh.write(line)
         self._fh.flush()
         os.fsync(self._fh.fileno())
-        self.done[episode["seed"]] = episode
 
     def wall_s(self) -> float:
         """Wall time over every run that wrote to this journal, s (each up to its last episode)."""
@@ -495,14 +501,14 @@ def main(argv=None) -> int:
     try:
         result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
                       args.seed_start, args.fast_people, args.progress, args.journal, args.report)
-        if args.report and result["journal_code"] != code_fingerprint():
-            print(f"note: the journal was written by code {result['journal_code']}; this code is "
-                  f"{code_fingerprint()}", file=sys.stderr)
+        if args.report and result["journal_code"] != (code := code_fingerprint()):
+            print(f"note: the journal was written by code {result['journal_code']}; this code is {code}",
+                  file=sys.stderr)
         if args.replay and result["episode_results"]:
             differ = replay(result["episode_results"], args.replay, args.dt, args.horizon_scale, args.fast_people,
                             args.mode)
-            print(f"replay: {min(args.replay, len(result['episode_results'])) - len(differ)} of "
-                  f"{min(args.replay, len(result['episode_results']))} episodes identical with this code"
+            replayed = min(args.replay, len(result["episode_results"]))
+            print(f"replay: {replayed - len(differ)} of {replayed} episodes identical with this code"
                   + (f"; differ: seeds {differ}" if differ else ""))
     except ValueError as err:  # a journal written with other arguments or code
         print(f"soak.py: error: {err}", file=sys.stderr)

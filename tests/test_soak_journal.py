@@ -69,12 +69,36 @@ def test_journal_from_other_code_is_refused(tmp_path, monkeypatch):
         soak.soak(1, workers=1, journal=journal, **ARGS)
 
 
-def test_a_file_that_is_not_a_journal_is_refused(tmp_path):
+@pytest.mark.parametrize("text", ["my notes\n", "my notes"])
+def test_a_file_that_is_not_a_journal_is_refused(tmp_path, text):
     journal = tmp_path / "notes.txt"
-    journal.write_text("my notes\n")
+    journal.write_text(text)
     with pytest.raises(ValueError, match="not a soak journal"):
         soak.soak(1, workers=1, journal=journal, **ARGS)
-    assert journal.read_text() == "my notes\n"  # left untouched
+    assert journal.read_text() == text  # left untouched
+
+
+def test_a_torn_header_starts_the_journal_afresh(tmp_path):
+    """Killed while writing the header: the file holds a prefix of it, and nothing else."""
+    settings = {"any": 1}
+    soak.Journal(tmp_path / "whole.jsonl", settings).close()
+    header = (tmp_path / "whole.jsonl").read_text()
+    journal = tmp_path / "torn.jsonl"
+    journal.write_text(header[:20])
+    soak.Journal(journal, settings).close()
+    assert journal.read_text() == header
+
+
+@pytest.mark.parametrize("missing", ["run", "run_elapsed_s", "steps", "ladder_counts"])
+def test_an_episode_record_without_a_count_is_named_as_damaged(tmp_path, missing):
+    journal = tmp_path / "soak.jsonl"
+    soak.soak(2, workers=1, journal=journal, **ARGS)
+    header, first, second = journal.read_text().splitlines()
+    record = json.loads(second)
+    del record[missing]
+    journal.write_text("\n".join([header, first, json.dumps(record)]) + "\n")
+    with pytest.raises(ValueError, match="line 3 is not an episode record.*the file is damaged"):
+        soak.soak(2, workers=1, journal=journal, **ARGS)
 
 
 def test_report_runs_nothing_and_leaves_the_file_alone(tmp_path, uninterrupted):
