@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from itertools import islice
 from typing import Any, Callable, Iterable, Iterator
+
+IN_FLIGHT_PER_WORKER = 2  # jobs queued per worker: keeps each busy without queuing them all
 
 
 def _ignore_sigint_then(initializer: Callable | None, *initargs) -> None:
@@ -16,7 +19,8 @@ def _ignore_sigint_then(initializer: Callable | None, *initargs) -> None:
     # its own SIGINT handler while it solves, and would otherwise turn a Ctrl-C into an
     # "interrupted" solve inside the episode that is running.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    if hasattr(signal, "pthread_sigmask"):  # absent on Windows
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     if initializer is not None:
         initializer(*initargs)
 
@@ -28,9 +32,10 @@ def run_unordered(fn: Callable, jobs: Iterable, workers: int, initializer: Calla
     ``workers == 1`` runs in this process (``initializer`` called first), with no pool to
     start. Otherwise each of ``workers`` processes runs ``initializer(*initargs)`` once.
     ``fn``, ``initializer`` and the jobs must be picklable (module-level functions).
-    Raises ``KeyboardInterrupt`` after terminating the workers when Ctrl-C arrives.
+    At most ``IN_FLIGHT_PER_WORKER * workers`` jobs are submitted at a time, so ``jobs``
+    may be a long (lazy) iterable. Raises ``KeyboardInterrupt`` after terminating the
+    workers when Ctrl-C arrives.
     """
-    jobs = list(jobs)
     if workers <= 1:
         if initializer is not None:
             initializer(*initargs)
@@ -40,9 +45,11 @@ def run_unordered(fn: Callable, jobs: Iterable, workers: int, initializer: Calla
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint_then,
                                initargs=(initializer, *initargs))
     try:
-        pending = {pool.submit(fn, job) for job in jobs}
+        jobs = iter(jobs)
+        pending = {pool.submit(fn, job) for job in islice(jobs, IN_FLIGHT_PER_WORKER * workers)}
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            pending |= {pool.submit(fn, job) for job in islice(jobs, len(finished))}  # refill first
             for future in finished:
                 yield future.result()
     except BaseException:  # Ctrl-C, an error in a job, or the consumer closing the generator
