@@ -50,7 +50,7 @@ def test_soak_cli_last_line_is_the_json_summary():
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "soak.py"), "--episodes", "3", "--workers", "1",
                           "--dt", "0.2", "--seed-start", str(SEED_START + 10_000)],
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert out.stderr == "" or "Traceback" not in out.stderr
+    assert "Traceback" not in out.stderr
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"episodes", "collisions", "speed_violations", "uncovered_negative_b_steps", "ladder_counts",
             "exceptions", "wall_s"} <= set(summary)

@@ -147,7 +147,8 @@ def test_report_reads_a_journal_of_other_code_and_says_whose(tmp_path, monkeypat
     assert report["episodes"] == 2 and report["journal_code"] == written_by
     code = soak.main(["--episodes", "2", "--dt", "0.2", "--horizon-scale", "0.3", "--seed-start", "3000000",
                       "--journal", str(journal), "--report"])
-    assert code in (0, 1) and f"written by code {written_by}" in capsys.readouterr().err
+    clean = not any(report[k] for k in ("collisions", "speed_violations", "exceptions", "uncovered_negative_b_steps"))
+    assert code == (0 if clean else 1) and f"written by code {written_by}" in capsys.readouterr().err
 
 
 def test_replay_finds_identical_episodes_and_catches_a_changed_one(uninterrupted):

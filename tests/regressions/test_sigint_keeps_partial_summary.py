@@ -6,6 +6,7 @@ process table after ``shutdown()`` had cleared it, crashed with an AttributeErro
 wrote nothing."""
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -22,12 +23,17 @@ def test_sigint_keeps_finished_episodes_as_partial(tmp_path, workers):
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "agents" / "evaluate.py"), "--config", str(ROOT / "configs" / "example1.yaml"),
            "--controller", "nominal", "--episodes", "400", "--workers", str(workers), "--out", str(out),
-           "--no-progress"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(12.0)  # an Example 1 episode takes well under a second: some have finished, not 400
-    assert proc.poll() is None, proc.communicate()
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+           ]
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+        deadline = time.monotonic() + 240
+        while not re.search(r"\b[1-9]\d*/400\b", log.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.05)  # until the progress bar shows a finished episode
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    err = log.read_text()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True, err
     assert 1 <= summary["episodes"] < 400

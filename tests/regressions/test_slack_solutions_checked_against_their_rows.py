@@ -52,5 +52,7 @@ def test_relaxed_answer_must_cover_the_stl_row_with_its_slack(make_scenario):
     filt.qp_stl_relaxed.solve = answer(np.zeros(3), filt.qp_stl_relaxed.n_s)  # u = 0 with slack 0
     u, info = filt(np.array([2.0, 5.0, 0.0]), 0.0, robot.wheel_speeds(0.0, [2.5, 0.0, 0.0]))
     stl_row = filt.cons.A[filt.cons.stl] @ u - filt.cons.lower[filt.cons.stl]
-    # whatever rung is taken, the reported slack covers the STL row's violation
-    assert info["ladder"] != 2 or info["stl_slack"] >= -stl_row - 1e-6
+    # the faked rung-2 answer (u = 0, slack 0) breaks the STL row, so it is rejected and the
+    # emergency rung (a real solve) answers; its reported slack covers the STL row's violation
+    assert info["ladder"] == 3 and not np.allclose(u, 0.0)
+    assert info["stl_slack"] >= -stl_row - 1e-6 > 0
