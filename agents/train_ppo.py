@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import re
 import shutil
 import sys
 import time
@@ -43,9 +42,9 @@ from pathlib import Path
 import yaml
 
 from stlcbf_gym.atomic import atomic_write, write_json
-from stlcbf_gym.rl import (AtomicCheckpointCallback, ConfigError, MissionStatsCallback,
-                           latest_checkpoint, load_train_config, make_vec, plot_training_curves, save_model,
-                           save_vecnormalize, vecnormalize_path)
+from stlcbf_gym.rl import (RUN_NAME_RULE, AtomicCheckpointCallback, ConfigError, MissionStatsCallback,
+                           is_run_name, latest_checkpoint, load_train_config, make_vec, plot_training_curves,
+                           save_model, save_vecnormalize, vecnormalize_path)
 
 RUN_FILES = ("config.yaml", "final_model.zip", "checkpoints")
 
@@ -72,9 +71,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--total-timesteps must be >= 1, got {args.total_timesteps}")
     if args.n_envs is not None and args.n_envs < 1:
         parser.error(f"--n-envs must be >= 1, got {args.n_envs}")
-    if args.name is not None and (args.name in (".", "..") or not re.fullmatch(r"[A-Za-z0-9_.-]+", args.name)):
-        parser.error(f"--name must be a folder name of letters, digits, '_', '.' or '-' (not '.' or '..'), "
-                     f"got {args.name!r}")
+    if args.name is not None and not is_run_name(args.name):
+        parser.error(f"--name {RUN_NAME_RULE}, got {args.name!r}")
     if args.resume and args.overwrite:
         parser.error("--resume and --overwrite exclude each other")
     if not args.resume and args.config is None:
@@ -108,7 +106,7 @@ def main(argv=None) -> int:
                 return _fail(f"--resume: {run} holds no config.yaml (no run to resume)")
             config, scenario_path = load_train_config(run / "config.yaml", total_timesteps=args.total_timesteps)
             checkpoint = latest_checkpoint(run / "checkpoints")
-            existing = ()
+            existing = ()  # a resumed run deletes nothing
             if checkpoint is None:
                 return _fail(f"--resume: {run / 'checkpoints'} holds no complete checkpoint (latest.json)")
         else:

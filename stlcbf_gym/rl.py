@@ -40,12 +40,13 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 from pathlib import Path
 from typing import Annotated, Callable, Literal
 
 import gymnasium as gym
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
 
@@ -57,6 +58,12 @@ from .wrappers import ShieldWrapper
 
 HELD_OUT_SEEDS = (100_000, 100_200)  # [low, high): the evaluation's held-out seeds (README)
 LATEST = "latest.json"
+RUN_NAME_RULE = "must name a folder inside the runs folder: letters, digits, '_', '.' or '-', not '.' or '..'"
+
+
+def is_run_name(name: str) -> bool:
+    """True if ``runs/<name>/`` is a folder inside ``runs/`` (no path separators, not ``.``/``..``)."""
+    return name not in (".", "..") and re.fullmatch(r"[A-Za-z0-9_.-]+", name) is not None
 
 
 class ConfigError(ValueError):
@@ -121,7 +128,7 @@ class TrainConfig(_Model):
         checkpoint_every: env steps between checkpoints. reward, normalize, ppo: as above.
     """
 
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    name: str
     scenario: str
     shield: bool = True
     mode: Literal["adaptive", "fixed"] = "adaptive"
@@ -135,10 +142,15 @@ class TrainConfig(_Model):
     normalize: NormalizeSpec = NormalizeSpec()
     ppo: PPOSpec = PPOSpec()
 
+    @field_validator("name")
+    @classmethod
+    def _run_folder_name(cls, name: str) -> str:
+        if not is_run_name(name):
+            raise ValueError(RUN_NAME_RULE)
+        return name
+
     @model_validator(mode="after")
     def _checks(self):
-        if self.name in (".", ".."):
-            raise ValueError(f"field 'name' = {self.name!r} must name a folder inside the runs folder, not '.' or '..'")
         lo, hi = self.train_seeds
         if not lo < hi:
             raise ValueError(f"field 'train_seeds' = [{lo}, {hi}] must have low < high")

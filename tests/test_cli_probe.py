@@ -56,7 +56,7 @@ def test_compare_bad_summaries(tmp_path, capsys, content, message):
 def test_train_run_name_must_be_a_plain_folder_name(capsys, name):
     with pytest.raises(SystemExit) as exc:
         train_ppo.parse_args(["--config", str(CONFIG_DIR / "ppo.yaml"), "--name", name])
-    assert exc.value.code == 2 and "--name must be a folder name" in capsys.readouterr().err
+    assert exc.value.code == 2 and "--name must name a folder inside the runs folder" in capsys.readouterr().err
 
 
 def test_train_runs_dir_that_is_a_file(tmp_path, capsys):
