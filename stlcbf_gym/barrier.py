@@ -115,10 +115,12 @@ class STLBarrier:
                 self.build(task, t, p, v_max)
 
     def linearisation_loss(self, tasks: list[Task], t: float, p: np.ndarray, step: float) -> float:
-        """Bound (m) on how much ``b`` can fall below its linear prediction over one step
-        that moves the robot at most ``step`` m: the weighted losses of the tasks'
-        predicates plus the smooth minimum's own bend (``gamma`` is concave in t, which
-        only helps). See :meth:`Literals.linearisation_loss`."""
+        """How far ``b`` can fall below its linear prediction over one step that moves the
+        robot at most ``step`` m (m): the weighted losses of the tasks' predicates plus the
+        smooth minimum's own bend (``gamma`` is concave in t, which only helps). With one
+        task and one literal this is a bound; the smooth minimum's part is a first-order
+        estimate (weights of the current point, spatial gradients only), accurate while
+        ``eta * step`` is small; see :meth:`Literals.linearisation_loss`."""
         n = len(tasks)
         if n == 0:
             return 0.0

@@ -24,11 +24,11 @@ def finite_vector(value, name: str, length: int, meaning: str) -> np.ndarray:
     return arr
 
 
-def finite_float(value, name: str, meaning: str) -> float:
-    """``value`` as a finite float, or ValueError naming ``name``."""
+def finite_float(value, name: str, meaning: str, positive: bool = False) -> float:
+    """``value`` as a finite float (``> 0`` if ``positive``), or ValueError naming ``name``."""
     try:
         number = float(value)
-        ok = math.isfinite(number) and not isinstance(value, (str, bytes))
+        ok = math.isfinite(number) and not isinstance(value, (str, bytes)) and (number > 0 or not positive)
     except (TypeError, ValueError):
         ok = False
     if not ok:

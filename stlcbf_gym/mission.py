@@ -77,13 +77,16 @@ class Literals:
         return float(m - np.log(total) / self.eta), (w / total) @ grads
 
     def linearisation_loss(self, p: np.ndarray, step: float) -> float:
-        """Bound (m) on ``h(p) + dh/dp . D - h(p + D)`` over displacements ``|D| <= step`` (m).
+        """How far ``h(p + D)`` can fall below ``h(p) + dh/dp . D`` for ``|D| <= step`` (m).
 
         ``h`` is concave where it matters: a reach literal ``c - |p - q|`` bends by
         ``|D|^2 / (2 (d - |D|))`` at distance ``d`` (and never by more than ``2 |D|``, its
         Lipschitz bound, e.g. at the cone's tip); ``dist >= c`` literals are convex (no
-        loss). The smooth minimum of several literals adds ``eta |D|^2 (1 - |grad h|^2) / 2``,
-        with the weights of the current point (first order over a step).
+        loss). For one literal this is a bound. The smooth minimum of several literals
+        adds ``eta |D|^2 (1 - |grad h|^2) / 2`` with the weights of the current point: a
+        first-order estimate that holds while ``eta * step`` is small. Sampled near the
+        ridge between two literals it held up to ``eta * step = 0.2`` and fell short by
+        8e-5 m at 0.4 and by 3e-2 m at 2 (the weights change within the step).
         """
         if self.n == 0:
             return 0.0
@@ -96,10 +99,8 @@ class Literals:
         room = d - step
         bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
         loss = float(np.max(np.where(self.reach, np.minimum(bend, 2.0 * step), 0.0)))
-        if self.n > 1:
-            _, grad = self.value_and_grad(p)
-            loss += self.eta * step * step * max(0.0, 1.0 - float(grad @ grad)) / 2.0
-        return loss
+        _, grad = self.value_and_grad(p)  # n >= 2: the smooth minimum's own bend
+        return loss + self.eta * step * step * max(0.0, 1.0 - float(grad @ grad)) / 2.0
 
     def remaining_distance(self, p: np.ndarray) -> float:
         """Delta s (m): straight-line distance to the farthest reach goal's centre, plus

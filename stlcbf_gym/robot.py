@@ -41,11 +41,9 @@ class OmniRobot:
 
     def __post_init__(self):
         for name in ("wheel_radius", "body_radius", "u_max"):
-            value = getattr(self, name)
             unit = "rad/s" if name == "u_max" else "m"
-            object.__setattr__(self, name, finite_float(value, name, f"a finite number > 0 ({unit})"))
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be a finite number > 0 ({unit}), got {value!r}")
+            object.__setattr__(self, name, finite_float(getattr(self, name), name, f"a finite number > 0 ({unit})",
+                                                        positive=True))
         g0 = self.wheel_radius * np.linalg.inv(self.B(0.0).T)
         object.__setattr__(self, "_g0", g0)
         object.__setattr__(self, "_g0_inv", self.B(0.0).T / self.wheel_radius)

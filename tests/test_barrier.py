@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stlcbf_gym.barrier import STLBarrier
-from stlcbf_gym.mission import Mission
+from stlcbf_gym.mission import Literals, Mission
 from stlcbf_gym.stl import parse
 
 PLACES = {"A": np.array([2.0, 3.0]), "B": np.array([8.0, 1.0]), "C": np.array([5.0, 6.0]),
@@ -305,3 +305,21 @@ def test_until_left_side_must_hold():
     assert all(t.satisfied_at == 4.0 for t in mission.tasks)
     mission, _ = run_script("(dist(D) >= 0.5) U[0,10] (dist(A) <= 0.2)", [(2.0, "D"), (4.0, "A")], 10.0)
     assert mission.failed
+
+
+# ------------------------------------------------------------ discrete-time loss
+@pytest.mark.parametrize("text", ["dist(A) <= 0.2", "dist(A) <= 3", "dist(A) >= 1", "!(dist(A) <= 1)"])
+@pytest.mark.parametrize("step", [0.005, 0.05, 0.5])
+def test_one_literal_linearisation_loss_bounds_the_definition(text, step):
+    """``h(p) + dh/dp . D - h(p + D) <= loss`` for every ``|D| <= step``, computed from the
+    definition at random points, the cone's tip (p at the place) among them."""
+    lit = Literals(parse(text, fragment=False), PLACES, ETA)
+    rng = np.random.default_rng(7)
+    points = np.vstack([PLACES["A"] + rng.normal(scale=2.0, size=(400, 2)),
+                        PLACES["A"] + rng.normal(scale=step, size=(100, 2))])
+    for p in points:
+        h, grad = lit.value_and_grad(p)
+        loss = lit.linearisation_loss(p, step)
+        for D in rng.normal(size=(8, 2)):
+            D *= step / np.linalg.norm(D) * rng.uniform(0.5, 1.0)
+            assert h + grad @ D - lit.value_and_grad(p + D)[0] <= loss + 1e-12

@@ -99,11 +99,9 @@ class SafetyFilter:
                  mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = True):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        dt = finite_float(dt, "dt", "> 0 s")  # finite, a number
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0 s, got {dt!r}")
-        for name, value, cls in (("robot", robot, OmniRobot), ("world", world, World),
-                                 ("params", params if params is not None else FilterSpec(), FilterSpec)):
+        dt = finite_float(dt, "dt", "> 0 s", positive=True)
+        params = FilterSpec() if params is None else params
+        for name, value, cls in (("robot", robot, OmniRobot), ("world", world, World), ("params", params, FilterSpec)):
             if not isinstance(value, cls):
                 raise TypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__} {value!r:.80}")
         if not isinstance(formula, (str, Formula)):
@@ -111,7 +109,7 @@ class SafetyFilter:
         if not isinstance(places, dict):
             raise TypeError(f"places must be a dict name -> (x, y) in m, got {type(places).__name__} {places!r:.80}")
         self.robot, self.world, self.dt, self.mode, self.timing = robot, world, dt, mode, timing
-        self.params = params = params or FilterSpec()
+        self.params = params
         formula = parse(formula) if isinstance(formula, str) else formula
         check_reach_tolerances(formula)
         missing = sorted(formula.places() - set(places))
