@@ -2,25 +2,13 @@
 mapping* as the "value" (``field 'formula' = {'name': 'train_station', 'dt': ...,}:
 Field required``), a wall of text that hides the point. Expected: the field, that it is
 missing, and nothing else of the input."""
-import copy
-
 import pytest
-import yaml
 
-import stlcbf_gym as sg
-
-BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
+from test_scenario import broken  # noqa: E402  (tests/ is on sys.path: its conftest)
 
 
-@pytest.mark.parametrize("path", [("formula",), ("zones",)])  # top-level keys: the parent is the whole file
-def test_missing_key_message_is_short(path):
-    data = copy.deepcopy(BASE)
-    node = data
-    for k in path[:-1]:
-        node = node[k]
-    node.pop(path[-1])
-    with pytest.raises(sg.ScenarioError) as err:
-        sg.Scenario.from_dict(data)
-    msg = str(err.value)
-    assert f"field '{'.'.join(path)}'" in msg and "required" in msg.lower()
+@pytest.mark.parametrize("key", ["formula", "zones"])  # top-level keys: the parent is the whole file
+def test_missing_key_message_is_short(key):
+    msg = broken(lambda data: data.pop(key))
+    assert f"field '{key}' is required but missing" in msg
     assert "train_station" not in msg and len(msg) < 200
