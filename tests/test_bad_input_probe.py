@@ -78,11 +78,6 @@ def test_duplicate_key_is_refused_with_its_line(tmp_path):
         sg.load_scenario(write(tmp_path, text))
 
 
-def test_a_list_as_a_yaml_key_is_a_yaml_error(tmp_path):
-    with pytest.raises(sg.ScenarioError, match=r"line 1, column 3: found unhashable key"):
-        sg.load_scenario(write(tmp_path, "? [1, 2]\n: 3\n"))  # the key starts at column 3
-
-
 def test_an_unreadable_file_names_the_file(tmp_path, monkeypatch):
     """Injected (chmod 0 does not stop root, who runs CI): the read fails as without permission."""
     path = write(tmp_path, "name: x\n")

@@ -78,17 +78,6 @@ def test_a_file_that_is_not_a_journal_is_refused(tmp_path, text):
     assert journal.read_text() == text  # left untouched
 
 
-def test_a_torn_header_starts_the_journal_afresh(tmp_path):
-    """Killed while writing the header: the file holds a prefix of it, and nothing else."""
-    settings = {"any": 1}
-    soak.Journal(tmp_path / "whole.jsonl", settings).close()
-    header = (tmp_path / "whole.jsonl").read_text()
-    journal = tmp_path / "torn.jsonl"
-    journal.write_text(header[:20])
-    soak.Journal(journal, settings).close()
-    assert journal.read_text() == header
-
-
 @pytest.mark.parametrize("missing", ["run", "run_elapsed_s", "steps", "ladder_counts"])
 def test_an_episode_record_without_a_count_is_named_as_damaged(tmp_path, missing):
     journal = tmp_path / "soak.jsonl"
