@@ -53,6 +53,7 @@ import os
 import sys
 import time
 import traceback
+from itertools import zip_longest
 from pathlib import Path
 
 import numpy as np
@@ -396,10 +397,15 @@ def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale
 
 def replay(results: list[dict], count: int, dt: float | None = None, horizon_scale: float = 1.0,
            fast_people: bool = False, mode: str = "adaptive") -> list[int]:
-    """Re-run ``count`` recorded episodes (evenly spread) with this code; return the seeds
-    whose counts differ from the record in any way (floats compared exactly)."""
+    """Re-run ``count`` recorded episodes with this code; return the seeds whose counts
+    differ from the record in any way (floats compared exactly). The episodes are spread
+    evenly over each policy's seeds, the policies in turn (a plain stride over the seeds
+    would pick one policy only: they alternate with the seed)."""
     scenario = randomised_station(dt, horizon_scale, fast_people)
-    picked = results[:: max(1, len(results) // count)][:count]
+    groups = [[r for r in results if r["policy"] == name] for name in dict.fromkeys(r["policy"] for r in results)]
+    share = -(-count // len(groups)) if groups else 0
+    spread = [group[:: max(1, len(group) // share)][:share] for group in groups]
+    picked = [r for turn in zip_longest(*spread) for r in turn if r is not None][:count]
     differ = []
     for old in picked:
         new = run_episode(scenario, old["policy"], old["seed"], mode)

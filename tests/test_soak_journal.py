@@ -145,3 +145,17 @@ def test_replay_finds_identical_episodes_and_catches_a_changed_one(uninterrupted
     assert soak.replay(results, 3, **{k: ARGS[k] for k in ("dt", "horizon_scale")}) == []
     results[0]["steps"] += 1  # a record that this code would not reproduce
     assert soak.replay(results, 6, **{k: ARGS[k] for k in ("dt", "horizon_scale")}) == [results[0]["seed"]]
+
+
+def test_replay_picks_every_policy_in_turn(monkeypatch):
+    """Seeds alternate over the policies, so a plain stride (every 5th of 5 policies)
+    would replay one policy only. 100 records: 20 per policy, 10 replayed."""
+    policies = ["random", "chase_person", "ram", "flip", "extremes"]
+    results = [{"policy": policies[i % 5], "seed": 1_000_000 + i} for i in range(100)]
+    ran = []
+    monkeypatch.setattr(soak, "run_episode", lambda _sc, policy, seed, _mode: ran.append((policy, seed)) or
+                        next(r for r in results if r["seed"] == seed))
+    assert soak.replay(results, 10) == []
+    assert len(ran) == 10 and len(set(ran)) == 10
+    assert sorted(policy for policy, _ in ran) == sorted(policies * 2)
+    assert {seed for policy, seed in ran if policy == "ram"} == {1_000_002, 1_000_052}  # spread over the seeds
