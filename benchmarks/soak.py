@@ -401,9 +401,11 @@ def replay(results: list[dict], count: int, dt: float | None = None, horizon_sca
     differ from the record in any way (floats compared exactly). The episodes are spread
     evenly over each policy's seeds, the policies in turn (a plain stride over the seeds
     would pick one policy only: they alternate with the seed)."""
+    if count < 1 or not results:
+        return []
     scenario = randomised_station(dt, horizon_scale, fast_people)
     groups = [[r for r in results if r["policy"] == name] for name in dict.fromkeys(r["policy"] for r in results)]
-    share = -(-count // len(groups)) if groups else 0
+    share = -(-count // len(groups))  # per policy, rounded up
     spread = [group[:: max(1, len(group) // share)][:share] for group in groups]
     picked = [r for turn in zip_longest(*spread) for r in turn if r is not None][:count]
     differ = []

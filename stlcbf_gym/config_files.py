@@ -3,8 +3,9 @@
 YAML is read with a subclass of ``yaml.SafeLoader`` (no tags that build Python objects)
 that also refuses duplicate keys, which plain YAML resolves silently, last one wins.
 Every failure raises the caller's error class with the file name and, where YAML knows
-it, the line: a missing path, a folder, an unreadable file, a file that is not UTF-8, a syntax error, a
-nesting too deep to read, an empty file, or a top level that is not a mapping.
+it, the line: a missing path, a folder, an unreadable file, a file that is not UTF-8, a
+syntax error (a list as a key among them), a nesting too deep to read, an empty file, or
+a top level that is not a mapping.
 """
 from __future__ import annotations
 

@@ -159,3 +159,7 @@ def test_replay_picks_every_policy_in_turn(monkeypatch):
     assert len(ran) == 10 and len(set(ran)) == 10
     assert sorted(policy for policy, _ in ran) == sorted(policies * 2)
     assert {seed for policy, seed in ran if policy == "ram"} == {1_000_002, 1_000_052}  # spread over the seeds
+
+
+def test_replay_of_nothing_runs_nothing(uninterrupted):
+    assert soak.replay(uninterrupted["episode_results"], 0) == [] and soak.replay([], 5) == []
