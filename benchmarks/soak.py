@@ -221,7 +221,9 @@ def code_fingerprint() -> str:
     """sha256 (hex, 16 chars) of the code a soak episode runs: the package's sources, its
     configs, this script's episode code (:func:`randomised_station`, :func:`run_episode`,
     the placements) and the numpy/osqp/scipy versions. A journal written by other code is
-    never resumed; edits elsewhere (README, tests, this script's CLI) do not count."""
+    never resumed; edits elsewhere (README, tests, this script's CLI) do not count. Every
+    module counts, even those an episode does not import (``rl.py``): conservative on
+    purpose, as a soak's figures must describe the code that produced them."""
     import hashlib
     import importlib.metadata as md
     import inspect
