@@ -100,6 +100,9 @@ class StationEnv(gym.Env):
         self.state = np.zeros(3)
         self.step_index = 0
         self._trail = None  # set by reset(); step() refuses to run before it
+        self._shield = None  # the ShieldWrapper, once one is attached
+        self._pending_wheels: np.ndarray | None = None
+        self.last_wheels: np.ndarray | None = None  # the wheel speeds of the last step, rad/s
 
     def _observation_bounds(self) -> gym.spaces.Box:
         m, T = self.scenario.map, self.horizon
@@ -129,10 +132,6 @@ class StationEnv(gym.Env):
             u *= self.robot.u_max / peak
         return u
 
-    def wheels_to_action(self, u: np.ndarray) -> np.ndarray:
-        """Wheel speeds (3,) rad/s -> the normalised action that produces them (float64)."""
-        return self.robot.twist(self.state[2], u) / self.twist_scale
-
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -143,8 +142,19 @@ class StationEnv(gym.Env):
         start = self.places[sc.robot.start_place].copy()
         if sc.robot.start_perturbation > 0:
             start += self.np_random.uniform(-1.0, 1.0, size=2) * sc.robot.start_perturbation
+        clearance = self._clearance(start, 0.0)
+        if clearance < 0.0 or not self._inside_walls(start):
+            # validation and random placement keep every possible start clear: this is a bug
+            self._trail = None  # step() refuses to run until a reset succeeds
+            raise RuntimeError(
+                f"reset(seed={seed}) would start the robot in collision at {start.tolist()} m "
+                f"(clearance {clearance:.4g} m, inside the walls: {self._inside_walls(start)}); scenario "
+                f"validation and obstacle placement should make this impossible: please report it as a bug"
+            )
         self.state = np.array([start[0], start[1], sc.robot.start_heading])
         self.step_index = 0
+        self._pending_wheels = None
+        self.last_wheels = None
         self.mission.reset()
         self.mission.update(0.0, self.state[:2])
         self._n_satisfied = self._count_satisfied()
@@ -154,9 +164,53 @@ class StationEnv(gym.Env):
         return self._observation(), {"time": 0.0}
 
     def step(self, action):
+        """Gymnasium's step: ``action`` (normalised world twist) -> wheel speeds -> robot.
+
+        Under a :class:`~stlcbf_gym.wrappers.ShieldWrapper` the wrapper has handed over the
+        filter's wheel speeds first (:meth:`execute_next`): those are executed exactly and
+        ``action`` only travels through the wrappers in between. A shielded env refuses a
+        step that does not come through its shield.
+        """
+        wheels, self._pending_wheels = self._pending_wheels, None
+        if wheels is None:
+            if self._shield is not None:
+                raise RuntimeError(f"this StationEnv is shielded by {self._shield!r}: step it through that "
+                                   "ShieldWrapper, which executes the filter's wheel speeds")
+            wheels = self.action_to_wheels(action)
+        return self._advance(wheels)
+
+    def step_wheels(self, u):
+        """Step with wheel speeds ``u`` (3,) rad/s, executed as given: no clipping, no
+        scaling. ``|u_i|`` may exceed ``u_max`` by at most the filter's ``feasibility_tol``
+        (``ValueError`` beyond). Returns Gymnasium's 5-tuple, like :meth:`step`."""
+        if self._shield is not None:
+            raise RuntimeError(f"this StationEnv is shielded by {self._shield!r}: step it through that ShieldWrapper")
+        u = finite_vector(u, "u", 3, "wheel speeds, rad/s")
+        bound = self.robot.u_max + self.scenario.filter.feasibility_tol
+        if max(map(abs, u.tolist())) > bound:
+            raise ValueError(f"wheel speeds u must lie within +-(u_max + feasibility_tol) = +-{bound:g} rad/s, "
+                             f"got {u.tolist()}")
+        return self._advance(u)
+
+    def execute_next(self, u: np.ndarray, shield) -> None:
+        """Hand the next :meth:`step` the wheel speeds ``u`` (3,) rad/s to execute exactly
+        (``shield`` must be the ShieldWrapper attached by :meth:`attach_shield`)."""
+        if shield is not self._shield:
+            raise RuntimeError("execute_next() is for the ShieldWrapper attached to this env")
+        self._pending_wheels = u
+
+    def attach_shield(self, shield) -> None:
+        """Make ``shield`` the only way to step this env (one shield per env)."""
+        if self._shield is not None:
+            raise ValueError(f"this StationEnv already has a shield ({self._shield!r}); put one ShieldWrapper "
+                             "directly on the environment")
+        self._shield = shield
+
+    def _advance(self, u: np.ndarray):
+        """One step of ``dt`` with wheel speeds ``u`` (3,) rad/s; ``last_wheels`` records them."""
         if self._trail is None:
             raise RuntimeError("StationEnv.step() was called before reset(); call reset(seed=...) first")
-        u = self.action_to_wheels(action)
+        self.last_wheels = u
         current = self.mission.current
         self.state = self.robot.step(self.state, u, self.dt)
         self.step_index += 1
