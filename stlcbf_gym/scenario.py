@@ -192,9 +192,9 @@ class RandomPlacement(_Model):
 
     Centres are uniform in ``region``; radius, amplitude and angular speed uniform in
     their intervals, petals uniform among ``petals``, phases uniform in [0, 2 pi).
-    A draw is rejected (and redrawn) when the obstacle's whole sweep, plus the crowd
-    radius for obstacle-free regions and ``clearance``, would reach a place or an
-    obstacle-free region.
+    A draw is rejected (and redrawn) when the obstacle's whole sweep, plus ``clearance``
+    and the body radius, would reach a goal or any start in the start's perturbation
+    box, or, plus the crowd radius and ``clearance``, an obstacle-free region.
     """
 
     region: MapSpec
@@ -323,15 +323,7 @@ class Scenario(_Model):
         if half > room:
             raise ValueError(f"field 'robot.start_perturbation' = {half} m can start the robot outside the map: "
                              f"the start {list(start)} leaves room for at most {max(room, 0.0):.4g} m")
-        for kind, obstacles in (("static", self.obstacles.static), ("moving", self.obstacles.moving)):
-            for i, ob in enumerate(obstacles):
-                reach = ob.radius + getattr(ob, "amplitude", 0.0) + L
-                for name, p in self.places.items():
-                    if math.dist(p, ob.center) <= reach:
-                        raise ValueError(
-                            f"field 'obstacles.{kind}[{i}]' (centre {list(ob.center)}, reach {reach:.3g} m incl. "
-                            f"body radius) covers the goal 'places.{name}' = {list(p)}"
-                        )
+        _check_places_clear_of_obstacles(self)
         if self.obstacles.placement == "random" and self.obstacles.random is None:
             raise ValueError("field 'obstacles.random' is required when 'obstacles.placement' is 'random'")
         if self.robot.wheel_radius * self.robot.u_max < max(
@@ -368,6 +360,54 @@ class Scenario(_Model):
             return cls.model_validate(data)
         except ValidationError as err:
             raise ScenarioError(f"scenario {source}:\n" + format_validation_errors(err)) from None
+
+
+def place_boxes(places: dict[str, Point], start_place: str | None, start_perturbation: float):
+    """Where the robot may stand at each place: names (n,), centres (n, 2) m, half-widths (n,) m.
+
+    The start place is the box of half-width ``start_perturbation`` that ``reset`` draws
+    the start from; every other place (a goal) is a point (half-width 0).
+    """
+    names = list(places)
+    centres = np.array([places[n] for n in names], dtype=float).reshape(-1, 2)
+    half = np.array([start_perturbation if n == start_place else 0.0 for n in names], dtype=float)
+    return names, centres, half
+
+
+def box_distance(point, centres: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Distance (m) from ``point`` (2,) to each axis-aligned square of centre ``centres``
+    (n, 2) and half-width ``half`` (n,), 0 inside: the exact worst case over the square."""
+    gap = np.maximum(np.abs(np.asarray(point, dtype=float) - centres) - half[:, None], 0.0)
+    return np.hypot(gap[:, 0], gap[:, 1])
+
+
+def _check_places_clear_of_obstacles(sc: "Scenario") -> None:
+    """Reject a listed obstacle that can touch the robot at a place.
+
+    A person's whole path lies within ``amplitude`` of its centre (``|cos(k s)| <= 1``),
+    so every place must be clear of that disc grown by the obstacle's radius and the body
+    radius ``L``: the robot may wait at a place for as long as it likes, and every start
+    that ``robot.start_perturbation`` can draw is clear of every obstacle at every time
+    (at ``t = 0`` included). The start is checked over its whole perturbation box, exactly.
+    """
+    L = sc.robot.body_radius
+    names, centres, half = place_boxes(sc.places, sc.robot.start_place, sc.robot.start_perturbation)
+    for kind, obstacles in (("static", sc.obstacles.static), ("moving", sc.obstacles.moving)):
+        for i, ob in enumerate(obstacles):
+            reach = ob.radius + getattr(ob, "amplitude", 0.0)
+            clearance = box_distance(ob.center, centres, half) - reach - L
+            bad = np.flatnonzero(clearance <= 0.0)
+            if not len(bad):
+                continue
+            j = int(bad[0])
+            where = f"'places.{names[j]}' = {list(sc.places[names[j]])}"
+            if half[j] > 0.0:
+                where = f"a start within 'robot.start_perturbation' = {half[j]} m of {where}"
+            raise ValueError(
+                f"field 'obstacles.{kind}[{i}]' (centre {list(ob.center)}, radius {ob.radius} m, path reach "
+                f"{reach - ob.radius:.3g} m) covers {where}: worst-case clearance {clearance[j]:.3g} m with "
+                f"body radius {L} m; the clearance must be > 0 m"
+            )
 
 
 def check_reach_tolerances(formula: Formula) -> None:

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from .scenario import MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, ZonesSpec
+from .scenario import MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, ZonesSpec, box_distance, place_boxes
 
 
 class Polygon:
@@ -67,12 +67,17 @@ class World:
         body_radius: robot radius L, m (random placement keeps L clear of the places).
         rng: generator for random placement (``obstacles.placement: random``); ignored
             for fixed placement. Call :meth:`reset` to redraw.
+        start_place, start_perturbation: the place the robot starts at and the half-width
+            (m) of the box its start is drawn from; random placement keeps clear of the
+            whole box.
     """
 
     def __init__(self, zones: ZonesSpec, obstacles: ObstaclesSpec, places: dict | None = None,
-                 body_radius: float = 0.2, rng: np.random.Generator | None = None):
+                 body_radius: float = 0.2, rng: np.random.Generator | None = None,
+                 start_place: str | None = None, start_perturbation: float = 0.0):
         self.zones, self.obstacle_spec = zones, obstacles
         self.places = dict(places or {})
+        _, self._place_centres, self._place_half = place_boxes(self.places, start_place, start_perturbation)
         self.body_radius = body_radius
         self.default_limit = zones.default_limit
         self.crowd_radius = zones.crowd.radius if zones.crowd else 0.0
@@ -84,7 +89,9 @@ class World:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, rng: np.random.Generator | None = None) -> "World":
-        return cls(scenario.zones, scenario.obstacles, scenario.places, scenario.robot.body_radius, rng)
+        r = scenario.robot
+        return cls(scenario.zones, scenario.obstacles, scenario.places, r.body_radius, rng,
+                   r.start_place, r.start_perturbation)
 
     # ----------------------------------------------------------------- placement
     def reset(self, rng: np.random.Generator | None = None) -> None:
@@ -127,9 +134,12 @@ class World:
         return self.n_static + self.n_moving
 
     def _draw(self, rng: np.random.Generator) -> tuple[list[StaticObstacle], list[MovingObstacle]]:
-        """Rejection-sample the obstacles within ``obstacles.random`` (see RandomPlacement)."""
+        """Rejection-sample the obstacles within ``obstacles.random`` (see RandomPlacement).
+
+        An obstacle's sweep (radius plus path amplitude) plus ``L`` plus ``clearance``
+        must stay off every goal and off the start's whole perturbation box.
+        """
         spec = self.obstacle_spec.random
-        places = np.array(list(self.places.values()), dtype=float).reshape(-1, 2)
         keep_out = [poly for poly, r in zip(self.regions, self.zones.regions) if r.obstacle_free]
         L = self.body_radius
         placed: list[tuple[np.ndarray, float]] = []
@@ -139,7 +149,7 @@ class World:
                 c = np.array([rng.uniform(spec.region.x.low, spec.region.x.high),
                               rng.uniform(spec.region.y.low, spec.region.y.high)])
                 reach = extent + radius
-                if np.any(np.linalg.norm(places - c, axis=1) <= reach + L + spec.clearance):
+                if np.any(box_distance(c, self._place_centres, self._place_half) <= reach + L + spec.clearance):
                     continue
                 if any(poly.contains(c) or poly.boundary_distance(c) <= reach + self.crowd_radius + spec.clearance
                        for poly in keep_out):
