@@ -5,9 +5,14 @@ Metrics come from the recorded trajectory, not from the barrier or the env's fla
 * robustness: the STL monitor (standard quantitative semantics) on the positions;
   satisfied when robustness > 0 (stored as None when it is -inf: an episode that ended
   on a failure before a later task's window opened; JSON has no infinity);
-* per task: the activation time (the mission's switching rule), the first sample in the
-  window at which the task's inner formula holds (the monitor), and the phase duration;
-  ``total_time`` is the sum of the durations (Table I; None unless every task was met);
+* per temporal task, once each, by name, in the formula's written order (the fields of
+  :func:`stlcbf_gym.mission.task_row`): its robustness and ``satisfied`` (> 0) from the
+  monitor; for ``F`` and ``U`` the activation time (the mission's switching rule, taken
+  from the env's report of the task of that name), the first sample in the window from
+  then on at which the goal (the ``U``'s right side) has robustness > 0, whether a ``U``'s
+  left side held until then, and the phase duration; for ``G`` whether it held over its
+  window and its minimum robustness there; ``total_time`` is the sum of the ``F`` and ``U``
+  durations (Table I; None unless every one of them was met);
 * collisions: any sample with centre distance < L + r_o (obstacle positions recomputed
   from the world model at the recorded times); minimum clearance (m);
 * speed violations: a step whose speed exceeds the limit of the place the robot is in,
@@ -37,7 +42,8 @@ from scipy.stats import binomtest
 
 from .atomic import write_json  # noqa: F401  (re-exported: evaluation.write_json)
 from .envs import StationEnv
-from .stl import Eventually, monitor
+from .mission import Entry, task_row, total_time
+from .stl import Always, monitor
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -106,15 +112,10 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     sc, world, robot = env.scenario, env.world, env.robot
     p = record.states[:, :2]
     rho = monitor.robustness(sc.stl, record.times, p, env.places)
-    tasks = []
-    total: float | None = 0.0
-    for row, task in zip(record.tasks, [t for t in sc.tasks if isinstance(t, Eventually)]):
-        sat = monitor.satisfaction_time(task, record.times, p, env.places)
-        act = row["activated_at"]
-        duration = None if sat is None or act is None else sat - act
-        tasks.append({"name": row["name"], "formula": row["formula"], "window": row["window"],
-                      "activated_at": act, "satisfied_at": sat, "duration": duration})
-        total = None if duration is None or total is None else total + duration
+    activations = {row["name"]: row.get("activated_at") for row in record.tasks}
+    tasks = [task_report(entry, record.times, p, env.places, activations.get(entry.name))
+             for entry in env.mission.entries]
+    total = total_time(tasks)
     clearance, people = np.inf, np.inf
     for t, q in zip(record.times, p):
         if world.n_obstacles:
@@ -149,6 +150,24 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
         "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
                            "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
     }
+
+
+def task_report(entry: Entry, times: np.ndarray, positions: np.ndarray, places: dict,
+                activated_at: float | None) -> dict:
+    """The report of one temporal task computed by the monitor from the trajectory.
+
+    times (N,) s, positions (N, 2) m; ``activated_at`` (s, or None if it never was) comes
+    from the mission's switching rule. Layout and meaning as in :func:`task_row`.
+    """
+    task = entry.formula
+    rho = monitor.robustness(task, times, positions, places)
+    met, left_held = None, False
+    if entry.kind != "G" and activated_at is not None:
+        met = monitor.satisfaction_time(task, times, positions, places, after=activated_at)
+    if entry.kind == "U":
+        until = task.b if met is None else met
+        left_held = monitor.robustness(Always(0.0, until, task.left), times, positions, places) > 0.0
+    return task_row(entry, rho, activated_at, met, left_held)
 
 
 def mean_jerk(positions: np.ndarray, dt: float) -> float | None:
@@ -240,16 +259,35 @@ def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | 
 
 
 def format_table_one(metrics: dict, horizon: float) -> str:
-    """Table I of the paper for one episode: window, satisfaction time and phase duration per task."""
+    """Table I of the paper for one episode: a column per temporal task, in written order.
+
+    Rows: window, allowed time ``b - a`` (s), activation and satisfaction times and the
+    phase duration (``F`` and ``U``; a ``U`` is satisfied when its right side is met), the
+    total time last. With ``G`` or ``U`` tasks, two more rows: whether the task held (``G``
+    over its window, ``U`` its left side until then) and a ``G``'s minimum robustness (m).
+    """
     rows = metrics["tasks"]
-    head = f"{'':24s}" + "".join(f"{r['name']:>10s}" for r in rows) + f"{'total':>10s}"
 
     def fmt(v):
-        return f"{v:10.2f}" if v is not None else f"{'-':>10s}"
+        return f"{v:.2f}" if v is not None else "-"
 
-    window = f"{'window [s]':24s}" + "".join(f"{'[%g,%g]' % tuple(r['window']):>10s}" for r in rows) + f"{'':>10s}"
-    allowed = f"{'STL constraint [s]':24s}" + "".join(fmt(r["window"][1] - r["window"][0]) for r in rows) + fmt(horizon)
-    act = f"{'activated at [s]':24s}" + "".join(fmt(r["activated_at"]) for r in rows) + f"{'':>10s}"
-    sat = f"{'satisfied at [s]':24s}" + "".join(fmt(r["satisfied_at"]) for r in rows) + f"{'':>10s}"
-    dur = f"{'actual path duration [s]':24s}" + "".join(fmt(r["duration"]) for r in rows) + fmt(metrics["total_time"])
-    return "\n".join([head, window, allowed, act, sat, dur])
+    def line(label, cells, total=""):
+        return f"{label:24s}" + "".join(f"{c:>10s}" for c in cells) + f"{total:>10s}"
+
+    def timed(key):
+        return [fmt(r.get(key)) if r["kind"] != "G" else "-" for r in rows]
+
+    met = [fmt(r.get("right_met_at" if r["kind"] == "U" else "satisfied_at")) if r["kind"] != "G" else "-"
+           for r in rows]
+    lines = [line("", [r["name"] for r in rows], "total"),
+             line("window [s]", ["[%g,%g]" % tuple(r["window"]) for r in rows]),
+             line("STL constraint [s]", [fmt(r["window"][1] - r["window"][0]) for r in rows], fmt(horizon)),
+             line("activated at [s]", timed("activated_at")),
+             line("satisfied at [s]", met),
+             line("actual path duration [s]", timed("duration"), fmt(metrics["total_time"]))]
+    if any(r["kind"] != "F" for r in rows):
+        held = {"F": lambda r: "-", "G": lambda r: "yes" if r["held"] else "no",
+                "U": lambda r: "yes" if r["left_held"] else "no"}
+        lines.append(line("held (G; U: left side)", [held[r["kind"]](r) for r in rows]))
+        lines.append(line("min robustness [m]", [fmt(r["min_robustness"]) if r["kind"] == "G" else "-" for r in rows]))
+    return "\n".join(lines)

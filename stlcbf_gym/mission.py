@@ -1,4 +1,4 @@
-"""Mission bookkeeping: which temporal task is active, satisfied or failed (METHOD.md §3).
+"""Mission bookkeeping: which temporal task is active, satisfied or failed (METHOD.md §3, §9).
 
 The mission is the top-level conjunction of the formula's temporal tasks:
 
@@ -7,17 +7,28 @@ The mission is the top-level conjunction of the formula's temporal tasks:
   at the later of (the time the previous one was satisfied, its own ``a``). Until then
   the robot holds at the previous goal (the paper's pauses).
 * A sequenced task is satisfied at the first sample time ``t`` in ``[a, b]`` at which its
-  inner formula holds (``h_psi(p) >= 0``), and switched off then. Reaching the goal before
+  inner formula's robustness is ``> 0``, and switched off then. Reaching the goal before
   ``a`` does not count: the robot holds there until ``a``. It fails if ``b`` passes first.
-  The left side of an ``U`` must hold from ``t = 0`` until the right side is satisfied.
-* ``G[a,b] psi`` tasks are active from ``t = 0`` until ``b``; they fail if ``h_psi < 0``
-  at a sample in ``[a, b]``, and count as satisfied at ``b``.
+  The left side of an ``U`` must have robustness ``> 0`` at every sample from ``t = 0``
+  up to and including the one at which the right side is satisfied.
+* ``G[a,b] psi`` tasks are active from ``t = 0`` until ``b``; they fail at a sample in
+  ``[a, b]`` with robustness ``<= 0``, and count as satisfied at ``b``.
 
-The *phase duration* of a task is its satisfaction time minus its activation time; the
-mission's *total time* is the sum over sequenced tasks (what Table I reports).
+Events use the exact robustness of the inner formula (the monitor's, with its strict
+``> 0``); the barrier uses the smooth lower bound ``h_psi`` of :class:`Literals`.
+
+Alongside, every sample is folded into the robustness of each temporal task at time 0
+(F: max, G: min, U: max-min over its window, as the monitor defines them), so
+:attr:`Mission.robustness` is what :func:`stlcbf_gym.stl.monitor.robustness` gives on
+the trajectory so far, and :attr:`Mission.satisfied` is that robustness ``> 0``: the one
+definition of satisfaction.
+
+The *phase duration* of an ``F`` or ``U`` task is its satisfaction time minus its
+activation time; the mission's *total time* is the sum of those (what Table I reports).
+:meth:`Mission.table` reports every temporal task once, by name, in written order.
 
 This class is shared by the safety filter (switching ``o_l``) and the environment
-(reward, termination), so both agree on every event.
+(reward, termination, reports), so both agree on every event.
 """
 from __future__ import annotations
 
@@ -131,10 +142,13 @@ class Task:
     """One barrier-carrying task.
 
     Attributes:
-        index: position in the mission. name: ``phi_<i>``. text: the STL text.
+        index: position in :attr:`Mission.tasks`. name: ``phi_<i>`` (``i`` = the temporal
+            task's position in the formula as written), ``phi_<i>_hold`` for the left side
+            of an until. text: the STL text of the temporal task it comes from.
         kind: ``"F"`` (eventually, or the right side of an until), ``"G"`` (always, or
             the left side of an until, which then has ``until_of`` set).
         a, b: window, s. literals: its inner formula.
+        entry: index in :attr:`Mission.entries` of the temporal task it belongs to.
         activated_at, satisfied_at, failed_at: event times, s, or None.
     """
 
@@ -145,6 +159,7 @@ class Task:
     a: float
     b: float
     literals: Literals
+    entry: int
     until_of: int | None = None
     activated_at: float | None = None
     satisfied_at: float | None = None
@@ -159,8 +174,30 @@ class Task:
         return self.kind == "F"
 
 
+@dataclass(frozen=True)
+class Entry:
+    """One temporal task of the formula as written, as it is reported.
+
+    Attributes:
+        name: ``phi_<i>``, ``i`` its 1-based position in the formula.
+        kind: ``"F"``, ``"G"`` or ``"U"``. formula: the task itself (a, b in s).
+        main: index in :attr:`Mission.tasks` of its barrier task (the right side for ``U``).
+        hold: index of the left side's task for ``U``, else None.
+    """
+
+    name: str
+    kind: str
+    formula: Eventually | Always | Until
+    main: int
+    hold: int | None = None
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
 class Mission:
-    """Task activation, satisfaction and failure over one episode.
+    """Task activation, satisfaction and failure over one episode, and its robustness.
 
     Args:
         formula: the parsed mission (a conjunction of tasks in the fragment).
@@ -170,35 +207,80 @@ class Mission:
 
     def __init__(self, formula: Formula, places: dict[str, np.ndarray], eta: float):
         self.tasks: list[Task] = []
+        self.entries: list[Entry] = []
         for i, task in enumerate(tasks(formula)):
-            name = f"phi_{i + 1}"
-            if isinstance(task, Eventually):
-                self.tasks.append(Task(len(self.tasks), name, str(task), "F", task.a, task.b,
-                                       Literals(task.child, places, eta)))
-            elif isinstance(task, Always):
-                self.tasks.append(Task(len(self.tasks), name, str(task), "G", task.a, task.b,
-                                       Literals(task.child, places, eta)))
-            elif isinstance(task, Until):
-                right = Task(len(self.tasks), name, str(task), "F", task.a, task.b,
-                             Literals(task.right, places, eta))
-                self.tasks.append(right)
-                self.tasks.append(Task(len(self.tasks), name + "_hold", str(task), "G", 0.0, task.b,
-                                       Literals(task.left, places, eta), until_of=right.index))
+            name, main = f"phi_{i + 1}", len(self.tasks)
+            if isinstance(task, Until):
+                self.tasks.append(Task(main, name, str(task), "F", task.a, task.b,
+                                       Literals(task.right, places, eta), i))
+                self.tasks.append(Task(main + 1, name + "_hold", str(task), "G", 0.0, task.b,
+                                       Literals(task.left, places, eta), i, until_of=main))
+                self.entries.append(Entry(name, "U", task, main, main + 1))
+            elif isinstance(task, (Eventually, Always)):
+                kind = "F" if isinstance(task, Eventually) else "G"
+                self.tasks.append(Task(main, name, str(task), kind, task.a, task.b,
+                                       Literals(task.child, places, eta), i))
+                self.entries.append(Entry(name, kind, task, main))
             else:  # pragma: no cover - the parser's fragment check excludes this
                 raise ValueError(f"{task} is not a temporal task")
         self.sequence = sorted((t for t in self.tasks if t.sequenced), key=lambda t: (t.b, t.index))
+        self._build_monitor()
         self.reset()
+
+    def _build_monitor(self) -> None:
+        """Arrays for the exact robustness of every task's inner formula in one vector op.
+
+        Literal rows of all tasks are stacked: places (n, 2) m, signs (n,), thresholds (n,) m;
+        ``_members`` (n_tasks, width) indexes each task's literals, padded with the index of
+        a +inf sentinel (``true`` and shorter conjunctions). Per entry: ``_left`` indexes the
+        left side of a ``U`` (a +inf pseudo-task otherwise), windows ``_a``, ``_b`` (s).
+        """
+        lits = [task.literals for task in self.tasks]
+        self._q = np.vstack([lit.q for lit in lits])
+        self._sign = np.concatenate([lit.sign for lit in lits])
+        self._c = np.concatenate([lit.c for lit in lits])
+        sentinel, width = len(self._c), max(1, max(lit.n for lit in lits))
+        self._members = np.full((len(self.tasks), width), sentinel)
+        start = 0
+        for i, lit in enumerate(lits):
+            self._members[i, :lit.n] = np.arange(start, start + lit.n)
+            start += lit.n
+        no_left = len(self.tasks)  # index of a +inf pseudo-task
+        self._main = np.array([e.main for e in self.entries])
+        self._left = np.array([no_left if e.hold is None else e.hold for e in self.entries])
+        self._always = np.array([e.kind == "G" for e in self.entries])
+        self._a = np.array([e.formula.a for e in self.entries]) - TIME_TOL
+        self._b = np.array([e.formula.b for e in self.entries]) + TIME_TOL
 
     def reset(self) -> None:
         for t in self.tasks:
             t.activated_at = t.satisfied_at = t.failed_at = None
         self._next = 0  # index into self.sequence of the next task to activate
+        n = len(self.entries)
+        self._rho = np.where(self._always, np.inf, -np.inf)  # per entry, on the samples so far
+        self._prefix = np.full(n, np.inf)  # min of a U's left side over all samples so far
+        self._left_until = np.full(n, np.inf)  # ... over samples up to its right side's first hit (or b)
+        self._met = np.zeros(n, dtype=bool)  # its sequenced task was satisfied (a U: the right side met)
+
+    def inner_robustness(self, p: np.ndarray) -> np.ndarray:
+        """Exact robustness (m) of every task's inner formula at p (2,): shape (len(tasks),).
+
+        The standard semantics (min over the conjunction's literals, +inf for ``true``),
+        computed as :func:`stlcbf_gym.stl.monitor.robustness_signal` does, float for float.
+        """
+        h = self._sign * (self._c - np.linalg.norm(p - self._q, axis=-1))
+        return np.append(h, np.inf)[self._members].min(axis=1)
 
     def update(self, t: float, p: np.ndarray) -> list[Task]:
-        """Advance the bookkeeping to time t (s) with the robot at p (2,).
+        """Advance to the sample at time t (s) with the robot at p (2,).
 
-        Returns the tasks activated by this call (their barriers must be built now).
+        Call it at every sample, from t = 0. Events (activation, satisfaction, failure)
+        use the exact robustness of the inner formulas with the strict ``> 0`` of the
+        monitor; the barrier keeps its own smooth lower bound. Returns the tasks activated
+        by this call (their barriers must be built now).
         """
+        values = self.inner_robustness(np.asarray(p, dtype=float))
+        self._observe(t, values)
         activated: list[Task] = []
         if self.failed:
             return activated
@@ -209,7 +291,7 @@ class Mission:
         while True:
             for task in self.sequence:
                 if task.active:
-                    self._check_sequenced(task, t, p)
+                    self._check_sequenced(task, t, values[task.index])
             if self._next < len(self.sequence) and (self._next == 0 or self.sequence[self._next - 1].satisfied_at is not None):
                 nxt = self.sequence[self._next]
                 if self._next == 0 or t >= nxt.a - TIME_TOL:
@@ -220,30 +302,39 @@ class Mission:
             break
         for task in self.tasks:
             if task.kind == "G" and task.active:
-                self._check_always(task, t, p)
+                self._check_always(task, t, values[task.index])
         return activated
 
-    def _check_sequenced(self, task: Task, t: float, p: np.ndarray) -> None:
-        h, _ = task.literals.value_and_grad(p)
-        if task.a - TIME_TOL <= t <= task.b + TIME_TOL and h >= 0.0:
+    def _observe(self, t: float, values: np.ndarray) -> None:
+        """Fold one sample into each entry's robustness at time 0 (the monitor's recursion)."""
+        main = values[self._main]
+        left = np.append(values, np.inf)[self._left]
+        self._prefix = np.minimum(self._prefix, left)
+        in_window = (self._a <= t) & (t <= self._b)
+        hit = np.where(self._always, np.minimum(self._rho, main), np.maximum(self._rho, np.minimum(main, self._prefix)))
+        self._rho = np.where(in_window, hit, self._rho)
+        open_ = (t <= self._b) & ~self._met
+        self._left_until = np.where(open_, np.minimum(self._left_until, left), self._left_until)
+
+    def _check_sequenced(self, task: Task, t: float, rho: float) -> None:
+        if task.a - TIME_TOL <= t <= task.b + TIME_TOL and rho > 0.0:
             task.satisfied_at = t
+            self._met[task.entry] = True
         elif t > task.b + TIME_TOL:
             task.failed_at = t
 
-    def _check_always(self, task: Task, t: float, p: np.ndarray) -> None:
-        if task.until_of is not None:
+    def _check_always(self, task: Task, t: float, rho: float) -> None:
+        """A ``G`` task fails at a sample in its window with rho <= 0; the left side of a
+        ``U`` is checked up to and including the sample at which its right side is met."""
+        if task.a - TIME_TOL <= t <= task.b + TIME_TOL and rho <= 0.0:
+            task.failed_at = t
+        elif task.until_of is not None:
             right = self.tasks[task.until_of]
             if right.satisfied_at is not None:
                 task.satisfied_at = right.satisfied_at
-                return
-            if right.failed_at is not None:
+            elif right.failed_at is not None:
                 task.failed_at = right.failed_at
-                return
-        h, _ = task.literals.value_and_grad(p)
-        in_window = task.a - TIME_TOL <= t <= task.b + TIME_TOL
-        if in_window and h < 0.0:
-            task.failed_at = t
-        elif task.until_of is None and t >= task.b - TIME_TOL:
+        elif t >= task.b - TIME_TOL:
             task.satisfied_at = t
 
     @property
@@ -260,24 +351,70 @@ class Mission:
 
     @property
     def failed(self) -> bool:
+        """The plan broke: a sequenced task missed its window or a ``G`` side was violated."""
         return any(t.failed_at is not None for t in self.tasks)
 
     @property
-    def satisfied(self) -> bool:
+    def completed(self) -> bool:
+        """Every task's events happened: each ``F``/``U`` met in its window, each ``G`` window over."""
         return all(t.satisfied_at is not None for t in self.tasks)
 
     @property
     def decided(self) -> bool:
-        return self.failed or self.satisfied
+        return self.failed or self.completed
+
+    @property
+    def robustness(self) -> float:
+        """rho(formula, 0) (m) on the samples so far: what the monitor gives for that trajectory."""
+        return float(np.min(self._rho))
+
+    @property
+    def satisfied(self) -> bool:
+        """The one definition of satisfaction: robustness > 0 on the samples so far."""
+        return self.robustness > 0.0
 
     def table(self) -> list[dict]:
-        """Per sequenced task: name, text, window, activated_at, satisfied_at, duration (s)."""
+        """One row per temporal task, in the formula's written order (see :func:`task_row`)."""
         rows = []
-        for task in self.sequence:
-            duration = None
-            if task.satisfied_at is not None and task.activated_at is not None:
-                duration = task.satisfied_at - task.activated_at
-            rows.append({"name": task.name, "formula": task.text, "window": [task.a, task.b],
-                         "activated_at": task.activated_at, "satisfied_at": task.satisfied_at,
-                         "duration": duration})
+        for j, entry in enumerate(self.entries):
+            main = self.tasks[entry.main]
+            rows.append(task_row(entry, float(self._rho[j]), main.activated_at, main.satisfied_at,
+                                 bool(self._left_until[j] > 0.0)))
         return rows
+
+
+def task_row(entry: Entry, rho: float, activated_at: float | None, met_at: float | None,
+             left_held: bool) -> dict:
+    """The report of one temporal task (times s, robustness m; infinite values as None).
+
+    Every row: ``name``, ``kind``, ``formula``, ``window`` [a, b], ``satisfied`` (its
+    robustness > 0). ``F``: ``activated_at``, ``satisfied_at`` (first sample in the window,
+    from activation on, with the inner formula's robustness > 0), ``duration`` (the phase,
+    ``satisfied_at - activated_at``), ``robustness``. ``G``: ``held`` (over the window's
+    samples) and ``min_robustness`` there. ``U``: ``activated_at``, ``right_met_at`` (as an
+    ``F``'s ``satisfied_at``, for the right side), ``left_held`` (the left side's robustness
+    > 0 at every sample from 0 until then, or until ``b`` if never met), ``duration`` (as an
+    ``F``'s, None unless the left side held) and ``robustness``. ``met_at`` is the
+    satisfaction time of the F or the right side; ``left_held`` is ignored except for U.
+    """
+    task = entry.formula
+    row = {"name": entry.name, "kind": entry.kind, "formula": str(task), "window": [task.a, task.b],
+           "satisfied": bool(rho > 0.0)}
+    if entry.kind == "G":
+        row.update(held=bool(rho > 0.0), min_robustness=_finite_or_none(rho))
+        return row
+    done = met_at is not None and activated_at is not None and (entry.kind == "F" or left_held)
+    row["activated_at"] = activated_at
+    if entry.kind == "F":
+        row["satisfied_at"] = met_at
+    else:
+        row.update(right_met_at=met_at, left_held=bool(left_held))
+    row.update(duration=met_at - activated_at if done else None, robustness=_finite_or_none(rho))
+    return row
+
+
+def total_time(rows: list[dict]) -> float | None:
+    """The mission's total time (s): the sum of the ``F`` and ``U`` phase durations (Table I),
+    None unless every one of them was met. ``G`` tasks take no time of their own."""
+    durations = [row["duration"] for row in rows if row["kind"] in ("F", "U")]
+    return None if any(d is None for d in durations) else float(sum(durations))

@@ -241,8 +241,11 @@ def test_activation_order_and_times():
     # which does not count before a: satisfied at 45
     assert (D.activated_at, D.satisfied_at) == (45.0, 45.0)
     assert mission.satisfied and not mission.failed
-    durations = [row["duration"] for row in mission.table()]
-    assert durations == [3.0, 5.0, 5.0, 0.0]
+    # the table is in written order (D, A, C, B), not in activation order
+    rows = mission.table()
+    assert [row["name"] for row in rows] == ["phi_1", "phi_2", "phi_3", "phi_4"]
+    durations = [row["duration"] for row in rows]
+    assert durations == [0.0, 3.0, 5.0, 5.0]
     assert sum(durations) == 13.0
 
 

@@ -118,9 +118,18 @@ def test_satisfaction_time():
     times = 0.1 * np.arange(101)  # x = t at 1 m/s, 0..10 s
     positions = np.column_stack([times, np.zeros(101)])
     places = {"g": np.array([5.0, 0.0])}
-    # dist(g) <= 0.5 first holds at x = 4.5
+    # at x = 4.5 the robustness is exactly 0 (not satisfied: > 0 is needed), at x = 4.6 it is 0.1
     assert satisfaction_time(parse("F[0,10](dist(g) <= 0.5)"), times, positions, places) == (
-        pytest.approx(4.5)
+        pytest.approx(4.6)
+    )
+    # a goal touched before the task was activated does not count
+    assert satisfaction_time(parse("F[0,10](dist(g) <= 0.5)"), times, positions, places, after=5.2) == (
+        pytest.approx(5.2)
+    )
+    assert satisfaction_time(parse("F[0,10](dist(g) <= 0.5)"), times, positions, places, after=5.5) is None
+    # the right side of an until
+    assert satisfaction_time(parse("(dist(g) >= 9) U[0,10] (dist(g) <= 0.5)"), times, positions, places) == (
+        pytest.approx(4.6)
     )
     # window opens while the robot is inside the ball: first sample of the window
     assert satisfaction_time(parse("F[4.9,10](dist(g) <= 0.5)"), times, positions, places) == (

@@ -177,16 +177,24 @@ def robustness(
 
 
 def satisfaction_time(
-    task: Eventually, times: np.ndarray, positions: np.ndarray, places: Mapping[str, np.ndarray]
+    task: Eventually | Until,
+    times: np.ndarray,
+    positions: np.ndarray,
+    places: Mapping[str, np.ndarray],
+    after: float = 0.0,
 ) -> float | None:
-    """First sample time t1 in [a, b] (seconds) with rho(task.child, t1) >= 0, or None.
+    """First sample time t1 in [max(a, after), b] (seconds) at which the task's goal has
+    robustness > 0, or None: the child of ``F[a,b] psi``, or the right side of
+    ``left U[a,b] right`` (whether the left side held until then is not checked here).
 
-    ``task`` is ``F[a,b] psi`` evaluated at time 0; arguments as in :func:`robustness_signal`.
+    ``task`` is evaluated at time 0; ``after`` (s) is when the task was activated, so a
+    goal touched before then does not count. Arguments as in :func:`robustness_signal`.
     """
-    if not isinstance(task, Eventually):
-        raise TypeError(f"task must be an Eventually formula, got {type(task).__name__}")
+    if not isinstance(task, (Eventually, Until)):
+        raise TypeError(f"task must be an Eventually or Until formula, got {type(task).__name__}")
     times, positions, places = _validate(task, times, positions, places)
-    child = _signal(task.child, times, positions, places)
-    in_window = (times >= task.a - TIME_TOL) & (times <= task.b + TIME_TOL)
-    hits = np.flatnonzero(in_window & (child >= 0))
+    goal = task.child if isinstance(task, Eventually) else task.right
+    signal = _signal(goal, times, positions, places)
+    in_window = (times >= max(task.a, after) - TIME_TOL) & (times <= task.b + TIME_TOL)
+    hits = np.flatnonzero(in_window & (signal > 0.0))
     return float(times[hits[0]]) if hits.size else None
