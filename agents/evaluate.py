@@ -239,7 +239,7 @@ def compare(paths: list[Path]) -> int:
         first = r["per_episode"][0]
         ladder = "/".join(str(r["ladder_counts"][k]) for k in ("0", "1", "2", "3"))
         missed = ", ".join(f"{t['name']} (window ends {t['window'][1]:g} s)" for t in first["tasks"]
-                           if t["satisfied_at"] is None) or "-"
+                           if not t["satisfied"]) or "-"
         ci = r.get("satisfaction_ci")
         sat = f"{r['satisfaction_rate']:.3f}" + (f" [{ci[0]:.3f},{ci[1]:.3f}]" if ci else "")
         shield = r.get("shield", r["mode"] is not None)
