@@ -232,6 +232,8 @@ class FilterSpec(_Model):
             m/s after row normalisation) so that an accepted solution holds with room.
         feasibility_tol: a solution counts only if no hard constraint is violated by more.
         slack_weight: weight of the STL slack when the STL constraint is relaxed.
+        solver: ``"osqp"`` (OSQP, with the exact active-set solver deciding whenever OSQP
+            does not deliver an accepted solution) or ``"exact"`` (the active-set solver alone).
     """
 
     k_alpha: PositiveFloat = 1.0
@@ -247,6 +249,7 @@ class FilterSpec(_Model):
     tightening: NonNegativeFloat = 1e-5
     feasibility_tol: PositiveFloat = 1e-6
     slack_weight: PositiveFloat = 100.0
+    solver: Literal["osqp", "exact"] = "osqp"
 
     @model_validator(mode="after")
     def _floor(self):

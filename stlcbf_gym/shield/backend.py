@@ -1,8 +1,11 @@
-"""OSQP backend: one problem set up once, then updated in place every step.
+"""QP backends behind one seam: OSQP, and the exact dual active-set method.
 
-The sparsity of ``P`` and ``A`` never changes, so every step only updates the vectors
-``q, l, u`` and the values ``Ax`` (warm-started, polished). :meth:`QPBackend.solve` is the
-single seam through which the filter calls the solver (tests replace it to inject faults).
+Both take ``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with a fixed sparsity pattern set up
+once; every step only updates the vectors ``q, l, u`` and the values ``Ax``.
+:meth:`QPBackend.solve` (OSQP, warm-started, polished) and :meth:`ExactBackend.solve`
+(:func:`~stlcbf_gym.shield.active_set.solve_batch` on one problem) are the seam through
+which the filter calls a solver (tests replace them to inject faults). :data:`SOLVERS`
+names the backends a filter can use.
 """
 from __future__ import annotations
 
@@ -15,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+
+from . import active_set
 
 #: OSQP settings shared by every problem: tight tolerances and polishing, so that an
 #: accepted solution sits on its (tightened) active constraints to ~1e-9.
@@ -37,6 +42,7 @@ class QPResult:
 
 OSQP_INFINITY = 1e30  # OSQP treats bounds beyond this as absent
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
+_POLISHED = 1  # info.status_polish: the active set was identified and solved exactly
 _CAN_BLOCK = hasattr(signal, "pthread_sigmask")
 _SIGINT_ONLY = {signal.SIGINT}
 
@@ -97,6 +103,8 @@ class QPBackend:
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
         """Update the problem in place and solve it. Absent bounds are +-``OSQP_INFINITY``.
+        A solution is returned only when OSQP solved *and* polished it (an unpolished
+        point is ADMM's, accurate to ``eps`` only: status ``"solved, unpolished"``).
 
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
         every later solve): such a call returns status ``"invalid data"`` instead.
@@ -114,8 +122,49 @@ class QPBackend:
             solver.solve()
             elapsed = time.perf_counter() - tic
         info = solver.info
-        x = solver.solution.x if info.status_val == _SOLVED else None
-        return QPResult(x, info.status, int(info.iter), elapsed)
+        if info.status_val != _SOLVED:
+            return QPResult(None, info.status, int(info.iter), elapsed)
+        if info.status_polish != _POLISHED:  # ADMM's point, accurate to eps only: not the minimiser
+            return QPResult(None, f"{info.status}, unpolished", int(info.iter), elapsed)
+        return QPResult(solver.solution.x, info.status, int(info.iter), elapsed)
+
+
+class ExactBackend:
+    """The same problem, solved exactly by the dual active-set method: a solution is the
+    true minimiser (to ~1e-12) and "infeasible" is a certificate, not an iteration limit.
+    Same constructor and :meth:`solve` as :class:`QPBackend`; ``P`` is used whole."""
+
+    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray, max_iter: int | None = None):
+        self.n, self.m = A.shape[1], A.shape[0]
+        A = sp.csc_matrix(A)
+        self._cols = np.repeat(np.arange(self.n), np.diff(A.indptr))  # CSC order of the stored entries
+        self._rows = A.indices.copy()
+        self._H = P.toarray()
+        self._A = np.zeros((1, self.m, self.n))
+        self._max_iter = max_iter
+
+    def reset(self) -> None:
+        """Stateless: every solve starts from the unconstrained minimiser."""
+
+    def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
+        """Solve with this step's data (as :meth:`QPBackend.solve`). Status ``"solved"``,
+        ``"primal infeasible"`` or ``"maximum iterations reached"``."""
+        if not math.isfinite(q @ q + Ax @ Ax + l @ l + u @ u):
+            return QPResult(None, "invalid data (NaN or inf in q, A or the bounds)", 0, 0.0)
+        self._A[0, self._rows, self._cols] = Ax
+        tic = time.perf_counter()
+        result = active_set.solve_batch(self._H, q[None], self._A, l[None], u[None], max_iter=self._max_iter)
+        elapsed = time.perf_counter() - tic
+        status = int(result.status[0])
+        x = result.x[0].copy() if status == active_set.SOLVED else None
+        return QPResult(x, EXACT_STATUS[status], int(result.iterations[0]), elapsed)
+
+
+EXACT_STATUS = {active_set.SOLVED: "solved", active_set.INFEASIBLE: "primal infeasible",
+                active_set.MAX_ITER: "maximum iterations reached"}
+#: The filter's solver choices: OSQP, with the exact solver as the certifier of every
+#: solution OSQP does not deliver; or the exact solver alone.
+SOLVERS = ("osqp", "exact")
 
 
 class SlackQP:
@@ -131,9 +180,12 @@ class SlackQP:
     Args:
         Q: (3, 3) cost weight. m: rows of ``A``.
         slacks: ``[(rows_j, sign_j, w_j), ...]``; empty for the plain QP.
+        solver: ``"osqp"`` (then :meth:`certify` re-solves exactly) or ``"exact"``.
     """
 
-    def __init__(self, Q: np.ndarray, m: int, slacks: list[tuple[np.ndarray, float, float]] = ()):
+    def __init__(self, Q: np.ndarray, m: int, slacks: list[tuple[np.ndarray, float, float]] = (), solver: str = "osqp"):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         n_s = len(slacks)
         self.m, self.n_s = m, n_s
         rows = [np.arange(m, m + n_s)]
@@ -157,10 +209,15 @@ class SlackQP:
         self._two_Q = 2.0 * Q
         # The relaxed problems are nearly linear programs on which ADMM converges slowly
         # (seen: 15,000 iterations); they are rare, so they may take longer.
-        self.backend = QPBackend(P, A, self._l, self._u, max_iter=20_000 if n_s else 4000)
+        if solver == "osqp":
+            self.backend = QPBackend(P, A, self._l, self._u, max_iter=20_000 if n_s else 4000)
+        self.certifier = ExactBackend(P, A, self._l, self._u)
+        if solver == "exact":
+            self.backend = self.certifier
 
     def reset(self) -> None:
         self.backend.reset()
+        self.certifier.reset()
 
     def row_violation(self, x: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Per-row violation (m,) (>= 0) of ``l <= A z + S s <= u`` by ``x = [z, s]``, and
@@ -180,6 +237,10 @@ class SlackQP:
         self._l[:m] = l
         self._u[:m] = u
         return self.backend.solve(self._q, self._l, self._u, self._Ax)
+
+    def certify(self) -> QPResult:
+        """Re-solve the data of the last :meth:`solve` with the exact solver."""
+        return self.certifier.solve(self._q, self._l, self._u, self._Ax)
 
 
 def dense_pattern_csc(rows: int, cols: int) -> sp.csc_matrix:

@@ -13,11 +13,17 @@ with ``Q = I`` by default. ``u_ref = 0`` is the paper's minimum-norm nominal con
 (:meth:`SafetyFilter.nominal`); a policy's action as ``u_ref`` makes the filter minimally
 invasive. No Gymnasium import: the filter stands alone.
 
-Acceptance. A solution counts only if OSQP reports solved *and* every hard constraint
-holds to ``feasibility_tol`` (1e-6 in its own units: m/s, rad/s) with the bounds
-untightened; the QP itself is solved with every bound tightened by ``tightening`` and
-polished, so accepted solutions keep that room. A reference that already satisfies the
-tightened constraints is its own minimiser and passes unchanged without a solve.
+Acceptance. A solution counts only if the solver reports solved *and* every hard
+constraint holds to ``feasibility_tol`` (1e-6 in its own units: m/s, rad/s) with the
+bounds untightened; the QP itself is solved with every bound tightened by ``tightening``,
+so accepted solutions keep that room. A reference that already satisfies the tightened
+constraints is its own minimiser and passes unchanged without a solve.
+
+Solvers (``params.solver``). ``"osqp"``: OSQP first; whenever it does not deliver an
+accepted solution (iteration limit, "solved inaccurate", a rejected point), the exact dual
+active-set solver (:mod:`~stlcbf_gym.shield.active_set`) re-solves the same QP, and its
+minimiser or its certificate of infeasibility decides. ``"exact"``: the active-set solver
+alone. Either way a rung is left only when its QP is infeasible (METHOD.md §10).
 
 The ladder, when a rung fails (each reported in ``info["ladder"]``):
 
@@ -111,7 +117,6 @@ class SafetyFilter:
         self.robot, self.world, self.dt, self.mode, self.timing = robot, world, dt, mode, timing
         self.params = params
         formula = parse(formula) if isinstance(formula, str) else formula
-        check_reach_tolerances(formula)
         missing = sorted(formula.places() - set(places))
         if missing:
             raise ValueError(f"places must define every place the formula uses: missing {missing} "
@@ -121,6 +126,7 @@ class SafetyFilter:
         if bounds.shape != (4,) or not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
             raise ValueError(f"map_bounds must be (x_low, x_high, y_low, y_high) in m with low < high, "
                              f"got {map_bounds!r}")
+        check_reach_tolerances(formula, float(np.max(np.abs(bounds))), world.highest_limit, dt)
         self.mission = Mission(formula, self.places, params.eta)
         self.barrier = STLBarrier(mode, params.eta, params.b0, params.P_i, params.P_r, params.P_c_floor)
         n_obs = world.n_obstacles
@@ -148,7 +154,7 @@ class SafetyFilter:
             raise ValueError(f"Q must be a symmetric positive definite (3, 3) matrix, got {Q!r:.80}") from None
 
     def _setup_qps(self, Q: np.ndarray) -> None:
-        """Three OSQP problems, each set up once: plain, STL-relaxed, emergency."""
+        """Three QPs, each set up once: plain, STL-relaxed, emergency (``params.solver``)."""
         if Q.shape != (3, 3) or not np.isfinite(Q).all() or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) <= 0:
             raise ValueError(f"Q must be a symmetric positive definite (3, 3) matrix, got {Q.tolist()}")
         Qz = Q / np.max(np.abs(Q))  # cost in z = u / u_max: same minimiser, O(1) entries
@@ -163,9 +169,10 @@ class SafetyFilter:
         hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.obstacle.start, c.obstacle.stop)]
         hard += [(np.arange(c.wall.start, c.wall.stop), 1.0, HARD_SLACK_FACTOR * w)]
         stl = (np.array([c.stl]), 1.0, w)
-        self.qp = SlackQP(Qz, c.m)
-        self.qp_stl_relaxed = SlackQP(Qz, c.m, [stl])
-        self.qp_emergency = SlackQP(Qz, c.m, hard)  # solved with the STL row switched off
+        solver = self.params.solver
+        self.qp = SlackQP(Qz, c.m, solver=solver)
+        self.qp_stl_relaxed = SlackQP(Qz, c.m, [stl], solver=solver)
+        self.qp_emergency = SlackQP(Qz, c.m, hard, solver=solver)  # solved with the STL row switched off
 
     def reset(self, world: World | None = None) -> None:
         """Start a new episode (optionally with the env's freshly drawn world)."""
@@ -298,18 +305,29 @@ class SafetyFilter:
         return bool(np.all(Au >= self.cons.lower + tight) and np.all(Au <= self.cons.upper - tight))
 
     def _solve(self, qp: SlackQP, u_ref: np.ndarray, checked: slice, stl_off: bool = False) -> _Attempt:
-        """Solve one rung. Accept only if OSQP solved it, the ``checked`` rows hold with the
-        bounds untightened, and (slack rungs) every row of the rung's own QP holds with the
-        slacks returned. ``stl_off`` drops the STL row (the emergency rung)."""
-        c, scale = self.cons, self._row_scale
+        """Solve one rung. ``stl_off`` drops the STL row (the emergency rung). Should OSQP
+        not deliver an accepted solution, the exact solver decides (:meth:`SlackQP.certify`):
+        a rung is left only when its QP is infeasible, never for an iteration limit."""
         lower, upper = self._l_qp, self._u_qp
         if stl_off:
             lower = lower.copy()
-            lower[c.stl] = -NO_BOUND
+            lower[self.cons.stl] = -NO_BOUND
         try:
-            result = qp.solve(u_ref / self.robot.u_max, self._Az, lower, upper)
+            attempt = self._accept(qp, qp.solve(u_ref / self.robot.u_max, self._Az, lower, upper), checked, lower, upper)
+            if attempt.u is not None or qp.backend is qp.certifier:
+                return attempt
+            exact = self._accept(qp, qp.certify(), checked, lower, upper)
         except Exception as err:  # a solver fault must not crash the control loop
             return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
+        exact.result.status = f"exact {exact.result.status} (osqp: {attempt.result.status})"
+        exact.result.solve_time += attempt.result.solve_time
+        return exact
+
+    def _accept(self, qp: SlackQP, result: QPResult, checked: slice, lower: np.ndarray, upper: np.ndarray) -> _Attempt:
+        """Accept a solution only if the solver solved it, the ``checked`` rows hold with
+        the bounds untightened, and (slack rungs) every row of the rung's own QP holds with
+        the slacks returned."""
+        c, scale = self.cons, self._row_scale
         x = result.x
         if x is None or x.shape != (3 + qp.n_s,) or not math.isfinite(x @ x):
             if x is not None:
