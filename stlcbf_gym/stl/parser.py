@@ -12,13 +12,15 @@ Grammar, lowest precedence first::
     interval  := '[' NUMBER ',' NUMBER ']'             (0 <= a <= b, seconds)
     CMP       := '<=' | '<' | '>=' | '>'
     NAME      := [A-Za-z_][A-Za-z0-9_]*
-    NUMBER    := digits with optional fraction and exponent (1, 0.2, .5, 1e-3)
+    NUMBER    := ASCII digits 0-9 with optional fraction and exponent (1, 0.2, .5, 1e-3)
 
 So ``F[0,1] dist(a) <= 1 & dist(b) <= 2`` is ``(F[0,1] dist(a) <= 1) & dist(b) <= 2``,
 ``a & b U[0,1] c`` is ``(a & b) U[0,1] c`` and ``a U[0,1] b U[0,2] c`` is
 ``a U[0,1] (b U[0,2] c)``.  ``F``, ``G`` and ``U`` are keywords only when followed by
 ``[``; inside ``dist(...)`` any NAME is a place (``dist(F_1)``, ``dist(U)``).
-Whitespace is free.  Numbers carry no sign: bounds and thresholds are >= 0.
+Whitespace is free.  Numbers carry no sign: bounds and thresholds are >= 0.  Digits are
+ASCII only: ``float()`` and regular expressions' ``\\d`` also take other scripts' digits
+(``F[0,１０]`` would read as ``F[0,10]``); those are refused instead.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from .formula import (
 
 _TOKEN_RE = re.compile(
     r"(?P<space>\s+)"
-    r"|(?P<number>(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)"
+    r"|(?P<number>(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)"
     r"|(?P<name>[A-Za-z_][A-Za-z0-9_]*)"
     r"|(?P<punct><=|>=|[<>()\[\],&!])"
     r"|(?P<unknown>[^\sA-Za-z0-9_()\[\],&!.]+|.)",
@@ -139,6 +141,8 @@ class _Parser:
         token = self.peek()
         if token.kind != "number":
             hint = f"{what} must be >= 0" if token.text in ("-", "+") else ""
+            if any(ch.isdigit() and not ch.isascii() for ch in token.text):  # e.g. full-width digits
+                hint = "numbers are written with the ASCII digits 0-9"
             raise self.fail(token, f"a number ({what})", hint)
         value = float(token.text)
         if not math.isfinite(value):
