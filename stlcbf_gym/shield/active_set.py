@@ -1,0 +1,291 @@
+"""Exact dense QP solver: a batched dual active-set method (Goldfarb & Idnani, 1983).
+
+Solves N independent, strictly convex problems at once,
+
+    min_x 1/2 x'Hx + f'x   s.t.  lo <= A x <= hi        (x: n unknowns, m two-sided rows)
+
+to the rounding error of the data, however thin the feasible set (OSQP's ADMM stalls on
+slivers between nearly parallel rows). A two-sided row is two one-sided constraints
+``C_j x >= b_j`` (``a x >= lo`` and ``-a x >= -hi``); a bound of magnitude >= 1e30 (or
+inf) is absent and never enters; ``lo == hi`` is an equality row.
+
+The dual method starts at the unconstrained minimiser ``-H^{-1} f`` and keeps the
+multipliers of its active set nonnegative while it repairs, one at a time, the most
+violated constraint ``p`` (most violated in distance, ``violation / |L^{-1} C_p|``):
+
+* primal direction ``z`` = the step that keeps the active rows fixed, dual direction
+  ``r`` = how their multipliers change per unit of ``p``'s multiplier;
+* the full step lands on ``p`` and adds it to the active set; a partial step stops where
+  an active multiplier reaches 0 and drops that constraint first;
+* ``z = 0`` means ``p`` depends linearly on the active set (a duplicate row, the other
+  side of an equality): then only the multipliers move, and if no active multiplier
+  can block either, no point satisfies the active rows and ``p``: infeasible.
+
+The active rows stay linearly independent, so at most n are active, and the answer is
+the exact vertex even where more than n rows meet. All N problems advance together in
+vectorised array code: no loop over problems or rows, only over iterations; finished
+problems leave the working set.
+
+Factorisation. The problem is solved in ``x~ = L' x`` (``H = L L'``), where ``H`` is the
+identity. Each iteration refactorises ``L^{-1} N`` (N: the active normals, at most n
+columns, kept leading and padded with zeros) by a fresh batched QR, instead of the
+Givens updates of the original paper: for n <= ~35 a factorisation costs little more
+than an update, accumulates no rounding over iterations, and is one call (``qr``,
+``solve``, ``cholesky``) that exists in numpy and torch alike. QR rather than the
+normal equations ``N'H^{-1}N`` keeps the conditioning that of N, not its square, which
+matters on nearly parallel rows. The code uses only operations the array API offers
+(``where``, ``take_along_axis``, stable ``argsort``, ``matmul``, ``linalg``), so that it
+can later run on torch tensors unchanged.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+SOLVED, INFEASIBLE, MAX_ITER = 0, 1, 2
+STATUS_NAMES = ("solved", "infeasible", "max_iter")
+#: A bound of at least this magnitude is absent (OSQP's infinity; inf works too).
+NO_BOUND = 1e30
+#: A row's residual ``C_j x - b_j`` is computed to about ``eps |C_j| |x|`` (transformed
+#: space): a violation counts only beyond ``tol`` plus this many times that, so that
+#: rounding at a far vertex is not read as a violated (and then "infeasible") row.
+ROUNDING = 8 * np.finfo(float).eps
+#: ``p`` counts as linearly dependent on the active set when the part of its normal
+#: (metric ``H^{-1}``) outside their span is below this fraction of it: a sine of the
+#: angle between ``p`` and the span of 1e-10.
+DEPENDENT = 1e-10
+
+
+@dataclass(frozen=True)
+class ActiveSetResult:
+    """Solutions of N problems; :func:`solve` returns the same fields without the N axis.
+
+    Attributes:
+        x: (N, n) minimisers; NaN rows where not solved.
+        status: (N,) int8, ``SOLVED``, ``INFEASIBLE`` or ``MAX_ITER`` (``STATUS_NAMES``).
+        iterations: (N,) int64, primal-dual steps taken.
+        objective: (N,) ``1/2 x'Hx + f'x``; NaN where not solved.
+        multipliers: (N, m) ``y`` with ``H x + f = A' y``: ``y_i > 0`` on an active lower
+            bound, ``< 0`` on an active upper bound, 0 on an inactive row (and NaN where
+            not solved).
+        active: (N, m) int8: +1 where the lower bound is in the final active set, -1 the
+            upper bound, 0 neither.
+    """
+
+    x: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    objective: np.ndarray
+    multipliers: np.ndarray
+    active: np.ndarray
+
+    @property
+    def solved(self) -> np.ndarray:
+        """(N,) bool: status is ``SOLVED``."""
+        return self.status == SOLVED
+
+
+def solve(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+    """One problem: H (n, n), f (n,), A (m, n), lo and hi (m,). :func:`solve_batch` on
+    N = 1; the result's fields lose the batch axis (x (n,), status a 0-d int8, ...)."""
+    f, A, lo, hi = (np.asarray(v, dtype=float) for v in (f, A, lo, hi))
+    if f.ndim != 1 or A.ndim != 2 or lo.ndim != 1 or hi.ndim != 1:
+        raise ValueError(f"solve takes one problem: f (n,), A (m, n), lo and hi (m,); got f {f.shape}, "
+                         f"A {A.shape}, lo {lo.shape}, hi {hi.shape} (use solve_batch for a batch)")
+    result = solve_batch(H, f[None], A[None], lo[None], hi[None], tol=tol, max_iter=max_iter)
+    return ActiveSetResult(*(getattr(result, fld.name)[0] for fld in dataclasses.fields(result)))
+
+
+def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+    """Solve N problems ``min 1/2 x'Hx + f'x  s.t.  lo <= A x <= hi``.
+
+    Args:
+        H: (n, n) shared by all problems, or (N, n, n); symmetric positive definite.
+        f: (N, n). A: (N, m, n). lo, hi: (N, m); entries of magnitude >= ``NO_BOUND``
+            (1e30) or infinite mean "no bound".
+        tol: feasibility tolerance, in the units of the rows: a solution satisfies
+            ``lo - tol <= A x <= hi + tol``, give or take the rounding of the residual
+            (``ROUNDING |a_i L^{-T}| |L' x|``, about 2e-15 |a_i| |x| for ``H = I``),
+            which matters only far out (|x| ~ 1e5 and beyond).
+        max_iter: iteration limit per problem; default ``4 (n + m)``.
+
+    Returns:
+        :class:`ActiveSetResult`. Each problem's answer is the one it gets alone.
+    """
+    H, f, A, lo, hi = _checked(H, f, A, lo, hi)
+    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a finite number > 0 (units of the rows), got {tol!r}")
+    N, m, n = A.shape
+    if max_iter is None:
+        max_iter = 4 * (n + m)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        raise ValueError("H must be positive definite (the QP strictly convex)") from None
+    L_inv = np.linalg.inv(L)                                      # (n, n) or (N, n, n)
+    L_inv_t = np.swapaxes(L_inv, -1, -2)
+    C = np.concatenate([A, -A], axis=1) @ L_inv_t                 # (N, 2m, n): C L^{-T}
+    b = np.concatenate([lo, -hi], axis=1)                         # (N, 2m)
+    present = np.abs(b) < NO_BOUND
+    b = np.where(present, b, 0.0)
+    norm = np.sqrt(np.sum(C * C, axis=-1))
+    scale = np.where(norm > 0, norm, 1.0)                         # a zero row keeps its raw violation
+    x0 = -_matvec(L_inv, f)                                       # (N, n): -L^{-1} f, the start
+
+    out_x = np.full((N, n), np.nan)
+    out_lam = np.zeros((N, 2 * m))
+    out_in = np.zeros((N, 2 * m), dtype=bool)
+    out_status = np.full(N, MAX_ITER, dtype=np.int8)
+    out_iter = np.zeros(N, dtype=np.int64)
+
+    # The working set: the problems still running, compacted as they finish.
+    ids = np.arange(N)
+    act = np.full((N, n), -1)          # active constraints, leading slots, -1 = empty
+    u = np.zeros((N, n))               # their multipliers
+    p = np.full(N, -1)                 # the constraint being added, -1 = none
+    u_p = np.zeros(N)                  # its multiplier so far
+    its = np.zeros(N, dtype=np.int64)
+    slots = np.arange(n)
+    cons = np.arange(2 * m)
+    if m == 0:  # no rows: the unconstrained minimiser
+        out_status[:], ids = SOLVED, ids[:0]
+        out_x = (L_inv_t @ x0[..., None])[..., 0]
+    x = x0
+    while ids.size:
+        live = np.arange(ids.size)
+        C_l, b_l = C[ids], b[ids]
+        Q, R, filled = _factor(C_l, act)
+        # Between repairs x is the minimiser on the active rows as equalities (GI's
+        # invariant): computed from the factorisation rather than as the sum of the
+        # steps, whose rounding would build up (seen: 5e-8 at a vertex of rows 1e-4 apart).
+        fresh = p < 0
+        x_a, u_a = _on_active_set(Q, R, filled, act, b_l, x0[ids])
+        x = np.where(fresh[:, None], x_a, x)
+        u = np.where(fresh[:, None], u_a, u)
+        is_active = np.any(act[:, :, None] == cons, axis=1)                    # (L, 2m)
+        s = _matvec(C_l, x) - b_l
+        s = np.where(present[ids] & ~is_active, s, np.inf)
+        violated = s < -(tol + ROUNDING * norm[ids] * np.sqrt(np.sum(x * x, axis=-1, keepdims=True)))
+        pick = np.argmin(np.where(violated, s / scale[ids], np.inf), axis=1)
+        solved = fresh & ~np.any(violated, axis=1)
+        out_of_iterations = ~solved & (its >= max_iter)
+        p = np.where(fresh, pick, p)
+        u_p = np.where(fresh, 0.0, u_p)
+
+        # z: n_p's part outside the span of the active normals; r: the coefficients of
+        # the part inside (N r), zero in empty slots.
+        n_p = C_l[live, p]                                                         # (L, n)
+        w = np.where(filled, _matvec(np.swapaxes(Q, -1, -2), n_p), 0.0)
+        z = n_p - _matvec(Q, w)
+        r = np.linalg.solve(R, w[..., None])[..., 0]
+        zz = np.sum(z * z, axis=-1)
+        dependent = zz <= (DEPENDENT ** 2) * np.sum(n_p * n_p, axis=-1)
+
+        blocks = filled & (r > 0)
+        ratio = np.where(blocks, u / np.where(blocks, r, 1.0), np.inf)
+        k = np.argmin(ratio, axis=1)
+        t_dual = np.min(ratio, axis=1)
+        s_p = s[live, p]
+        t_full = np.where(dependent, np.inf, -s_p / np.where(dependent, 1.0, zz))
+        infeasible = dependent & np.isinf(t_dual) & ~solved & ~out_of_iterations
+        done = solved | out_of_iterations | infeasible
+        step = ~done
+        full = step & (t_full <= t_dual)
+        t = np.where(step, np.minimum(t_dual, t_full), 0.0)
+        x = x + np.where(dependent, 0.0, t)[:, None] * z
+        u = np.maximum(u - t[:, None] * r, 0.0)
+        u_p = u_p + t
+        add = full[:, None] & (slots == np.sum(filled, axis=1)[:, None])
+        drop = (step & ~full)[:, None] & (slots == k[:, None])
+        act = np.where(add, p[:, None], np.where(drop, -1, act))
+        u = np.where(add, u_p[:, None], np.where(drop, 0.0, u))
+        p = np.where(full, -1, p)
+        order = np.argsort(act < 0, axis=1, kind="stable")                         # keep the slots leading
+        act = np.take_along_axis(act, order, axis=1)
+        u = np.take_along_axis(u, order, axis=1)
+        its = its + step
+
+        if np.any(done):
+            d, g = np.nonzero(done)[0], ids[done]
+            out_status[g] = np.where(solved[d], SOLVED, np.where(infeasible[d], INFEASIBLE, MAX_ITER))
+            out_iter[g] = its[d]
+            d, g = d[solved[d]], g[solved[d]]
+            out_x[g] = _matvec(L_inv_t if L_inv_t.ndim == 2 else L_inv_t[g], x[d])
+            onehot = act[d][:, :, None] == cons                                    # (D, n slots, 2m)
+            out_lam[g] = np.sum(np.where(onehot, u[d][:, :, None], 0.0), axis=1)
+            out_in[g] = np.any(onehot, axis=1)
+            keep = ~done
+            ids, act, u, p, u_p, its, x = ids[keep], act[keep], u[keep], p[keep], u_p[keep], its[keep], x[keep]
+
+    solved = out_status == SOLVED
+    Hx = (H @ out_x[..., None])[..., 0]
+    objective = 0.5 * np.sum(out_x * Hx, axis=-1) + np.sum(f * out_x, axis=-1)
+    multipliers = np.where(solved[:, None], out_lam[:, :m] - out_lam[:, m:], np.nan)
+    active = (out_in[:, :m].astype(np.int8) - out_in[:, m:].astype(np.int8))
+    return ActiveSetResult(out_x, out_status, out_iter, objective, multipliers, active)
+
+
+def _matvec(M, v):
+    """(..., n, k) @ (..., k) -> (..., n)."""
+    return (M @ v[..., None])[..., 0]
+
+
+def _factor(C, act):
+    """QR of the active normals as columns: C (L, 2m, n) rows of the constraints (in
+    ``x~``), act (L, n) their indices in leading slots (-1 empty). Returns Q (L, n, n),
+    R (L, n, n) with the identity in place of the empty slots' rows and columns (so that
+    a solve with it leaves those slots 0), and filled (L, n) bool."""
+    filled = act >= 0
+    normals = np.take_along_axis(C, np.maximum(act, 0)[..., None], axis=1)      # (L, slots, n)
+    Q, R = np.linalg.qr(np.where(filled[:, None, :], np.swapaxes(normals, -1, -2), 0.0))
+    both = filled[:, :, None] & filled[:, None, :]
+    return Q, np.where(both, R, np.eye(act.shape[1])), filled
+
+
+def _on_active_set(Q, R, filled, act, b, x0):
+    """The minimiser of ``1/2 |x~ - x0|^2`` subject to the active rows as equalities
+    ``N' x~ = b_A``, and its multipliers (clipped at 0), from the factorisation
+    ``N = Q_1 R_1`` of :func:`_factor`: ``x~ = x0 + Q_1 v`` with
+    ``v = R_1^{-T} b_A - Q_1' x0`` and ``R_1 lam = v``. b (L, 2m), x0 (L, n); returns
+    x~ (L, n) and the multipliers (L, n slots)."""
+    b_A = np.where(filled, np.take_along_axis(b, np.maximum(act, 0), axis=1), 0.0)
+    v = np.linalg.solve(np.swapaxes(R, -1, -2), b_A[..., None])[..., 0] - np.where(
+        filled, _matvec(np.swapaxes(Q, -1, -2), x0), 0.0)
+    lam = np.linalg.solve(R, v[..., None])[..., 0]
+    return x0 + _matvec(Q, v), np.maximum(lam, 0.0)
+
+
+def _checked(H, f, A, lo, hi):
+    """The data as float arrays of consistent shapes (see :func:`solve_batch`), or a
+    ``ValueError`` that names the argument."""
+    arrays = []
+    for name, value in (("H", H), ("f", f), ("A", A), ("lo", lo), ("hi", hi)):
+        try:
+            arrays.append(np.asarray(value, dtype=float))
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a numeric array, got {type(value).__name__} {value!r:.80}") from None
+    H, f, A, lo, hi = arrays
+    if f.ndim != 2 or f.shape[1] < 1:
+        raise ValueError(f"f must have shape (N, n) with n >= 1, got {f.shape}")
+    N, n = f.shape
+    if A.ndim != 3 or A.shape[0] != N or A.shape[2] != n:
+        raise ValueError(f"A must have shape (N, m, n) = ({N}, m, {n}), got {A.shape}")
+    m = A.shape[1]
+    for name, v in (("lo", lo), ("hi", hi)):
+        if v.shape != (N, m):
+            raise ValueError(f"{name} must have shape (N, m) = ({N}, {m}), got {v.shape}")
+        if np.isnan(v).any():
+            raise ValueError(f"{name} must not contain NaN (use +-inf or +-1e30 for no bound)")
+    if H.shape not in ((n, n), (N, n, n)):
+        raise ValueError(f"H must have shape (n, n) = ({n}, {n}) or (N, n, n) = ({N}, {n}, {n}), got {H.shape}")
+    for name, v in (("H", H), ("f", f), ("A", A)):
+        if not np.isfinite(v).all():
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+    if np.any(np.abs(H - np.swapaxes(H, -1, -2)) > 1e-12 * np.max(np.abs(H), initial=0.0)):
+        raise ValueError("H must be symmetric (to 1e-12 relative)")
+    return H, f, A, lo, hi

@@ -1,0 +1,318 @@
+"""The batched dual active-set QP solver against quadprog (an independent Goldfarb-Idnani
+in Fortran), hand-built geometry and the KKT conditions."""
+import numpy as np
+import pytest
+import quadprog
+
+from stlcbf_gym.shield.active_set import (
+    INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, solve, solve_batch,
+)
+
+TOL = 1e-9
+
+
+def reference(H, f, A, lo, hi):
+    """quadprog on one problem: (x, objective at x), or None when it finds no solution.
+    Rows with lo == hi go in as equalities, absent bounds are left out. (quadprog's own
+    objective value can be off far out: seen 3e-4 relative at |x| ~ 1e3.)"""
+    lo, hi = np.where(np.abs(lo) < NO_BOUND, lo, -np.inf), np.where(np.abs(hi) < NO_BOUND, hi, np.inf)
+    eq = lo == hi
+    lower, upper = ~eq & np.isfinite(lo), ~eq & np.isfinite(hi)
+    C = np.vstack([A[eq], A[lower], -A[upper]]).reshape(-1, A.shape[1])
+    b = np.concatenate([lo[eq], lo[lower], -hi[upper]])
+    if not b.size:  # quadprog needs a constraint
+        x = -np.linalg.solve(H, f)
+        return x, 0.5 * x @ H @ x + f @ x
+    try:
+        x = quadprog.solve_qp(H, -f, C.T, b, int(eq.sum()))[0]
+    except ValueError as error:
+        assert "inconsistent" in str(error)
+        return None
+    return x, 0.5 * x @ H @ x + f @ x
+
+
+def random_batch(rng, N, n, m, absent=0.3):
+    """N feasible problems: random H (shared), rows around a random feasible point,
+    about ``absent`` of the bounds missing (as +-1e30 or +-inf)."""
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + 0.5 * np.eye(n)
+    f = 3.0 * rng.normal(size=(N, n))
+    A = rng.normal(size=(N, m, n))
+    Ax = np.einsum("kmn,kn->km", A, rng.normal(size=(N, n)))
+    lo = Ax - rng.uniform(0.0, 1.0, (N, m))
+    hi = Ax + rng.uniform(0.0, 1.0, (N, m))
+    lo[rng.random((N, m)) < absent] = -NO_BOUND
+    hi[rng.random((N, m)) < absent] = np.inf
+    return H, f, A, lo, hi
+
+
+def assert_kkt(H, f, A, lo, hi, result, tol=TOL):
+    """Primal and dual feasibility, stationarity and complementary slackness of every
+    solved problem, with the multipliers the solver returns."""
+    ok = result.status == SOLVED
+    if not ok.any():
+        return
+    x, y = result.x[ok], result.multipliers[ok]
+    A, lo, hi, f = A[ok], lo[ok], hi[ok], f[ok]
+    H = H if H.ndim == 2 else H[ok]
+    Ax = np.einsum("kmn,kn->km", A, x)
+    assert np.all(Ax >= lo - tol) and np.all(Ax <= hi + tol)                       # primal
+    grad = (H @ x[..., None])[..., 0] + f
+    scale = 1.0 + np.abs(y).max(axis=1, keepdims=True) * np.abs(A).max(axis=(1, 2))[:, None]
+    np.testing.assert_allclose(grad - np.einsum("kmn,km->kn", A, y), 0.0, atol=1e-9 * scale.max())  # stationarity
+    at_lo = np.where(y > 0, Ax - lo, 0.0)                                           # complementary slackness
+    at_hi = np.where(y < 0, hi - Ax, 0.0)
+    assert np.all(np.abs(at_lo) <= tol) and np.all(np.abs(at_hi) <= tol)
+    # dual feasibility: a multiplier only on a bound that exists, of its sign
+    assert not np.any((y > 0) & (np.abs(lo) >= NO_BOUND)) and not np.any((y < 0) & (np.abs(hi) >= NO_BOUND))
+
+
+def assert_matches_reference(H, f, A, lo, hi, result):
+    for i in range(f.shape[0]):
+        Hi = H if H.ndim == 2 else H[i]
+        ref = reference(Hi, f[i], A[i], lo[i], hi[i])
+        assert ref is not None, f"quadprog finds problem {i} infeasible"
+        x_ref, obj_ref = ref
+        assert result.status[i] == SOLVED
+        assert abs(result.objective[i] - obj_ref) <= 1e-6 * max(1.0, abs(obj_ref))
+        np.testing.assert_allclose(result.x[i], x_ref, atol=1e-7)
+
+
+@pytest.mark.parametrize("n, m", [(3, 46), (3, 8), (4, 30), (10, 60), (10, 5)])
+def test_random_feasible_batches_match_quadprog(n, m):
+    rng = np.random.default_rng(n * 100 + m)
+    H, f, A, lo, hi = random_batch(rng, 120, n, m)
+    result = solve_batch(H, f, A, lo, hi, tol=TOL)
+    assert np.all(result.status == SOLVED)
+    assert np.any(result.iterations >= 3)  # the batch exercises real active-set changes
+    assert_matches_reference(H, f, A, lo, hi, result)
+    assert_kkt(H, f, A, lo, hi, result)
+
+
+def test_per_problem_H_equals_shared_H():
+    rng = np.random.default_rng(3)
+    H, f, A, lo, hi = random_batch(rng, 40, 4, 20)
+    shared = solve_batch(H, f, A, lo, hi)
+    stacked = solve_batch(np.broadcast_to(H, (40, 4, 4)).copy(), f, A, lo, hi)
+    np.testing.assert_allclose(stacked.x, shared.x, atol=1e-12)
+    Hs = np.stack([H * (1 + i) for i in range(40)])  # different H per problem
+    result = solve_batch(Hs, f, A, lo, hi)
+    assert_matches_reference(Hs, f, A, lo, hi, result)
+    assert_kkt(Hs, f, A, lo, hi, result)
+
+
+def test_emergency_shaped_problems_with_slacks_match_quadprog():
+    """n = 3 + k: z and k slacks s >= 0 that loosen the rows they enter, heavy and
+    different weights on the slacks (the emergency QP's shape)."""
+    rng = np.random.default_rng(7)
+    N, k, m_z = 30, 30, 40
+    w = rng.uniform(10.0, 1e3, k)
+    H = np.diag(np.concatenate([2.0 * np.ones(3), 2.0 * w]))
+    f = np.concatenate([-2.0 * rng.normal(size=(N, 3)), np.broadcast_to(w, (N, k))], axis=1)
+    Az = rng.normal(size=(N, m_z, 3))
+    S = np.zeros((m_z, k))
+    S[np.arange(k), np.arange(k)] = 1.0
+    A = np.concatenate([np.concatenate([Az, np.broadcast_to(S, (N, m_z, k))], axis=2),
+                        np.concatenate([np.zeros((N, k, 3)), np.broadcast_to(np.eye(k), (N, k, k))], axis=2)], axis=1)
+    lo = np.concatenate([rng.uniform(0.5, 3.0, (N, k)), rng.uniform(-3.0, -0.5, (N, m_z - k)), np.zeros((N, k))],
+                        axis=1)  # the rows with slacks ask for much (slacks needed); the rest hold at z = 0
+    hi = np.full((N, m_z + k), NO_BOUND)
+    hi[:, :3] = lo[:, :3] + 1.0
+    result = solve_batch(H, f, A, lo, hi)
+    assert_matches_reference(H, f, A, lo, hi, result)
+    assert_kkt(H, f, A, lo, hi, result)
+
+
+def contradictory_batch(rng, N=40, n=3, m=20):
+    """Feasible random problems with one row pair made contradictory: a x >= c + d and
+    (2a) x <= 2c, d in (1e-6, 1)."""
+    H, f, A, lo, hi = random_batch(rng, N, n, m, absent=0.0)
+    A[:, 1] = 2.0 * A[:, 0]
+    lo[:, 0] = hi[:, 0] + 10.0 ** rng.uniform(-6, 0, N)
+    lo[:, 1], hi[:, 1] = -np.inf, 2.0 * hi[:, 0]
+    return H, f, A, lo, hi
+
+
+def test_contradictory_rows_are_infeasible_for_both_solvers():
+    H, f, A, lo, hi = contradictory_batch(np.random.default_rng(11))
+    result = solve_batch(H, f, A, lo, hi)
+    assert np.all(result.status == INFEASIBLE)
+    assert np.all(np.isnan(result.x)) and np.all(np.isnan(result.objective))
+    for i in range(f.shape[0]):
+        assert reference(H, f[i], A[i], lo[i], hi[i]) is None
+    assert STATUS_NAMES[INFEASIBLE] == "infeasible"
+
+
+def test_single_row_contradictions():
+    """A row with lo > hi, and a zero row asking 0 >= 1e-3, are infeasible; a zero row
+    asking 0 >= -1 is no constraint."""
+    H, f = 2.0 * np.eye(3), np.zeros(3)
+    a = np.array([[1.0, 2.0, 3.0]])
+    assert solve(H, f, a, [1.0 + 1e-6], [1.0]).status == INFEASIBLE
+    assert solve(H, f, np.zeros((1, 3)), [1e-3], [np.inf]).status == INFEASIBLE
+    result = solve(H, -2.0 * np.ones(3), np.zeros((1, 3)), [-1.0], [np.inf])
+    assert result.status == SOLVED
+    np.testing.assert_allclose(result.x, np.ones(3), atol=1e-15)
+
+
+def sliver(theta, lo_stl, hi_edge, box=None):
+    """The STL row ``x1 >= lo_stl`` against a speed edge ``cos(theta) x1 + sin(theta) x2
+    <= hi_edge`` (nearly parallel for small theta), min |x - (0, z2, 0)|^2, optionally
+    inside the box |x_i| <= box. Returns H, f, A, lo, hi for one problem."""
+    A = [[1.0, 0.0, 0.0], [np.cos(theta), np.sin(theta), 0.0]]
+    lo, hi = [lo_stl, -NO_BOUND], [NO_BOUND, hi_edge]
+    if box is not None:
+        A += np.eye(3).tolist()
+        lo += [-box] * 3
+        hi += [box] * 3
+    z_ref = np.array([0.0, 1.0 if box else 1.0e3, 0.0])
+    return 2.0 * np.eye(3), -2.0 * z_ref, np.array(A), np.array(lo), np.array(hi)
+
+
+@pytest.mark.parametrize("theta", [1e-1, 1e-2, 1e-3, 1e-4])
+def test_thin_feasible_sliver_is_solved_at_its_vertex(theta):
+    """1.492777 <= x1 and the edge at 1.494785: a sliver 2e-3 wide. The reference
+    (0, 1e3, 0) lies beyond both rows, so the minimiser is their vertex (x3 = 0, x2 <= 21),
+    by hand: x1 = 1.492777, x2 = (1.494785 - x1 cos) / sin, with both multipliers > 0."""
+    H, f, A, lo, hi = sliver(theta, 1.492777, 1.494785)
+    result = solve(H, f, A, lo, hi)
+    x1 = 1.492777
+    x2 = (1.494785 - x1 * np.cos(theta)) / np.sin(theta)
+    assert result.status == SOLVED
+    np.testing.assert_allclose(result.x, [x1, x2, 0.0], rtol=1e-12, atol=1e-12)
+    # 2 (x - z_ref) = y1 a1 + y2 a2 with y1 > 0 (lower bound) and y2 < 0 (upper bound)
+    y2 = 2.0 * (x2 - 1.0e3) / np.sin(theta)
+    y1 = 2.0 * x1 - y2 * np.cos(theta)
+    np.testing.assert_allclose(result.multipliers, [y1, y2], rtol=1e-8)
+    assert list(result.active) == [1, -1]
+
+
+def test_thin_sliver_inside_the_wheel_box():
+    """The same sliver scaled into the wheel box |z_i| <= 1 (0.9 against 0.902, edge
+    tilted by 0.01 rad), reference (0, 1, 0): the vertex x2 = (0.902 - 0.9 cos) / sin."""
+    theta = 0.01
+    result = solve(*sliver(theta, 0.9, 0.902, box=1.0))
+    x2 = (0.902 - 0.9 * np.cos(theta)) / np.sin(theta)
+    assert result.status == SOLVED
+    np.testing.assert_allclose(result.x, [0.9, x2, 0.0], rtol=1e-12, atol=1e-14)
+
+
+def test_thin_infeasible_sliver():
+    """The issue's numbers the other way round: the STL row asks x1 >= 1.494785 but the
+    edge allows 1.492777 (tilted 1e-3 rad). They meet only at x2 ~ -2.0, outside the box
+    |x_i| <= 1: infeasible, for both solvers."""
+    H, f, A, lo, hi = sliver(1e-3, 1.494785, 1.492777, box=1.0)
+    lo[2:], hi[2:] = -1.0, 1.0
+    assert (1.492777 - 1.494785 * np.cos(1e-3)) / np.sin(1e-3) < -2.0  # where the rows meet
+    result = solve(H, f, A, lo, hi)
+    assert result.status == INFEASIBLE and np.all(np.isnan(result.x))
+    assert reference(H, f, A, lo, hi) is None
+
+
+def test_duplicate_rows_change_nothing():
+    """x1 >= 1 written three times (once scaled by 2), and x1 + x2 >= 3 twice, min |x|^2:
+    the answer of the two distinct rows, by hand: x = (1.5, 1.5, 0)."""
+    A = np.array([[1.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [1.0, 1.0, 0], [1.0, 1.0, 0]])
+    lo = np.array([1.0, 1.0, 2.0, 3.0, 3.0])
+    hi = np.full(5, np.inf)
+    result = solve(2.0 * np.eye(3), np.zeros(3), A, lo, hi)
+    assert result.status == SOLVED
+    np.testing.assert_allclose(result.x, [1.5, 1.5, 0.0], atol=1e-14)
+    # total multiplier on x1 + x2 >= 3 is 3 (2x = y a), none on x1 >= 1 (inactive: 1.5 > 1)
+    np.testing.assert_allclose(result.multipliers[3] + result.multipliers[4], 3.0, atol=1e-12)
+    np.testing.assert_allclose(result.multipliers[:3], 0.0, atol=1e-14)
+
+
+def test_equality_rows():
+    """x1 + x2 + x3 = 1 (lo == hi) and x1 - x2 = 0.5, min |x|^2 (H = 2I). By hand:
+    x = A'(AA')^{-1} b with A A' = diag(3, 2): x = (1/3 + 1/4, 1/3 - 1/4, 1/3),
+    multipliers 2 (AA')^{-1} b = (2/3, 1/2)."""
+    A = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, 0.0]])
+    b = np.array([1.0, 0.5])
+    result = solve(2.0 * np.eye(3), np.zeros(3), A, b, b)
+    assert result.status == SOLVED
+    np.testing.assert_allclose(result.x, [1 / 3 + 1 / 4, 1 / 3 - 1 / 4, 1 / 3], atol=1e-14)
+    np.testing.assert_allclose(result.multipliers, [2 / 3, 1 / 2], atol=1e-14)
+    # the same equality with the sign of its multiplier forced negative: from above
+    result = solve(2.0 * np.eye(3), np.full(3, -10.0), A[:1], b[:1], b[:1])
+    np.testing.assert_allclose(result.x, [1 / 3] * 3, atol=1e-14)
+    assert result.multipliers[0] < 0 and result.active[0] == -1
+
+
+def test_more_than_n_rows_active_at_a_vertex():
+    """Six planes through (1, 1, 1), all active there, reference 0: the vertex."""
+    A = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 1.0, 0], [1.0, 1.0, 1.0], [0, 1.0, 1.0]])
+    lo = np.array([1.0, 1.0, 1.0, 2.0, 3.0, 2.0])
+    result = solve(2.0 * np.eye(3), np.zeros(3), A, lo, np.full(6, NO_BOUND))
+    assert result.status == SOLVED
+    np.testing.assert_allclose(result.x, [1.0, 1.0, 1.0], atol=1e-14)
+    assert np.sum(result.active != 0) <= 3
+    assert_kkt(2.0 * np.eye(3), np.zeros((1, 3)), A[None], lo[None], np.full((1, 6), NO_BOUND),
+               solve_batch(2.0 * np.eye(3), np.zeros((1, 3)), A[None], lo[None], np.full((1, 6), NO_BOUND)))
+
+
+def test_absent_rows_and_no_rows_give_the_unconstrained_minimiser():
+    rng = np.random.default_rng(5)
+    M = rng.normal(size=(4, 4))
+    H = M @ M.T + np.eye(4)
+    f = rng.normal(size=(6, 4))
+    expected = -np.linalg.solve(H, f.T).T
+    A = rng.normal(size=(6, 5, 4))
+    lo = np.where(rng.random((6, 5)) < 0.5, -np.inf, -NO_BOUND)
+    hi = np.where(rng.random((6, 5)) < 0.5, np.inf, 2 * NO_BOUND)
+    for a, l, h in ((A, lo, hi), (A[:, :0], lo[:, :0], hi[:, :0])):
+        result = solve_batch(H, f, a, l, h)
+        assert np.all(result.status == SOLVED) and np.all(result.iterations == 0)
+        np.testing.assert_allclose(result.x, expected, rtol=1e-12, atol=1e-12)
+        assert np.all(result.active == 0) and np.all(result.multipliers == 0)
+
+
+def test_a_mixed_batch_gives_each_problem_its_own_answer():
+    """Solved, infeasible and iteration-limited problems in one batch: each gets what it
+    gets alone."""
+    rng = np.random.default_rng(13)
+    feasible = random_batch(rng, 30, 3, 46)
+    infeasible = contradictory_batch(rng, 30, 3, 46)
+    H = feasible[0]
+    parts = [np.concatenate([a, b]) for a, b in zip(feasible[1:], infeasible[1:])]
+    order = rng.permutation(60)
+    f, A, lo, hi = (v[order] for v in parts)
+    batch = solve_batch(H, f, A, lo, hi)
+    assert np.sum(batch.status == SOLVED) == 30 and np.sum(batch.status == INFEASIBLE) == 30
+    for i in range(60):
+        alone = solve(H, f[i], A[i], lo[i], hi[i])
+        assert alone.status == batch.status[i] and alone.iterations == batch.iterations[i]
+        np.testing.assert_allclose(alone.x, batch.x[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(alone.multipliers, batch.multipliers[i], rtol=0, atol=1e-12)
+
+
+def test_iteration_limit_is_reported():
+    rng = np.random.default_rng(17)
+    H, f, A, lo, hi = random_batch(rng, 20, 3, 46)
+    full = solve_batch(H, f, A, lo, hi)
+    limited = solve_batch(H, f, A, lo, hi, max_iter=2)
+    needs_more = full.iterations > 2
+    assert needs_more.any()
+    assert np.all(limited.status[needs_more] == MAX_ITER) and np.all(np.isnan(limited.x[needs_more]))
+    np.testing.assert_array_equal(limited.x[~needs_more], full.x[~needs_more])
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(H=-np.eye(3)), "H must be positive definite"),
+    (dict(H=np.eye(4)), r"H must have shape \(n, n\) = \(3, 3\)"),
+    (dict(H=np.array([[1.0, 0.5, 0], [0, 1, 0], [0, 0, 1]])), "H must be symmetric"),
+    (dict(f=np.zeros(3)), r"f must have shape \(N, n\)"),
+    (dict(A=np.zeros((2, 5, 2))), r"A must have shape \(N, m, n\) = \(2, m, 3\)"),
+    (dict(lo=np.full((2, 4), np.nan)), "lo must have shape"),
+    (dict(hi=np.full((2, 5), np.nan)), "hi must not contain NaN"),
+    (dict(A=np.full((2, 5, 3), np.inf)), "A must be finite"),
+    (dict(f="fast"), "f must be a numeric array"),
+    (dict(tol=0.0), "tol must be a finite number > 0"),
+    (dict(max_iter=0), "max_iter must be an integer >= 1"),
+])
+def test_bad_input_is_named(change, message):
+    args = dict(H=np.eye(3), f=np.zeros((2, 3)), A=np.zeros((2, 5, 3)), lo=np.zeros((2, 5)), hi=np.ones((2, 5)))
+    args.update(change)
+    kwargs = {k: args.pop(k) for k in ("tol", "max_iter") if k in args}
+    with pytest.raises(ValueError, match=message):
+        solve_batch(args["H"], args["f"], args["A"], args["lo"], args["hi"], **kwargs)
