@@ -294,7 +294,9 @@ class Scenario(_Model):
         except STLParseError as err:
             raise ValueError(f"field 'formula': {err}") from None
         try:
-            check_reach_tolerances(formula)
+            m = self.map
+            check_reach_tolerances(formula, max(abs(m.x.low), abs(m.x.high), abs(m.y.low), abs(m.y.high)),
+                                   max([self.zones.default_limit] + [r.limit for r in self.zones.regions]), self.dt)
         except ValueError as err:
             raise ValueError(f"field 'formula': {err}") from None
         unknown = sorted(formula.places() - set(self.places))
@@ -413,12 +415,25 @@ def _check_places_clear_of_obstacles(sc: "Scenario") -> None:
             )
 
 
-def check_reach_tolerances(formula: Formula) -> None:
-    """ValueError unless every ``dist(place) <= eps`` (or ``<``) of ``formula`` has ``eps > 0`` m."""
-    tight = sorted({str(pred) for pred in _predicates(formula) if pred.is_upper_bound and pred.threshold <= 0.0})
+def check_reach_tolerances(formula: Formula, coordinate_bound: float, v_max: float, dt: float) -> None:
+    """ValueError unless every ``dist(place) <= eps`` (or ``<``) of ``formula`` has ``eps``
+    at least the resolution of one step, ``2^-52 (C + v_max dt)`` m.
+
+    A step moves the robot by at most ``v_max dt`` m (``v_max``: the highest speed limit,
+    m/s; ``dt``: s) from coordinates of at most ``C = coordinate_bound`` m in magnitude.
+    Float64 spaces numbers of that size at most ``2^-52 (C + v_max dt)`` apart, and one
+    step's rounding is of that order: a tolerance below it can be met only by the luck of
+    the rounding, never by steering. It also rules out ``eps = 0`` (the barrier needs
+    ``h_opt = eps > 0``). Tolerances above it are accepted even where a step at full
+    speed is longer than the goal disc: the robot may slow down.
+    """
+    bound = 2.0**-52 * (coordinate_bound + v_max * dt)
+    tight = sorted({str(pred) for pred in _predicates(formula) if pred.is_upper_bound and pred.threshold < bound})
     if tight:
-        raise ValueError(f"the tolerance eps of {tight} must be > 0 m (dist(place) <= eps with eps = 0 can only "
-                         f"hold at one point, and the barrier needs h_opt = eps > 0)")
+        raise ValueError(f"the tolerance eps of {tight} must be > 0 m and at least {bound:.3g} m, what one step "
+                         f"resolves: 2^-52 (C + v_max dt) with coordinates up to C = {coordinate_bound:g} m, "
+                         f"v_max = {v_max:g} m/s and dt = {dt:g} s; below it only rounding, not steering, "
+                         f"can meet it")
 
 
 def _predicates(formula: Formula) -> list[Predicate]:

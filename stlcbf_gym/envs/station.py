@@ -36,7 +36,8 @@ satisfied ``- 10`` if the mission fails (a window missed or a ``G`` task violate
 ``info["cost"]`` is 1 on a step with a collision or a speed violation (speed above the
 limit of the place the robot is in, at either end of the step), else 0, as in
 safety-gymnasium. ``terminated`` when the formula is decided (all tasks satisfied, or
-one failed) or on a collision; ``truncated`` at the horizon.
+one failed) or on a collision; ``truncated`` at the horizon. After either, ``step()``
+raises ``RuntimeError`` until ``reset()``.
 """
 from __future__ import annotations
 
@@ -100,6 +101,7 @@ class StationEnv(gym.Env):
         self.state = np.zeros(3)
         self.step_index = 0
         self._trail = None  # set by reset(); step() refuses to run before it
+        self._ended: str | None = None  # "terminated" or "truncated" once the episode is over
         self._shield = None  # the ShieldWrapper, once one is attached
         self._pending_wheels: np.ndarray | None = None
         self.last_wheels: np.ndarray | None = None  # the wheel speeds of the last step, rad/s
@@ -153,6 +155,7 @@ class StationEnv(gym.Env):
             )
         self.state = np.array([start[0], start[1], sc.robot.start_heading])
         self.step_index = 0
+        self._ended = None
         self._pending_wheels = None
         self.last_wheels = None
         self.mission.reset()
@@ -210,6 +213,9 @@ class StationEnv(gym.Env):
         """One step of ``dt`` with wheel speeds ``u`` (3,) rad/s; ``last_wheels`` records them."""
         if self._trail is None:
             raise RuntimeError("StationEnv.step() was called before reset(); call reset(seed=...) first")
+        if self._ended is not None:  # stepping on would move the robot and charge reward past the end
+            raise RuntimeError(f"StationEnv.step() was called after the episode {self._ended} at t = {self.time:g} s; "
+                               "call reset(seed=...) to start a new episode")
         self.last_wheels = u
         current = self.mission.current
         self.state = self.robot.step(self.state, u, self.dt)
@@ -237,6 +243,7 @@ class StationEnv(gym.Env):
             - COLLISION_PENALTY * collision - cost
         terminated = self.mission.decided or collision
         truncated = not terminated and self.step_index >= self.n_steps
+        self._ended = "terminated" if terminated else "truncated" if truncated else None
         info = {
             "time": t, "cost": cost, "collision": collision, "speed_violation": speed_violation,
             "speed": speed, "v_max_here": limit, "clearance": clearance,
