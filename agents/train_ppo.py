@@ -27,7 +27,9 @@ depends on the step count, and the random generators' states are not in a checkp
 Ctrl-C saves a checkpoint and stops.
 
 Warning: a model zip (and the VecNormalize pickle) can run code when loaded: load only
-files you trust (your own runs, the shipped ``models/``).
+files you trust (your own runs, the shipped ``models/``). ``--resume`` reads only files
+inside ``runs/<name>/`` (paths resolved, symlinks too), whatever ``latest.json`` says, and
+refuses a damaged ``latest.json`` or checkpoint by name (:func:`stlcbf_gym.rl.latest_checkpoint`).
 """
 from __future__ import annotations
 
@@ -42,9 +44,10 @@ from pathlib import Path
 import yaml
 
 from stlcbf_gym.atomic import atomic_write, write_json
-from stlcbf_gym.rl import (RUN_NAME_RULE, AtomicCheckpointCallback, ConfigError, MissionStatsCallback,
-                           is_run_name, latest_checkpoint, load_train_config, make_vec, plot_training_curves,
-                           save_model, save_vecnormalize, vecnormalize_path)
+from stlcbf_gym.names import is_safe_name
+from stlcbf_gym.rl import (RUN_NAME_RULE, AtomicCheckpointCallback, CheckpointError, ConfigError,
+                           MissionStatsCallback, latest_checkpoint, load_checkpoint, load_train_config, make_vec,
+                           plot_training_curves, save_model, save_vecnormalize, vecnormalize_path)
 
 RUN_FILES = ("config.yaml", "final_model.zip", "checkpoints")
 
@@ -71,7 +74,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--total-timesteps must be >= 1, got {args.total_timesteps}")
     if args.n_envs is not None and args.n_envs < 1:
         parser.error(f"--n-envs must be >= 1, got {args.n_envs}")
-    if args.name is not None and not is_run_name(args.name):
+    if args.name is not None and not is_safe_name(args.name):
         parser.error(f"--name {RUN_NAME_RULE}, got {args.name!r}")
     if args.resume and args.overwrite:
         parser.error("--resume and --overwrite exclude each other")
@@ -105,7 +108,7 @@ def main(argv=None) -> int:
             if not (run / "config.yaml").is_file():
                 return _fail(f"--resume: {run} holds no config.yaml (no run to resume)")
             config, scenario_path = load_train_config(run / "config.yaml", total_timesteps=args.total_timesteps)
-            checkpoint = latest_checkpoint(run / "checkpoints")
+            checkpoint = latest_checkpoint(run / "checkpoints", root=run)
             existing = ()  # a resumed run deletes nothing
             if checkpoint is None:
                 return _fail(f"--resume: {run / 'checkpoints'} holds no complete checkpoint (latest.json)")
@@ -119,7 +122,7 @@ def main(argv=None) -> int:
                 return _fail(f"{run} already holds {', '.join(existing)}; pass --resume to continue it or "
                              f"--overwrite to replace it")
             checkpoint = None
-    except ConfigError as err:
+    except (ConfigError, CheckpointError) as err:
         return _fail(str(err))
     if checkpoint is not None and checkpoint["num_timesteps"] >= config.total_timesteps:
         return _fail(f"--resume: the last checkpoint is at {checkpoint['num_timesteps']} steps, not below "
@@ -148,14 +151,10 @@ def main(argv=None) -> int:
     venv = make_vec(config, run / "scenario.yaml", seed_offset=config.seed * 7919 + start_steps)
     try:
         if checkpoint is not None:
-            stats = checkpoint.get("vecnormalize")
-            if stats is None or not Path(stats).is_file():
-                return _fail(f"--resume: the checkpoint's VecNormalize statistics {stats} are missing")
-            venv = VecNormalize.load(str(stats), venv)
             try:
-                model = PPO.load(checkpoint["model"], env=venv, device=config.ppo.device)
-            except Exception as err:  # a corrupt zip: say which file
-                return _fail(f"--resume: cannot load {checkpoint['model']}: {type(err).__name__}: {err}")
+                venv, model = load_checkpoint(checkpoint, venv, device=config.ppo.device)
+            except CheckpointError as err:
+                return _fail(f"--resume: {err}")
         else:
             venv = VecNormalize(venv, norm_obs=config.normalize.obs, norm_reward=config.normalize.reward,
                                 clip_obs=config.normalize.clip_obs, gamma=config.ppo.gamma)

@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
 from .config_files import format_validation_errors, read_yaml_mapping
+from .names import NAME_RULE, is_safe_name
 from .stl import Formula, Predicate, STLParseError, parse, tasks
 
 Point = tuple[float, float]
@@ -264,16 +265,23 @@ class ObservationSpec(_Model):
     k_nearest: Annotated[int, Field(ge=0, le=16)] = 3
 
 
+def _file_name(name: str) -> str:
+    if not is_safe_name(name):
+        raise ValueError(f"must be one safe file-name component (it names the results folder): {NAME_RULE}")
+    return name
+
+
 class Scenario(_Model):
     """One navigation problem. See the module docstring and ``configs/train_station.yaml``.
 
     Attributes:
-        name: label. dt: control step, s. horizon: episode length, s (>= the formula's).
+        name: label, also part of the results folder's name (:data:`names.NAME_RULE`).
+        dt: control step, s. horizon: episode length, s (>= the formula's).
         map, robot, places (name -> (x, y) m), formula (STL text), zones, obstacles,
         filter, observation.
     """
 
-    name: str
+    name: Annotated[str, AfterValidator(_file_name)]
     dt: Annotated[float, Field(gt=0, le=0.5)]
     horizon: PositiveFloat
     map: MapSpec
