@@ -55,12 +55,16 @@ import time
 import traceback
 from itertools import zip_longest
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import yaml
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictInt, StrictStr,
+                      ValidationError, ValidationInfo, model_validator)
 from tqdm import tqdm
 
 from stlcbf_gym import CONFIG_DIR, Scenario, ScenarioError, ShieldWrapper, StationEnv
+from stlcbf_gym.config_files import format_validation_errors
 from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, make_policy
 
@@ -240,6 +244,86 @@ def code_fingerprint() -> str:
     return digest.hexdigest()[:16]
 
 
+Count = Annotated[StrictInt, Field(ge=0)]
+FiniteNonNegative = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+
+
+def _minimum(value: float) -> float:
+    if math.isnan(value) or value == -math.inf:
+        raise ValueError("must be a number, or Infinity when nothing was measured; not NaN or -Infinity")
+    return value
+
+
+#: A minimum over the episode's steps, m: +inf when no step measured it (no finite ``b``).
+Minimum = Annotated[float, Field(strict=True), AfterValidator(_minimum)]
+PER_STEP_COUNTS = ("collisions", "speed_violations", "negative_b_steps", "solver_faults")
+
+
+class EpisodeRecord(BaseModel):
+    """One episode line of a :class:`Journal`: :func:`run_episode`'s counts plus ``run``
+    (>= 1) and ``run_elapsed_s`` (s). Counts are ints >= 0, each at most ``steps`` (counted
+    at most once a step), ``uncovered_negative_b_steps <= negative_b_steps``, the 4 rungs'
+    counts sum to ``steps`` (unless the episode raised), and ``policy`` is the one the
+    round-robin of the journal's settings (validation context) gives ``seed``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    policy: StrictStr
+    seed: Count
+    steps: Count
+    collisions: Count
+    speed_violations: Count
+    uncovered_negative_b_steps: Count
+    negative_b_steps: Count
+    ladder_counts: Annotated[list[Count], Field(min_length=4, max_length=4)]
+    solver_faults: Count
+    min_clearance: Minimum
+    min_wall_clearance: Minimum
+    min_b: Minimum
+    max_speed_ratio: FiniteNonNegative
+    satisfied: StrictBool
+    exception: Annotated[StrictStr, Field(min_length=1)] | None
+    run: Annotated[StrictInt, Field(ge=1)]
+    run_elapsed_s: FiniteNonNegative
+
+    @model_validator(mode="after")
+    def _consistent(self, info: ValidationInfo):
+        for key in PER_STEP_COUNTS:
+            if getattr(self, key) > self.steps:
+                raise ValueError(f"field '{key}' = {getattr(self, key)} exceeds 'steps' = {self.steps} "
+                                 f"(counted at most once a step)")
+        if self.uncovered_negative_b_steps > self.negative_b_steps:
+            raise ValueError(f"field 'uncovered_negative_b_steps' = {self.uncovered_negative_b_steps} exceeds "
+                             f"'negative_b_steps' = {self.negative_b_steps}")
+        if self.exception is None and sum(self.ladder_counts) != self.steps:
+            raise ValueError(f"field 'ladder_counts' = {self.ladder_counts} sums to {sum(self.ladder_counts)}, "
+                             f"not 'steps' = {self.steps} (every step is on one rung)")
+        policies, start = info.context["policies"], info.context["seed_start"]
+        if self.seed < start:
+            raise ValueError(f"field 'seed' = {self.seed} is below the journal's seed_start = {start}")
+        expected = policies[(self.seed - start) % len(policies)]
+        if self.policy != expected:
+            raise ValueError(f"field 'policy' = {self.policy!r}: seed {self.seed} runs {expected!r} "
+                             f"(policy (seed - seed_start) mod {len(policies)} of {policies})")
+        return self
+
+
+def parse_episode(line: str, settings: dict) -> dict:
+    """The episode record on one journal line, checked by :class:`EpisodeRecord` against
+    the journal's ``settings``; ValueError saying what is wrong (one line)."""
+    try:
+        episode = json.loads(line)
+    except (json.JSONDecodeError, RecursionError) as err:
+        raise ValueError(f"not valid JSON: {err}") from None
+    if not isinstance(episode, dict):
+        raise ValueError(f"a JSON {type(episode).__name__}, not an object")
+    try:
+        EpisodeRecord.model_validate(episode, context=settings)
+    except ValidationError as err:
+        raise ValueError("; ".join(part.strip() for part in format_validation_errors(err).splitlines())) from None
+    return episode
+
+
 class Journal:
     """Append-only record of finished episodes, so that a long soak survives an interrupt.
 
@@ -247,8 +331,9 @@ class Journal:
     then one line per finished episode (its :func:`run_episode` counts plus
     ``"run"``, ``"run_elapsed_s"``), each flushed and fsynced as it is written. Opening an
     existing journal checks that its settings and :func:`code_fingerprint` match (else
-    :class:`ValueError` naming what differs), drops a torn last line, and yields the
-    episodes already done; episodes are seeded one by one, so a resumed soak counts
+    :class:`ValueError` naming what differs), drops a torn last line, checks every other
+    line (:func:`parse_episode`, and no seed twice; else :class:`ValueError` naming the
+    line by its number), and yields the episodes already done; episodes are seeded one by one, so a resumed soak counts
     exactly what an uninterrupted one would.
 
     A writer holds an exclusive ``flock`` on the file: a second soak on the same journal
@@ -313,15 +398,17 @@ class Journal:
             if found.get(key) != header[key]:
                 raise ValueError(f"--journal {self.path}: written with {key} {found.get(key)}, this run has "
                                  f"{header[key]}; use a new journal file to start afresh")
+        line_of: dict[int, int] = {}  # seed -> the line that records it
         for number, line in enumerate(lines[1:], start=2):
             try:
-                episode = json.loads(line)
-                int(episode["run"]), float(episode["run_elapsed_s"])
-                aggregate([episode], 0.0)  # every count the totals need is there, of the right kind
-                self.done[int(episode["seed"])] = episode
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
-                raise ValueError(f"--journal {self.path}: line {number} is not an episode record: {line[:80]!r}; "
-                                 f"the file is damaged (remove that line, or use a new journal)") from None
+                episode = parse_episode(line, header["settings"])
+                if episode["seed"] in line_of:
+                    raise ValueError(f"seed {episode['seed']} is already recorded on line {line_of[episode['seed']]}")
+            except ValueError as err:
+                raise ValueError(f"--journal {self.path}: line {number} is not an episode record ({err}): "
+                                 f"{line[:80]!r}; the file is damaged (remove that line, or use a new journal)") from None
+            line_of[episode["seed"]] = number
+            self.done[episode["seed"]] = episode
         if not read_only and len(complete) != len(raw):
             self._fh.truncate(len(complete))
 
