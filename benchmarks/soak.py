@@ -406,7 +406,8 @@ class Journal:
                     raise ValueError(f"seed {episode['seed']} is already recorded on line {line_of[episode['seed']]}")
             except ValueError as err:
                 raise ValueError(f"--journal {self.path}: line {number} is not an episode record ({err}): "
-                                 f"{line[:80]!r}; the file is damaged (remove that line, or use a new journal)") from None
+                                 f"{line[:80]!r}; the file is damaged (remove that line, or use a new "
+                                 f"journal)") from None
             line_of[episode["seed"]] = number
             self.done[episode["seed"]] = episode
         if not read_only and len(complete) != len(raw):
