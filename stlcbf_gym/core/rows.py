@@ -1,0 +1,85 @@
+"""The safety QP's rows and bounds for N robots at once (METHOD.md §5).
+
+The batched twin of :class:`~stlcbf_gym.shield.constraints.ConstraintSet`, row for row
+and float for float (its docstring gives the table of rows): STL (1), speed polygon
+(n), obstacles (M), walls (4), wheels (3), in physical units (m/s; wheel rows rad/s).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..robot import OmniRobot
+from ..shield.constraints import NO_BOUND, ConstraintSet
+
+
+class BatchRows:
+    """Preallocated ``A`` (N, m, 3) and hard bounds ``lower, upper`` (N, m) of N robots.
+
+    The layout (``stl``, ``speed``, ``obstacle``, ``wall``, ``wheel`` slices), the fixed
+    normals and the speed scale are those of a :class:`ConstraintSet` built with the same
+    arguments (it is kept as ``template``).
+
+    Args:
+        n: robots. The rest as :class:`ConstraintSet`.
+    """
+
+    def __init__(self, n: int, robot: OmniRobot, n_sides: int, n_obstacles: int,
+                 map_bounds: tuple[float, float, float, float], k_alpha: float, k_obstacle: float, k_wall: float,
+                 margin: float):
+        t = ConstraintSet(robot, n_sides, n_obstacles, map_bounds, k_alpha, k_obstacle, k_wall, margin)
+        self.template, self.robot, self.n = t, robot, n
+        self.stl, self.speed, self.obstacle, self.wall, self.wheel = t.stl, t.speed, t.obstacle, t.wall, t.wheel
+        self.n_planar, self.m = t.n_planar, t.m
+        self.N = np.repeat(t.N[None], n, axis=0)          # (N, n_planar, 2) row normals
+        self.A = np.repeat(t.A[None], n, axis=0)          # (N, m, 3)
+        self.lower = np.repeat(t.lower[None], n, axis=0)  # (N, m)
+        self.upper = np.repeat(t.upper[None], n, axis=0)
+        self.G = np.repeat(t.G[None], n, axis=0)          # (N, 2, 3) planar rows of g(theta)
+        self.h_obstacles = np.zeros((n, n_obstacles))     # (N, M) m^2
+        self._G0 = t._G0
+
+    def update(self, robots: np.ndarray, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
+               db_dt: np.ndarray, v_max: np.ndarray, obs_pos: np.ndarray, obs_vel: np.ndarray,
+               keep_out2: np.ndarray, stl_margin: np.ndarray) -> None:
+        """Fill the rows of the robots ``robots`` (k,) int, from their arrays (leading k).
+
+        p (k, 2) m, theta (k,) rad, b (k,) m (+inf: STL row off), db_dp (k, 2),
+        db_dt (k,) m/s, v_max (k,) m/s, obs_pos (k, M, 2) m, obs_vel (k, M, 2) m/s,
+        keep_out2 (k, M) = (L + r_o + margin)^2 m^2, stl_margin (k,) m/s.
+        """
+        t = self.template
+        c, s = np.cos(theta), np.sin(theta)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)   # (k, 2, 2)
+        G = rot @ self._G0                                                   # (k, 2, 3)
+        self.G[robots] = G
+        N = self.N[robots]
+        lower = self.lower[robots]
+        on = b < np.inf
+        N[:, 0] = np.where(on[:, None], db_dp, 0.0)
+        lower[:, 0] = np.where(on, -t.k_alpha * np.where(on, b, 0.0) - db_dt + stl_margin, -NO_BOUND)
+        self.upper[robots, t.speed] = (v_max * t.speed_scale)[:, None]
+        if t.n_obstacles:
+            d = p[:, None, :] - obs_pos                                      # (k, M, 2)
+            dist = np.hypot(d[..., 0], d[..., 1])
+            centre = dist < 1e-12  # at an obstacle's centre any unit normal will do (the row is infeasible)
+            d = np.where(centre[..., None], np.array([1.0, 0.0]), d)
+            dist = np.maximum(dist, 1e-12)
+            n = d / dist[..., None]
+            N[:, t.obstacle] = n
+            h = dist * dist - keep_out2
+            self.h_obstacles[robots] = h
+            closing = n[..., 0] * obs_vel[..., 0] + n[..., 1] * obs_vel[..., 1]
+            lower[:, t.obstacle] = closing - t.k_obstacle * h / (2.0 * dist)
+        x_low, x_high, y_low, y_high = t._walls
+        x, y = p[:, 0], p[:, 1]
+        k = -t.k_wall
+        lower[:, t.wall] = np.stack([k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y)], -1)
+        self.N[robots] = N
+        self.lower[robots] = lower
+        self.A[robots, : self.n_planar] = N @ G
+
+    def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:
+        """Largest violation (k,) (>= 0) of the hard bounds over ``rows`` by u (k, 3)."""
+        Au = (self.A[robots, rows] @ u[..., None])[..., 0]
+        over = np.maximum(self.lower[robots, rows] - Au, Au - self.upper[robots, rows])
+        return np.maximum(over.max(axis=1), 0.0)
