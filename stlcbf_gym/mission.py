@@ -276,14 +276,14 @@ class Mission:
 
         Call it at every sample, from t = 0. Events (activation, satisfaction, failure)
         use the exact robustness of the inner formulas with the strict ``> 0`` of the
-        monitor; the barrier keeps its own smooth lower bound. Returns the tasks activated
-        by this call (their barriers must be built now).
+        monitor; the barrier keeps its own smooth lower bound. A failure does not freeze
+        the other tasks: each event follows its own rule at every sample (the env ends the
+        episode on a failure, so only a failure at ``t = 0`` is followed by a sample).
+        Returns the tasks activated by this call (their barriers must be built now).
         """
         values = self.inner_robustness(np.asarray(p, dtype=float))
         self._observe(t, values)
         activated: list[Task] = []
-        if self.failed:
-            return activated
         for task in self.tasks:
             if task.kind == "G" and task.activated_at is None and task.failed_at is None:
                 task.activated_at = 0.0
