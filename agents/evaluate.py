@@ -19,11 +19,26 @@ Controllers:
 (``adaptive`` by default, or ``fixed``); ``--no-shield`` applies the actions directly.
 Episodes ``--seed-start`` .. ``--seed-start + --episodes - 1`` run in parallel over
 ``--workers`` processes (default: the available cores); the results do not depend on
-the worker count. The summary and PNGs (trajectory, speed, and barrier when shielded:
-of the first episode) go to ``--out`` (default
-``results/<scenario>_<controller>_<mode or noshield>``). Ctrl-C keeps the finished
-episodes in a summary marked ``"partial": true``. ``--compare A.json B.json ...``
-prints one row per summary.
+the worker count, and the workers die with this process. The summary and PNGs
+(trajectory, speed, and barrier when shielded: of the first episode) go to ``--out``
+(default ``results/<scenario>_<controller>_<mode or noshield>``).
+
+The output folder is checked before the first episode (writable, free space, no files of
+its own that a run would replace) and locked for the run: a second run into it is
+refused. The outputs are written into a staging folder beside it and renamed into place,
+so they appear together or not at all. If that final write fails, the summary is saved
+in the temporary folder instead and its path printed.
+
+An episode that raises (e.g. a reset whose random placement finds no free spot) is
+recorded under ``failed_episodes`` with its error, and the others go on. Ctrl-C keeps
+the finished episodes in a summary marked ``"partial": true``.
+
+Exit status: 0 every episode finished; 1 some episode failed (their count is printed)
+or a worker died; 2 bad input, or the results could not be written to ``--out``;
+130 interrupted (after writing the finished episodes).
+
+``--compare A.json B.json ...`` prints one row per summary (validated, at most
+``MAX_SUMMARY_BYTES`` each; text escaped; partial runs and failed episodes marked).
 
 Warning: a model zip (and the VecNormalize pickle) can run code when loaded: evaluate
 only models you trust (your own runs, the shipped ``models/``).
@@ -31,22 +46,30 @@ only models you trust (your own runs, the shipped ``models/``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
+import tempfile
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from tqdm import tqdm
 
 from stlcbf_gym import ScenarioError, ShieldWrapper, StationEnv, load_scenario
-from stlcbf_gym.evaluation import episode_metrics, format_table_one, run_episode, summarize, write_json
+from stlcbf_gym.atomic import OutputError, StagedFolder, check_path
+from stlcbf_gym.evaluation import EpisodeRecord, episode_metrics, format_table_one, run_episode, summarize, write_json
 from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.plotting import plot_barrier, plot_speed, plot_trajectory
 
 CONTROLLERS = ("nominal", "ppo", "random", "zero")
 OUTPUTS = ("summary.json", "trajectory.png", "speed.png", "barrier.png")
 MAX_EPISODES = 10_000_000
+FIGURE_BYTES = 2**20  # room for the PNGs and the summary's head, bytes
+EPISODE_BYTES = 4096  # room for one episode's entry in summary.json, bytes
+MAX_SUMMARY_BYTES = 64 * 2**20  # the largest summary --compare reads (about 30,000 episodes)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -72,7 +95,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--workers", type=int, default=None,
                         help="parallel worker processes (>= 1; default: the available cores, at most --episodes)")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
-    parser.add_argument("--overwrite", action="store_true", help="replace results already in --out")
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(argv)
     if args.compare is not None:
@@ -149,20 +172,27 @@ def check_model(args) -> str | None:
 _WORKER: dict = {}
 
 
+def _make_env(scenario, shield: bool, mode: str | None):
+    env = StationEnv(scenario)
+    return ShieldWrapper(env, mode=mode) if shield else env
+
+
 def _init_worker(config: str, controller: str, shield: bool, mode: str | None, model: str | None,
                  stats: str | None) -> None:
     import torch
 
     torch.set_num_threads(1)
     scenario = load_scenario(config)
-    env = StationEnv(scenario)
-    if shield:
-        env = ShieldWrapper(env, mode=mode)
     policy = PPOPolicy(Path(model), Path(stats), scenario) if controller == "ppo" else None
-    _WORKER.update(env=env, controller=controller, policy=policy)
+    _WORKER.update(env=_make_env(scenario, shield, mode), controller=controller, policy=policy)
 
 
 def _run(job: tuple[int, bool]):
+    """One episode: ``(seed, metrics, filter times, record or None, error)``.
+
+    An episode that raises (a reset with no free spot for the obstacles, a fault the env
+    reports) gives ``metrics = None`` and its error as text, so the others go on.
+    """
     seed, keep_record = job
     env, controller = _WORKER["env"], _WORKER["controller"]
     if controller == "ppo":
@@ -172,17 +202,42 @@ def _run(job: tuple[int, bool]):
         policy = lambda obs: rng.uniform(-1.0, 1.0, size=3).astype(np.float32)  # noqa: E731
     else:  # nominal (u_ref = 0 through the filter) or zero
         policy = lambda obs: np.zeros(3, dtype=np.float32)  # noqa: E731
-    record = run_episode(env, policy, seed)
-    return seed, episode_metrics(record, env.unwrapped), record.filter_time, record if keep_record else None
+    try:
+        record = run_episode(env, policy, seed)
+        metrics = episode_metrics(record, env.unwrapped)
+    except Exception as err:
+        return seed, None, None, None, f"{type(err).__name__}: {err}"
+    return seed, metrics, record.filter_time, record if keep_record else None, None
 
 
-def run_episodes(args, seeds: list[int]):
-    """Run the seeds over a process pool; returns (metrics by seed order, first record, filter times, partial)."""
+@dataclass
+class Episodes:
+    """What a run of the seeds gave, in seed order.
+
+    Attributes:
+        metrics: per finished episode, :func:`episode_metrics`. failed: ``{"seed", "error"}``
+            per episode that raised. first: the first seed's record (None if it failed or
+            did not run). filter_times: (steps,) s arrays of the finished episodes.
+        interrupted: Ctrl-C stopped the run. pool_error: why the worker pool broke, or None.
+        partial: some seed did not run.
+    """
+
+    metrics: list[dict] = field(default_factory=list)
+    failed: list[dict] = field(default_factory=list)
+    first: EpisodeRecord | None = None
+    filter_times: list[np.ndarray] = field(default_factory=list)
+    interrupted: bool = False
+    pool_error: str | None = None
+    partial: bool = False
+
+
+def run_episodes(args, seeds: list[int]) -> Episodes:
+    """Run the seeds over a process pool (see :class:`Episodes`)."""
     workers = min(args.workers or _cpus(), len(seeds))
     init = (args.config, args.controller, args.shield, args.mode,
             str(args.model) if args.model else None, str(args.vecnormalize) if args.vecnormalize else None)
     results: dict[int, tuple] = {}
-    partial = False
+    run = Episodes()
     bar = tqdm(total=len(seeds), desc=f"{Path(args.config).stem} {args.controller}/"
                f"{args.mode if args.shield else 'noshield'}", unit="episode", disable=args.no_progress)
     jobs = [(seed, seed == seeds[0]) for seed in seeds]  # the first episode's record is kept
@@ -191,14 +246,25 @@ def run_episodes(args, seeds: list[int]):
             results[seed] = tuple(rest)
             bar.update()
     except KeyboardInterrupt:
-        partial = True
+        run.interrupted = True
+    except BrokenProcessPool as err:  # a worker was killed (the OOM killer, a signal)
+        run.pool_error = f"a worker process died ({err})"
     bar.close()
-    if partial:
+    if run.interrupted:
         print(f"\ninterrupted: keeping the {len(results)} finished episode(s)", file=sys.stderr)
-    done = [s for s in seeds if s in results]
-    first = results[seeds[0]][2] if seeds[0] in results else None
-    times = [results[s][1] for s in done]
-    return [results[s][0] for s in done], first, times, partial or len(done) < len(seeds)
+    if run.pool_error:
+        print(f"\nerror: {run.pool_error}: keeping the {len(results)} finished episode(s)", file=sys.stderr)
+    for seed in (s for s in seeds if s in results):
+        metrics, times, record, error = results[seed]
+        if error is not None:
+            run.failed.append({"seed": seed, "error": error})
+            continue
+        run.metrics.append(metrics)
+        run.filter_times.append(times)
+        if seed == seeds[0]:
+            run.first = record
+    run.partial = len(results) < len(seeds)
+    return run
 
 
 def _cpus() -> int:
@@ -209,47 +275,157 @@ def _cpus() -> int:
 COLUMNS = (
     ("controller", 10), ("shield", 6), ("mode", 8), ("episodes", 8), ("satisfied [95% CI]", 22), ("collision", 9),
     ("speed viol.", 11), ("mission time", 12), ("interv. frac.", 13), ("jerk m/s3", 10), ("min d people", 12),
-    ("min clear.", 10), ("min b", 8), ("first fallback", 14), ("ladder 0/1/2/3", 22),
+    ("min clear.", 10), ("min b", 8), ("first fallback", 14), ("ladder 0/1/2/3", 22), ("failed", 6),
+    ("status", 8),
 )
+SCENARIO_WIDTH = 22
 
 
-#: What ``--compare`` reads of each summary.
-SUMMARY_KEYS = ("scenario", "controller", "mode", "episodes", "satisfaction_rate", "collision_rate",
-                "speed_violation_rate", "mean_total_time", "min_barrier", "ladder_counts", "per_episode")
+class _Read(BaseModel):
+    # What --compare reads of a summary, checked before anything is printed; other keys are ignored.
+    model_config = ConfigDict(extra="allow", strict=True, allow_inf_nan=False, populate_by_name=False)
+
+
+Rate = Annotated[float, Field(ge=0.0, le=1.0)]
+Count = Annotated[int, Field(ge=0)]
+
+
+class TaskRow(_Read):
+    name: str
+    window: tuple[float, float]
+    satisfied_at: float | None = None
+    satisfied: bool | None = None  # reports that say it outright (e.g. a G task's "held")
+    held: bool | None = None
+
+    def missed(self) -> bool:
+        if self.satisfied is not None or self.held is not None:
+            return self.satisfied is False or self.held is False
+        return self.satisfied_at is None
+
+
+class EpisodeRow(_Read):
+    seed: Count
+    tasks: list[TaskRow] = []
+    first_fallback_at: float | None = None
+
+
+class FailedRow(_Read):
+    seed: Count
+    error: str
+
+
+class LadderCounts(_Read):
+    rung0: Count = Field(alias="0")
+    rung1: Count = Field(alias="1")
+    rung2: Count = Field(alias="2")
+    rung3: Count = Field(alias="3")
+
+
+class SummaryFile(_Read):
+    """A ``summary.json`` of this script, as far as ``--compare`` prints it."""
+
+    scenario: str
+    controller: str
+    mode: str | None
+    shield: bool | None = None
+    episodes: Count
+    satisfaction_rate: Rate | None
+    satisfaction_ci: tuple[Rate, Rate] | None = None
+    collision_rate: Rate | None
+    speed_violation_rate: Rate | None
+    mean_total_time: float | None
+    intervention_fraction: Rate | None = None
+    mean_jerk: float | None = None
+    mean_min_distance_to_people: float | None = None
+    min_clearance: float | None = None
+    min_barrier: float | None
+    ladder_counts: LadderCounts
+    per_episode: list[EpisodeRow]
+    failed_episodes: list[FailedRow] = []
+    partial: bool = False
+
+    @model_validator(mode="after")
+    def _one_entry_per_episode(self):
+        if len(self.per_episode) != self.episodes:
+            raise ValueError(f"'episodes' is {self.episodes} but 'per_episode' lists {len(self.per_episode)}")
+        return self
+
+
+class SummaryError(ValueError):
+    """A summary that --compare cannot read; the message names the file and the fault."""
+
+
+def read_summary(path: Path) -> SummaryFile:
+    """Read and validate one summary.json (at most ``MAX_SUMMARY_BYTES``); :class:`SummaryError` if bad."""
+    try:
+        check_path(path, "--compare")
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_SUMMARY_BYTES + 1)  # bounded, whatever the file claims (/dev/zero, /proc)
+    except OutputError as err:
+        raise SummaryError(str(err)) from None
+    except OSError as err:
+        raise SummaryError(f"cannot read summary {path}: {err.strerror or err}") from None
+    if len(raw) > MAX_SUMMARY_BYTES:
+        raise SummaryError(f"cannot read summary {path}: larger than {MAX_SUMMARY_BYTES // 2**20} MiB, "
+                           f"the most --compare reads")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise SummaryError(f"cannot read summary {path}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+    try:
+        return SummaryFile.model_validate_json(text)
+    except ValidationError as err:
+        problems = err.errors(include_url=False, include_input=False)
+        if any(p["type"] == "json_invalid" for p in problems):
+            raise SummaryError(f"cannot read summary {path}: not JSON ({_printable(problems[0]['msg'], 120)})") \
+                from None
+        missing = [str(p["loc"][0]) for p in problems if p["type"] == "missing" and len(p["loc"]) == 1]
+        if missing:
+            raise SummaryError(f"{path} is not a summary.json of agents/evaluate.py (missing {missing})") from None
+        faults = "; ".join(f"{'.'.join(map(str, p['loc'])) or 'the top level'}: {p['msg']}" for p in problems[:3])
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise SummaryError(f"{path} is not a summary.json of agents/evaluate.py: {_printable(faults, 400)}{more}") \
+            from None
 
 
 def compare(paths: list[Path]) -> int:
     """Print one row per summary: rates (with Wilson CI), mission time, intervention, jerk, room to people,
-    barrier, fallbacks and, for the first episode, the missed tasks."""
+    barrier, fallbacks, failed episodes, whether the run was partial and, for the first episode, the missed
+    tasks. Every summary is validated first (:func:`read_summary`); text from the files is escaped."""
     rows = []
     for path in paths:
         try:
-            row = json.loads(Path(path).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            print(f"error: cannot read summary {path}: {err}", file=sys.stderr)
+            rows.append(read_summary(path))
+        except SummaryError as err:
+            print(f"error: {_printable(str(err), 600)}", file=sys.stderr)
             return 2
-        missing = [k for k in SUMMARY_KEYS if not isinstance(row, dict) or k not in row]
-        if missing or not row["per_episode"]:
-            print(f"error: {path} is not a summary.json of agents/evaluate.py (missing {missing or ['per_episode entries']})",
-                  file=sys.stderr)
-            return 2
-        rows.append(row)
-    print(f"{'scenario':22s} " + " ".join(f"{name:>{w}s}" for name, w in COLUMNS) + "  missed (first episode)")
+    print(f"{'scenario':{SCENARIO_WIDTH}s} " + " ".join(f"{name:>{w}s}" for name, w in COLUMNS)
+          + "  missed (first episode)")
     for r in rows:
-        first = r["per_episode"][0]
-        ladder = "/".join(str(r["ladder_counts"][k]) for k in ("0", "1", "2", "3"))
-        missed = ", ".join(f"{t['name']} (window ends {t['window'][1]:g} s)" for t in first["tasks"]
-                           if not t["satisfied"]) or "-"
-        ci = r.get("satisfaction_ci")
-        sat = f"{r['satisfaction_rate']:.3f}" + (f" [{ci[0]:.3f},{ci[1]:.3f}]" if ci else "")
-        shield = r.get("shield", r["mode"] is not None)
-        cells = [r["controller"], "on" if shield else "off", str(r["mode"]) if shield else "-", str(r["episodes"]), sat,
-                 f"{r['collision_rate']:.3f}", f"{r['speed_violation_rate']:.3f}", _fmt(r["mean_total_time"]),
-                 _fmt(r.get("intervention_fraction")), _fmt(r.get("mean_jerk")),
-                 _fmt(r.get("mean_min_distance_to_people")), _fmt(r.get("min_clearance")), _fmt(r["min_barrier"]),
-                 _fmt(first["first_fallback_at"]), ladder]
-        print(f"{r['scenario']:22s} " + " ".join(f"{c:>{w}s}" for c, (_, w) in zip(cells, COLUMNS)) + f"  {missed}")
+        first = r.per_episode[0] if r.per_episode else None
+        lc = r.ladder_counts
+        ladder = f"{lc.rung0}/{lc.rung1}/{lc.rung2}/{lc.rung3}"
+        missed = "-" if first is None else ", ".join(
+            f"{_printable(t.name, 30)} (window ends {t.window[1]:g} s)" for t in first.tasks if t.missed()) or "-"
+        ci = r.satisfaction_ci
+        sat = _fmt(r.satisfaction_rate, ".3f") + (f" [{ci[0]:.3f},{ci[1]:.3f}]" if ci else "")
+        shield = r.shield if r.shield is not None else r.mode is not None
+        cells = [_printable(r.controller, 10), "on" if shield else "off",
+                 _printable(str(r.mode), 8) if shield else "-", str(r.episodes), sat,
+                 _fmt(r.collision_rate, ".3f"), _fmt(r.speed_violation_rate, ".3f"), _fmt(r.mean_total_time),
+                 _fmt(r.intervention_fraction), _fmt(r.mean_jerk), _fmt(r.mean_min_distance_to_people),
+                 _fmt(r.min_clearance), _fmt(r.min_barrier), _fmt(first.first_fallback_at if first else None), ladder,
+                 str(len(r.failed_episodes)), "partial" if r.partial else "complete"]
+        print(f"{_printable(r.scenario, SCENARIO_WIDTH):{SCENARIO_WIDTH}s} "
+              + " ".join(f"{c:>{w}s}" for c, (_, w) in zip(cells, COLUMNS)) + f"  {missed}")
     return 0
+
+
+def _printable(text: str, limit: int) -> str:
+    """``text`` safe for a terminal: control and other unprintable characters escaped
+    (ESC as ``\\x1b``), then cut to ``limit`` characters (an ellipsis marks a cut)."""
+    safe = "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)
+    return safe if len(safe) <= limit else safe[: limit - 1] + "\u2026"
 
 
 # ----------------------------------------------------------------- main
@@ -269,56 +445,108 @@ def main(argv=None) -> int:
         except Exception as err:
             problem = f"--model {args.model}: cannot load it as a PPO model with {args.vecnormalize}: " \
                       f"{type(err).__name__}: {err}"
+    if problem is None:
+        try:  # built here once, so that a scenario the env refuses is one error, not a broken worker pool
+            _make_env(scenario, args.shield, args.mode)
+        except Exception as err:
+            problem = f"--config {args.config}: cannot build its environment: {type(err).__name__}: {err}"
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return 2
     tag_mode = args.mode if args.shield else "noshield"
     out = args.out or Path("results") / f"{scenario.name}_{args.controller}_{tag_mode}"
-    existing = [name for name in OUTPUTS if (out / name).exists()]
-    if existing and not args.overwrite:
-        print(f"error: {out} already holds {', '.join(existing)}; pass --overwrite to replace them",
-              file=sys.stderr)
-        return 2
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:  # a file of that name, a read-only place, ...
-        print(f"error: --out {out}: cannot create the output folder: {err.strerror or err}", file=sys.stderr)
+        folder = StagedFolder(out, "--out", OUTPUTS, overwrite=args.overwrite,
+                              need_bytes=FIGURE_BYTES + EPISODE_BYTES * args.episodes)
+    except OutputError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
+    with folder:
+        return _evaluate(args, scenario, folder)
 
+
+def _evaluate(args, scenario, folder: StagedFolder) -> int:
+    """Run the episodes, write the outputs into ``folder`` and report; the exit status."""
+    out = folder.target
     seeds = list(range(args.seed_start, args.seed_start + args.episodes))
-    episodes, rec, filter_times, partial = run_episodes(args, seeds)
-    if not episodes:
+    run = run_episodes(args, seeds)
+    if not run.metrics and not run.failed:
         print("error: no episode finished; nothing written", file=sys.stderr)
+        return 130 if run.interrupted else 1
+    extra = {"model": str(args.model) if args.model else None, "seed_start": args.seed_start,
+             "failed_episodes": run.failed}
+    times = np.concatenate(run.filter_times) if run.filter_times else np.zeros(0)
+    summary = summarize(run.metrics, scenario.name, args.controller, args.mode if args.shield else None, times,
+                        partial=run.partial, shield=args.shield, extra=extra)
+    tag = f"{scenario.name}, {args.controller}, {args.mode if args.shield else 'noshield'}"
+    try:
+        written = _write_outputs(folder.path, summary, run.first, scenario, args, tag)
+        folder.commit()
+    except KeyboardInterrupt:
+        print(f"\ninterrupted while writing the results: {out} is as it was", file=sys.stderr)
         return 130
-    extra = {"model": str(args.model) if args.model else None, "seed_start": args.seed_start}
-    summary = summarize(episodes, scenario.name, args.controller, args.mode if args.shield else None,
-                        np.concatenate(filter_times), partial=partial, shield=args.shield, extra=extra)
-    write_json(summary, out / "summary.json")
+    except Exception as err:  # a full disk, a folder that turned read-only, ...
+        return _save_elsewhere(summary, out, err)
 
-    first = episodes[0]
-    written = ["summary.json"]
-    if rec is not None:
-        env = StationEnv(scenario)
-        env.reset(seed=rec.seed)  # the world of the plotted episode
-        world = env.world
-        tag = f"{scenario.name}, {args.controller}, {tag_mode}, seed {rec.seed}"
-        plot_trajectory(scenario, world, rec.states[:, :2], out / "trajectory.png", title=f"trajectory ({tag})")
-        if args.shield:
-            v_max = rec.v_max_filter
-        else:  # no filter: the zone limit where the robot is (no look-ahead)
-            v_max = np.array([world.speed_limit(q, t) for t, q in zip(rec.times[:-1], rec.states[:-1, :2])])
-        pauses = ~np.isfinite(rec.b) if args.shield else None
-        plot_speed(rec.times[:-1], rec.speed, v_max, out / "speed.png", pauses=pauses,
-                   title=f"speed against v_max ({tag})")
-        written += ["trajectory.png", "speed.png"]
-        if args.shield:
-            plot_barrier(rec.times[:-1], rec.b, out / "barrier.png", title=f"b(x, t) ({tag})")
-            written.append("barrier.png")
-        elif (out / "barrier.png").exists():
-            (out / "barrier.png").unlink()  # a stale figure of an earlier shielded run
+    if run.first is not None:
+        print(f"\nTable I ({tag}, seed {run.first.seed})")
+        print(format_table_one(summary["per_episode"][0], scenario.horizon))
+    _print_summary(summary)
+    print(f"wrote {', '.join(str(out / name) for name in written)}")
+    if run.failed:
+        shown = "; ".join(f"seed {f['seed']}: {f['error']}" for f in run.failed[:3])
+        print(f"error: {len(run.failed)} of {len(run.failed) + len(run.metrics)} episode(s) failed ({shown}"
+              f"{'; ...' if len(run.failed) > 3 else ''}); all listed under failed_episodes in "
+              f"{out / 'summary.json'}", file=sys.stderr)
+    return 130 if run.interrupted else 1 if run.failed or run.pool_error else 0
 
-        print(f"\nTable I ({tag})")
-        print(format_table_one(first, scenario.horizon))
+
+def _write_outputs(dest: Path, summary: dict, rec: EpisodeRecord | None, scenario, args, tag: str) -> list[str]:
+    """Write summary.json and the first episode's figures into ``dest``; the names written."""
+    write_json(summary, dest / "summary.json")
+    if rec is None:  # the first seed failed or did not run: no figures
+        return ["summary.json"]
+    env = StationEnv(scenario)
+    env.reset(seed=rec.seed)  # the world of the plotted episode
+    world = env.world
+    tag = f"{tag}, seed {rec.seed}"
+    plot_trajectory(scenario, world, rec.states[:, :2], dest / "trajectory.png", title=f"trajectory ({tag})")
+    if args.shield:
+        v_max = rec.v_max_filter
+    else:  # no filter: the zone limit where the robot is (no look-ahead)
+        v_max = np.array([world.speed_limit(q, t) for t, q in zip(rec.times[:-1], rec.states[:-1, :2])])
+    pauses = ~np.isfinite(rec.b) if args.shield else None
+    plot_speed(rec.times[:-1], rec.speed, v_max, dest / "speed.png", pauses=pauses,
+               title=f"speed against v_max ({tag})")
+    if not args.shield:
+        return ["summary.json", "trajectory.png", "speed.png"]
+    plot_barrier(rec.times[:-1], rec.b, dest / "barrier.png", title=f"b(x, t) ({tag})")
+    return ["summary.json", "trajectory.png", "speed.png", "barrier.png"]
+
+
+def _save_elsewhere(summary: dict, out: Path, err: Exception) -> int:
+    """The final write into ``out`` failed: save the summary in the temporary folder and say where (status 2)."""
+    reason = (f"{err.strerror} ({err.filename})" if isinstance(err, OSError) and err.strerror
+              else f"{type(err).__name__}: {err}")
+    n = summary["episodes"] + len(summary["failed_episodes"])
+    try:
+        fd, name = tempfile.mkstemp(prefix="evaluate-", suffix=".summary.json")
+        os.close(fd)
+        write_json(summary, name)
+    except Exception as err2:
+        print(f"error: --out {out}: cannot write the results: {reason}; nor a copy in {tempfile.gettempdir()} "
+              f"({type(err2).__name__}: {err2}): the {n} episode(s) are lost", file=sys.stderr)
+        return 2
+    print(f"error: --out {out}: cannot write the results: {reason}; {out} is as it was. The summary of the "
+          f"{n} episode(s) is saved in {name}", file=sys.stderr)
+    return 2
+
+
+def _print_summary(summary: dict) -> None:
+    if not summary["per_episode"]:
+        print(f"\nepisodes 0 finished, {len(summary['failed_episodes'])} failed")
+        return
+    first = summary["per_episode"][0]
     ci = summary["satisfaction_ci"]
     print(f"\nepisodes {summary['episodes']}: satisfaction {summary['satisfaction_rate']:.3f} "
           f"(95% CI {ci[0]:.3f}-{ci[1]:.3f}), collisions {summary['collision_rate']:.3f}, "
@@ -328,17 +556,15 @@ def main(argv=None) -> int:
           f"{_fmt(summary['mean_jerk'])} m/s^3, mean min distance to people "
           f"{_fmt(summary['mean_min_distance_to_people'])} m, min clearance {_fmt(summary['min_clearance'])} m")
     rho = "-inf" if first["robustness"] is None else f"{first['robustness']:.4f}"
-    print(f"first episode: robustness {rho} m, min b {_fmt(first['min_barrier'])} m, "
+    print(f"first episode (seed {first['seed']}): robustness {rho} m, min b {_fmt(first['min_barrier'])} m, "
           f"max speed / v_max {first['max_speed_ratio']:.4f}, min clearance {_fmt(first['min_clearance'])} m")
     ft = summary["filter_time_us"]
     print(f"ladder counts {summary['ladder_counts']}; first fallback at {_fmt(first['first_fallback_at'])} s; "
           f"filter time median {_fmt(ft['median'])} us, p99 {_fmt(ft['p99'])} us")
-    print(f"wrote {', '.join(str(out / name) for name in written)}")
-    return 0
 
 
-def _fmt(value) -> str:
-    return "-" if value is None else f"{value:.4g}"
+def _fmt(value, spec: str = ".4g") -> str:
+    return "-" if value is None else f"{value:{spec}}"
 
 
 if __name__ == "__main__":
