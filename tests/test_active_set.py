@@ -189,7 +189,8 @@ def test_thin_feasible_sliver_is_solved_at_its_vertex(theta):
 
 def test_thin_sliver_inside_the_wheel_box():
     """The same sliver scaled into the wheel box |z_i| <= 1 (0.9 against 0.902, edge
-    tilted by 0.01 rad), reference (0, 1, 0): the vertex x2 = (0.902 - 0.9 cos) / sin."""
+    tilted by 0.01 rad), reference (0, 1, 0): the vertex x2 = (0.902 - 0.9 cos) / sin.
+    (Seen: OSQP, set up as the filter's ``SlackQP``, stops at its 4000-iteration limit here.)"""
     theta = 0.01
     result = solve(*sliver(theta, 0.9, 0.902, box=1.0))
     x2 = (0.902 - 0.9 * np.cos(theta)) / np.sin(theta)
@@ -249,6 +250,31 @@ def test_more_than_n_rows_active_at_a_vertex():
     assert np.sum(result.active != 0) <= 3
     assert_kkt(2.0 * np.eye(3), np.zeros((1, 3)), A[None], lo[None], np.full((1, 6), NO_BOUND),
                solve_batch(2.0 * np.eye(3), np.zeros((1, 3)), A[None], lo[None], np.full((1, 6), NO_BOUND)))
+
+
+@pytest.mark.parametrize("tilt, far", [(1e-4, 1e4), (1e-6, 1e6)])
+def test_far_vertex_of_nearly_parallel_equalities(tilt, far):
+    """Four equality rows in 4 unknowns, two of them ``tilt`` from parallel (2 a and
+    a + tilt d), set to meet at a random point x_f: the answer is x_f whatever the cost,
+    here more than ``far`` from the unconstrained minimiser. (Summing the steps instead
+    of solving on the active set left 5e-8 residuals at 1e-4, read as violations and then
+    "infeasible"; so did residuals at the rounding level of |a| |x| ~ 1e7 at 1e-6.)"""
+    rng = np.random.default_rng(19)
+    N, n = 50, 4
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    a = rng.normal(size=(N, n))
+    A = np.stack([2.0 * a, a + tilt * rng.normal(size=(N, n)), rng.normal(size=(N, n)), rng.normal(size=(N, n))],
+                 axis=1)
+    x_f = np.linalg.solve(A, rng.normal(size=(N, n, 1)))[..., 0]
+    b = np.einsum("kmn,kn->km", A, x_f)
+    f = rng.normal(size=(N, n))
+    result = solve_batch(H, f, A, b, b)
+    assert np.all(result.status == SOLVED)
+    size = np.abs(x_f).max()
+    assert size > far
+    np.testing.assert_allclose(result.x, x_f, rtol=0, atol=1e-8 * size)
+    assert_kkt(H, f, A, b, b, result, tol=TOL + 1e-14 * size * np.abs(A).max())  # + the rounding of a x out there
 
 
 def test_absent_rows_and_no_rows_give_the_unconstrained_minimiser():

@@ -33,9 +33,9 @@ Givens updates of the original paper: for n <= ~35 a factorisation costs little 
 than an update, accumulates no rounding over iterations, and is one call (``qr``,
 ``solve``, ``cholesky``) that exists in numpy and torch alike. QR rather than the
 normal equations ``N'H^{-1}N`` keeps the conditioning that of N, not its square, which
-matters on nearly parallel rows. The code uses only operations the array API offers
-(``where``, ``take_along_axis``, stable ``argsort``, ``matmul``, ``linalg``), so that it
-can later run on torch tensors unchanged.
+matters on nearly parallel rows. The code uses only operations that numpy and torch
+share (``where``, integer-array indexing, ``concatenate``/``cat``, ``matmul``, ``linalg``),
+so that it can later run on torch tensors as it is.
 """
 from __future__ import annotations
 
@@ -129,12 +129,15 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
         raise ValueError("H must be positive definite (the QP strictly convex)") from None
     L_inv = np.linalg.inv(L)                                      # (n, n) or (N, n, n)
     L_inv_t = np.swapaxes(L_inv, -1, -2)
-    C = np.concatenate([A, -A], axis=1) @ L_inv_t                 # (N, 2m, n): C L^{-T}
-    b = np.concatenate([lo, -hi], axis=1)                         # (N, 2m)
+    # (N, m, n): the rows in x~ = L' x (one (N m, n) product for a shared H: numpy's
+    # broadcast matmul over a stack is ~7x slower)
+    A_t = (A.reshape(-1, n) @ L_inv_t).reshape(N, m, n) if L_inv_t.ndim == 2 else A @ L_inv_t
+    b = np.concatenate([lo, -hi], axis=1)  # (N, 2m): C_j x~ >= b_j, C = [A_t; -A_t] (_normals)
     present = np.abs(b) < NO_BOUND
     b = np.where(present, b, 0.0)
-    norm = np.sqrt(np.sum(C * C, axis=-1))
-    scale = np.where(norm > 0, norm, 1.0)                         # a zero row keeps its raw violation
+    norm = np.sqrt(np.sum(A_t * A_t, axis=-1))
+    norm = np.concatenate([norm, norm], axis=1)
+    inv_scale = 1.0 / np.where(norm > 0, norm, 1.0)               # a zero row keeps its raw violation
     x0 = -_matvec(L_inv, f)                                       # (N, n): -L^{-1} f, the start
 
     out_x = np.full((N, n), np.nan)
@@ -142,36 +145,38 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
     out_in = np.zeros((N, 2 * m), dtype=bool)
     out_status = np.full(N, MAX_ITER, dtype=np.int8)
     out_iter = np.zeros(N, dtype=np.int64)
+    if m == 0:  # no rows: the unconstrained minimiser
+        out_status[:] = SOLVED
+        out_x = _matvec(L_inv_t, x0)
 
-    # The working set: the problems still running, compacted as they finish.
-    ids = np.arange(N)
-    act = np.full((N, n), -1)          # active constraints, leading slots, -1 = empty
+    # The working set: every array of the problems still running, compacted as they finish.
+    ids = np.arange(N) if m else np.arange(0)
+    data = (A_t, b, present, inv_scale, ROUNDING * norm, x0)
+    act = np.full((N, n), -1)          # active constraints, in leading slots, -1 = empty
     u = np.zeros((N, n))               # their multipliers
+    in_set = np.zeros((N, 2 * m), dtype=bool)
     p = np.full(N, -1)                 # the constraint being added, -1 = none
     u_p = np.zeros(N)                  # its multiplier so far
     its = np.zeros(N, dtype=np.int64)
+    x = x0
+    state = (x, act, u, in_set, p, u_p, its)
     slots = np.arange(n)
     cons = np.arange(2 * m)
-    if m == 0:  # no rows: the unconstrained minimiser
-        out_status[:], ids = SOLVED, ids[:0]
-        out_x = (L_inv_t @ x0[..., None])[..., 0]
-    x = x0
     while ids.size:
+        (A_l, b_l, present_l, inv_scale_l, rounding_l, x0_l), (x, act, u, in_set, p, u_p, its) = data, state
         live = np.arange(ids.size)
-        C_l, b_l = C[ids], b[ids]
-        Q, R, filled = _factor(C_l, act)
+        Q, R, filled = _factor(A_l, act)
         # Between repairs x is the minimiser on the active rows as equalities (GI's
         # invariant): computed from the factorisation rather than as the sum of the
         # steps, whose rounding would build up (seen: 5e-8 at a vertex of rows 1e-4 apart).
         fresh = p < 0
-        x_a, u_a = _on_active_set(Q, R, filled, act, b_l, x0[ids])
+        x_a, u_a = _on_active_set(Q, R, filled, act, b_l, x0_l)
         x = np.where(fresh[:, None], x_a, x)
         u = np.where(fresh[:, None], u_a, u)
-        is_active = np.any(act[:, :, None] == cons, axis=1)                    # (L, 2m)
-        s = _matvec(C_l, x) - b_l
-        s = np.where(present[ids] & ~is_active, s, np.inf)
-        violated = s < -(tol + ROUNDING * norm[ids] * np.sqrt(np.sum(x * x, axis=-1, keepdims=True)))
-        pick = np.argmin(np.where(violated, s / scale[ids], np.inf), axis=1)
+        Ax = _matvec(A_l, x)
+        s = np.where(present_l & ~in_set, np.concatenate([Ax, -Ax], axis=1) - b_l, np.inf)
+        violated = s < -(tol + rounding_l * np.sqrt(np.sum(x * x, axis=-1, keepdims=True)))
+        pick = np.argmin(np.where(violated, s * inv_scale_l, np.inf), axis=1)
         solved = fresh & ~np.any(violated, axis=1)
         out_of_iterations = ~solved & (its >= max_iter)
         p = np.where(fresh, pick, p)
@@ -179,7 +184,7 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
 
         # z: n_p's part outside the span of the active normals; r: the coefficients of
         # the part inside (N r), zero in empty slots.
-        n_p = C_l[live, p]                                                         # (L, n)
+        n_p = _normals(A_l, p[:, None])[:, 0]                                      # (L, n)
         w = np.where(filled, _matvec(np.swapaxes(Q, -1, -2), n_p), 0.0)
         z = n_p - _matvec(Q, w)
         r = np.linalg.solve(R, w[..., None])[..., 0]
@@ -200,15 +205,19 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
         x = x + np.where(dependent, 0.0, t)[:, None] * z
         u = np.maximum(u - t[:, None] * r, 0.0)
         u_p = u_p + t
+        partial = step & ~full
+        dropped = act[live, k]
+        in_set = (in_set | (full[:, None] & (cons == p[:, None]))) & ~(partial[:, None] & (cons == dropped[:, None]))
+        # p goes into the first empty slot; slot k is dropped by shifting the slots after it down
         add = full[:, None] & (slots == np.sum(filled, axis=1)[:, None])
-        drop = (step & ~full)[:, None] & (slots == k[:, None])
-        act = np.where(add, p[:, None], np.where(drop, -1, act))
-        u = np.where(add, u_p[:, None], np.where(drop, 0.0, u))
+        shift = partial[:, None] & (slots >= k[:, None])
+        act_down = np.concatenate([act[:, 1:], np.full_like(act[:, :1], -1)], axis=1)
+        u_down = np.concatenate([u[:, 1:], np.zeros_like(u[:, :1])], axis=1)
+        act = np.where(add, p[:, None], np.where(shift, act_down, act))
+        u = np.where(add, u_p[:, None], np.where(shift, u_down, u))
         p = np.where(full, -1, p)
-        order = np.argsort(act < 0, axis=1, kind="stable")                         # keep the slots leading
-        act = np.take_along_axis(act, order, axis=1)
-        u = np.take_along_axis(u, order, axis=1)
         its = its + step
+        state = (x, act, u, in_set, p, u_p, its)
 
         if np.any(done):
             d, g = np.nonzero(done)[0], ids[done]
@@ -218,9 +227,11 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
             out_x[g] = _matvec(L_inv_t if L_inv_t.ndim == 2 else L_inv_t[g], x[d])
             onehot = act[d][:, :, None] == cons                                    # (D, n slots, 2m)
             out_lam[g] = np.sum(np.where(onehot, u[d][:, :, None], 0.0), axis=1)
-            out_in[g] = np.any(onehot, axis=1)
+            out_in[g] = in_set[d]
             keep = ~done
-            ids, act, u, p, u_p, its, x = ids[keep], act[keep], u[keep], p[keep], u_p[keep], its[keep], x[keep]
+            ids = ids[keep]
+            data = tuple(v[keep] for v in data)
+            state = tuple(v[keep] for v in state)
 
     solved = out_status == SOLVED
     Hx = (H @ out_x[..., None])[..., 0]
@@ -235,13 +246,22 @@ def _matvec(M, v):
     return (M @ v[..., None])[..., 0]
 
 
-def _factor(C, act):
-    """QR of the active normals as columns: C (L, 2m, n) rows of the constraints (in
-    ``x~``), act (L, n) their indices in leading slots (-1 empty). Returns Q (L, n, n),
-    R (L, n, n) with the identity in place of the empty slots' rows and columns (so that
-    a solve with it leaves those slots 0), and filled (L, n) bool."""
+def _normals(A, j):
+    """Normals of the one-sided constraints j (L, k): ``A_j`` for ``j < m`` (the lower
+    bound of row j), ``-A_{j-m}`` otherwise (the upper bound). A (L, m, n); returns
+    (L, k, n)."""
+    m = A.shape[1]
+    rows = A[np.arange(A.shape[0])[:, None], j % m]
+    return np.where((j < m)[..., None], rows, -rows)
+
+
+def _factor(A, act):
+    """QR of the active normals as columns: A (L, m, n) the rows (in ``x~``), act (L, n)
+    the active constraints in leading slots (-1 empty, see :func:`_normals`). Returns
+    Q (L, n, n), R (L, n, n) with the identity in place of the empty slots' rows and
+    columns (so that a solve with it leaves those slots 0), and filled (L, n) bool."""
     filled = act >= 0
-    normals = np.take_along_axis(C, np.maximum(act, 0)[..., None], axis=1)      # (L, slots, n)
+    normals = _normals(A, act)                                                   # (L, slots, n)
     Q, R = np.linalg.qr(np.where(filled[:, None, :], np.swapaxes(normals, -1, -2), 0.0))
     both = filled[:, :, None] & filled[:, None, :]
     return Q, np.where(both, R, np.eye(act.shape[1])), filled
@@ -253,7 +273,7 @@ def _on_active_set(Q, R, filled, act, b, x0):
     ``N = Q_1 R_1`` of :func:`_factor`: ``x~ = x0 + Q_1 v`` with
     ``v = R_1^{-T} b_A - Q_1' x0`` and ``R_1 lam = v``. b (L, 2m), x0 (L, n); returns
     x~ (L, n) and the multipliers (L, n slots)."""
-    b_A = np.where(filled, np.take_along_axis(b, np.maximum(act, 0), axis=1), 0.0)
+    b_A = np.where(filled, b[np.arange(b.shape[0])[:, None], act], 0.0)
     v = np.linalg.solve(np.swapaxes(R, -1, -2), b_A[..., None])[..., 0] - np.where(
         filled, _matvec(np.swapaxes(Q, -1, -2), x0), 0.0)
     lam = np.linalg.solve(R, v[..., None])[..., 0]
