@@ -53,7 +53,9 @@ from stable_baselines3.common.monitor import Monitor
 from .atomic import atomic_write, write_json
 from .config_files import format_validation_errors, read_yaml_mapping
 from .envs import StationEnv
+from .mission import total_time
 from .names import NAME_RULE, is_safe_name
+from .reward import RewardTerms
 from .scenario import Scenario, ScenarioError, load_scenario
 from .wrappers import ShieldWrapper
 
@@ -204,14 +206,12 @@ class RLRewardWrapper(gym.Wrapper):
         base = env.unwrapped
         if not isinstance(base, StationEnv):
             raise TypeError(f"RLRewardWrapper needs a StationEnv underneath, got {type(base).__name__}")
-        self._margin = base.scenario.filter.obstacle_margin
-        self._velocities: list[np.ndarray] = []
+        self.terms = RewardTerms(self.weights, 1, base.dt, base.robot.wheel_radius, base.robot.body_radius,
+                                 base.scenario.filter.obstacle_margin)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._position = self.env.unwrapped.state[:2].copy()
-        self._velocities = []
-        self._goal_distance = float(np.hypot(obs[5], obs[6]))
+        self.terms.reset(np.zeros(1, dtype=int), self.env.unwrapped.state[None, :2], goal_distance(obs[None]))
         return obs, info
 
     def step(self, action):
@@ -219,39 +219,21 @@ class RLRewardWrapper(gym.Wrapper):
         task = base.mission.current
         active = task is not None and task.active
         obs, reward, terminated, truncated, info = self.env.step(action)
-        distance = float(np.hypot(obs[5], obs[6]))
-        still_holding = task is not None and not active and base.mission.current is task and not task.active
-        holding = self._goal_distance - distance if still_holding else 0.0
-        self._goal_distance = distance
-        w, dt = self.weights, base.dt
-        p = base.state[:2].copy()
-        self._velocities.append((p - self._position) / dt)
-        self._position = p
-        if len(self._velocities) > 3:
-            self._velocities.pop(0)
-        jerk = 0.0
-        if len(self._velocities) == 3:
-            v0, v1, v2 = self._velocities
-            jerk = float(np.hypot(*(v2 - 2.0 * v1 + v0))) / dt**2
+        holding = task is not None and not active and base.mission.current is task and not task.active
         sf = info.get("safety_filter")
-        rim = sf["intervention_norm"] * base.robot.wheel_radius if sf is not None else 0.0
-        discomfort = 0.0
-        if base.world.n_moving:
-            pos, _, radii = base.world.obstacles(base.time)
-            gaps = np.linalg.norm(pos[base.world.n_static:] - p, axis=1) - radii[base.world.n_static:] \
-                - base.robot.body_radius - self._margin
-            discomfort = float(np.sum(np.maximum(0.0, 1.0 - gaps / w.comfort_distance)))
-        terms = {
-            "env": float(reward),
-            "holding": w.holding * holding,
-            "time": -w.time * dt * active,
-            "intervention": -w.intervention * dt * rim,
-            "jerk": -w.jerk * dt * jerk,
-            "comfort": -w.comfort * dt * discomfort,
-            "cost": -w.cost * info["cost"],
-        }
-        info["reward_terms"] = terms
-        return obs, float(sum(terms.values())), terminated, truncated, info
+        pos, _, radii = base.world.obstacles(base.time)
+        people = slice(base.world.n_static, None)
+        terms = self.terms(np.array([reward]), np.array([info["cost"]]), base.state[None, :2], goal_distance(obs[None]),
+                           np.array([active]), np.array([holding]),
+                           None if sf is None else np.array([sf["intervention_norm"]]), pos[None, people],
+                           radii[None, people])
+        info["reward_terms"] = {k: float(v[0]) for k, v in terms.items()}
+        return obs, float(sum(info["reward_terms"].values())), terminated, truncated, info
+
+
+def goal_distance(obs: np.ndarray) -> np.ndarray:
+    """(N,) distance (m) to the goal the observations (N, obs_dim) point at (entries 5-6)."""
+    return np.hypot(obs[:, 5].astype(float), obs[:, 6].astype(float))
 
 
 class TrainingSeeds(gym.Wrapper):
@@ -377,9 +359,9 @@ class MissionStatsCallback(BaseCallback):
                 self._episodes += 1
                 self._satisfied += bool(info.get("mission_satisfied", False))
                 self._collisions += bool(info.get("collision", False))
-                durations = [row["duration"] for row in info.get("tasks", [])]
-                if durations and all(d is not None for d in durations):
-                    self._times.append(float(sum(durations)))
+                total = total_time(info["tasks"]) if info.get("tasks") else None
+                if total is not None:
+                    self._times.append(total)
         return True
 
     def _on_rollout_end(self) -> None:

@@ -1,0 +1,71 @@
+"""The RL reward's terms for N robots at once (the formula: :mod:`stlcbf_gym.rl`'s docstring).
+
+One implementation for both paths: :class:`~stlcbf_gym.rl.RLRewardWrapper` runs it with
+N = 1 over a single env, :class:`~stlcbf_gym.envs.vector.StationVectorEnv` over its batch.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: The terms, in the order they are reported (``info["reward_terms"]``).
+TERMS = ("env", "holding", "time", "intervention", "jerk", "comfort", "cost")
+
+
+class RewardTerms:
+    """Per-robot state of the reward (last position, last three velocities, goal distance).
+
+    Args:
+        weights: a :class:`~stlcbf_gym.rl.RewardSpec`. n: robots. dt: step, s.
+        wheel_radius: R, m (intervention as rim speed). body_radius: L, m.
+        margin: the filter's obstacle margin, m (people's gaps are measured beyond it).
+    """
+
+    def __init__(self, weights, n: int, dt: float, wheel_radius: float, body_radius: float, margin: float):
+        self.weights, self.dt = weights, dt
+        self.wheel_radius, self.body_radius, self.margin = wheel_radius, body_radius, margin
+        self._position = np.zeros((n, 2))
+        self._velocities = np.zeros((n, 3, 2))  # oldest first
+        self._count = np.zeros(n, dtype=np.int64)
+        self._goal_distance = np.zeros(n)
+
+    def reset(self, index: np.ndarray, position: np.ndarray, goal_distance: np.ndarray) -> None:
+        """New episodes for robots ``index`` (k,): positions (k, 2) m, goal distances (k,) m."""
+        self._position[index] = position
+        self._count[index] = 0
+        self._goal_distance[index] = goal_distance
+
+    def __call__(self, env_reward: np.ndarray, cost: np.ndarray, position: np.ndarray, goal_distance: np.ndarray,
+                 active: np.ndarray, holding: np.ndarray, intervention_norm: np.ndarray | None,
+                 people: np.ndarray, people_radii: np.ndarray) -> dict[str, np.ndarray]:
+        """The terms of one step, each (N,).
+
+        Args:
+            env_reward, cost: the env's reward and ``info["cost"]`` (N,).
+            position: (N, 2) m after the step. goal_distance: (N,) m to the goal the
+                observation points at. active: (N,) a task was active at the step's start.
+            holding: (N,) the robot was holding between tasks and still is (holding
+                progress counts). intervention_norm: (N,) rad/s, or None without a shield.
+            people: (N, P, 2) m, people_radii: (N, P) m, at the step's end.
+        """
+        w, dt = self.weights, self.dt
+        progress = np.where(holding, self._goal_distance - goal_distance, 0.0)
+        self._goal_distance = goal_distance.copy()
+        v = self._velocities
+        v[:, :2] = v[:, 1:].copy()
+        v[:, 2] = (position - self._position) / dt
+        self._position = position.copy()
+        self._count = np.minimum(self._count + 1, 3)
+        third = v[:, 2] - 2.0 * v[:, 1] + v[:, 0]
+        jerk = np.where(self._count == 3, np.hypot(third[:, 0], third[:, 1]) / dt**2, 0.0)
+        rim = np.zeros_like(cost) if intervention_norm is None else intervention_norm * self.wheel_radius
+        gaps = np.linalg.norm(people - position[:, None, :], axis=-1) - people_radii - self.body_radius - self.margin
+        discomfort = np.sum(np.maximum(0.0, 1.0 - gaps / w.comfort_distance), axis=-1)
+        return {
+            "env": env_reward,
+            "holding": w.holding * progress,
+            "time": -w.time * dt * active,
+            "intervention": -w.intervention * dt * rim,
+            "jerk": -w.jerk * dt * jerk,
+            "comfort": -w.comfort * dt * discomfort,
+            "cost": -w.cost * cost,
+        }
