@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import fcntl
 import json
 import math
 import os
@@ -64,6 +63,7 @@ from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, StrictBool, 
 from tqdm import tqdm
 
 from stlcbf_gym import CONFIG_DIR, Scenario, ScenarioError, ShieldWrapper, StationEnv
+from stlcbf_gym.atomic import lock_exclusive
 from stlcbf_gym.config_files import format_validation_errors
 from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, make_policy
@@ -364,11 +364,9 @@ class Journal:
             self._fh = open(self.path, "a")  # created if absent; nothing is written before the lock
         except OSError as err:
             raise ValueError(f"--journal {self.path}: cannot write it: {err.strerror or err}") from None
-        try:
-            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        if not lock_exclusive(self._fh):
             self._fh.close()
-            raise ValueError(f"--journal {self.path}: another soak is writing it") from None
+            raise ValueError(f"--journal {self.path}: another soak is writing it")
         header_line = json.dumps(header) + "\n"
         if header_line.encode().startswith(self.path.read_bytes()):  # new, or its header torn
             self._fh.truncate(0)
