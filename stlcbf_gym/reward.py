@@ -69,3 +69,8 @@ class RewardTerms:
             "comfort": -w.comfort * dt * discomfort,
             "cost": -w.cost * cost,
         }
+
+
+def goal_distance(obs: np.ndarray) -> np.ndarray:
+    """(N,) distance (m) to the goal the observations (N, obs_dim) point at (entries 5-6)."""
+    return np.hypot(obs[:, 5].astype(float), obs[:, 6].astype(float))

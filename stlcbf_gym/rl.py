@@ -55,7 +55,7 @@ from .config_files import format_validation_errors, read_yaml_mapping
 from .envs import StationEnv
 from .mission import total_time
 from .names import NAME_RULE, is_safe_name
-from .reward import RewardTerms
+from .reward import RewardTerms, goal_distance
 from .scenario import Scenario, ScenarioError, load_scenario
 from .wrappers import ShieldWrapper
 
@@ -229,11 +229,6 @@ class RLRewardWrapper(gym.Wrapper):
                            radii[None, people])
         info["reward_terms"] = {k: float(v[0]) for k, v in terms.items()}
         return obs, float(sum(info["reward_terms"].values())), terminated, truncated, info
-
-
-def goal_distance(obs: np.ndarray) -> np.ndarray:
-    """(N,) distance (m) to the goal the observations (N, obs_dim) point at (entries 5-6)."""
-    return np.hypot(obs[:, 5].astype(float), obs[:, 6].astype(float))
 
 
 class TrainingSeeds(gym.Wrapper):
