@@ -224,16 +224,24 @@ class Mission:
             else:  # pragma: no cover - the parser's fragment check excludes this
                 raise ValueError(f"{task} is not a temporal task")
         self.sequence = sorted((t for t in self.tasks if t.sequenced), key=lambda t: (t.b, t.index))
+        # per task, its literals as plain floats (qx, qy, sign, c); per entry, how a sample folds in
+        self._lits = [tuple(zip(*(map(float, col) for col in (t.literals.q[:, 0], t.literals.q[:, 1],
+                                                               t.literals.sign, t.literals.c))))
+                      for t in self.tasks]
+        self._folds = [(e.kind, e.main, e.hold, e.formula.a - TIME_TOL, e.formula.b + TIME_TOL)
+                       for e in self.entries]
         self._build_monitor()
         self.reset()
 
     def _build_monitor(self) -> None:
-        """Arrays for the exact robustness of every task's inner formula in one vector op.
+        """The same literals and entries stacked as arrays, for engines that batch robots
+        (:class:`stlcbf_gym.core.mission.BatchMission`).
 
-        Literal rows of all tasks are stacked: places (n, 2) m, signs (n,), thresholds (n,) m;
-        ``_members`` (n_tasks, width) indexes each task's literals, padded with the index of
-        a +inf sentinel (``true`` and shorter conjunctions). Per entry: ``_left`` indexes the
-        left side of a ``U`` (a +inf pseudo-task otherwise), windows ``_a``, ``_b`` (s).
+        Literal rows of all tasks: places ``_q`` (n, 2) m, ``_sign`` (n,), thresholds ``_c``
+        (n,) m; ``_members`` (n_tasks, width) indexes each task's literals, padded with the
+        index n of a +inf sentinel (``true`` and shorter conjunctions). Per entry: ``_main``,
+        ``_left`` (the left side of a ``U``, else the index n_tasks of a +inf pseudo-task),
+        ``_always`` (G), windows ``_a``, ``_b`` (s) widened by ``TIME_TOL``.
         """
         lits = [task.literals for task in self.tasks]
         self._q = np.vstack([lit.q for lit in lits])
@@ -257,19 +265,27 @@ class Mission:
             t.activated_at = t.satisfied_at = t.failed_at = None
         self._next = 0  # index into self.sequence of the next task to activate
         n = len(self.entries)
-        self._rho = np.where(self._always, np.inf, -np.inf)  # per entry, on the samples so far
-        self._prefix = np.full(n, np.inf)  # min of a U's left side over all samples so far
-        self._left_until = np.full(n, np.inf)  # ... over samples up to its right side's first hit (or b)
-        self._met = np.zeros(n, dtype=bool)  # its sequenced task was satisfied (a U: the right side met)
+        self._rho = [math.inf if kind == "G" else -math.inf for kind, *_ in self._folds]  # on the samples so far
+        self._prefix = [math.inf] * n  # a U's left side: its min over the samples up to b
+        self._held_at_met = [math.inf] * n  # ... frozen at the sample its right side was met
 
-    def inner_robustness(self, p: np.ndarray) -> np.ndarray:
-        """Exact robustness (m) of every task's inner formula at p (2,): shape (len(tasks),).
+    def inner_robustness(self, p: np.ndarray) -> list[float]:
+        """Exact robustness (m) of every task's inner formula at p (2,), one float per task.
 
         The standard semantics (min over the conjunction's literals, +inf for ``true``),
-        computed as :func:`stlcbf_gym.stl.monitor.robustness_signal` does, float for float.
+        computed as :func:`stlcbf_gym.stl.monitor.robustness_signal` does, float for float
+        (``sqrt(dx*dx + dy*dy)`` is what ``np.linalg.norm`` computes). Plain floats: a
+        mission has a handful of literals, fewer than numpy's per-call overhead is worth.
         """
-        h = self._sign * (self._c - np.linalg.norm(p - self._q, axis=-1))
-        return np.append(h, np.inf)[self._members].min(axis=1)
+        x, y = float(p[0]), float(p[1])
+        values = []
+        for lits in self._lits:
+            value = math.inf
+            for qx, qy, sign, c in lits:
+                dx, dy = x - qx, y - qy
+                value = min(value, sign * (c - math.sqrt(dx * dx + dy * dy)))
+            values.append(value)
+        return values
 
     def update(self, t: float, p: np.ndarray) -> list[Task]:
         """Advance to the sample at time t (s) with the robot at p (2,).
@@ -281,7 +297,7 @@ class Mission:
         episode on a failure, so only a failure at ``t = 0`` is followed by a sample).
         Returns the tasks activated by this call (their barriers must be built now).
         """
-        values = self.inner_robustness(np.asarray(p, dtype=float))
+        values = self.inner_robustness(p)
         self._observe(t, values)
         activated: list[Task] = []
         for task in self.tasks:
@@ -305,21 +321,23 @@ class Mission:
                 self._check_always(task, t, values[task.index])
         return activated
 
-    def _observe(self, t: float, values: np.ndarray) -> None:
-        """Fold one sample into each entry's robustness at time 0 (the monitor's recursion)."""
-        main = values[self._main]
-        left = np.append(values, np.inf)[self._left]
-        self._prefix = np.minimum(self._prefix, left)
-        in_window = (self._a <= t) & (t <= self._b)
-        hit = np.where(self._always, np.minimum(self._rho, main), np.maximum(self._rho, np.minimum(main, self._prefix)))
-        self._rho = np.where(in_window, hit, self._rho)
-        open_ = (t <= self._b) & ~self._met
-        self._left_until = np.where(open_, np.minimum(self._left_until, left), self._left_until)
+    def _observe(self, t: float, values: list[float]) -> None:
+        """Fold one sample into each entry's robustness at time 0 (the monitor's recursion:
+        F max, G min, U max of min(right, left's prefix min) over the window's samples)."""
+        for j, (kind, main, hold, a, b) in enumerate(self._folds):
+            if t > b:
+                continue
+            value = values[main]
+            if kind == "U":
+                self._prefix[j] = min(self._prefix[j], values[hold])
+                value = min(value, self._prefix[j])
+            if t >= a:
+                self._rho[j] = min(self._rho[j], value) if kind == "G" else max(self._rho[j], value)
 
     def _check_sequenced(self, task: Task, t: float, rho: float) -> None:
         if task.a - TIME_TOL <= t <= task.b + TIME_TOL and rho > 0.0:
             task.satisfied_at = t
-            self._met[task.entry] = True
+            self._held_at_met[task.entry] = self._prefix[task.entry]
         elif t > task.b + TIME_TOL:
             task.failed_at = t
 
@@ -366,7 +384,7 @@ class Mission:
     @property
     def robustness(self) -> float:
         """rho(formula, 0) (m) on the samples so far: what the monitor gives for that trajectory."""
-        return float(np.min(self._rho))
+        return min(self._rho)
 
     @property
     def satisfied(self) -> bool:
@@ -378,8 +396,8 @@ class Mission:
         rows = []
         for j, entry in enumerate(self.entries):
             main = self.tasks[entry.main]
-            rows.append(task_row(entry, float(self._rho[j]), main.activated_at, main.satisfied_at,
-                                 bool(self._left_until[j] > 0.0)))
+            held = self._prefix[j] if main.satisfied_at is None else self._held_at_met[j]
+            rows.append(task_row(entry, self._rho[j], main.activated_at, main.satisfied_at, held > 0.0))
         return rows
 
 
