@@ -22,7 +22,8 @@ def station_with(tmp_path, old: str, new: str):
                                          r"\(it reads as 60\)"),
     ("horizon: 60.0 ", "horizon: 1:00.0 ", r"line 12, column 10: key 'horizon': 1:00\.0 is a YAML 1\.1 base-60 number "
                                            r"\(it reads as 60\.0\)"),
-    ("polygon_sides: 32", "polygon_sides: 040", r"key 'polygon_sides': 040 is a YAML 1\.1 octal number \(it reads as 32\)"),
+    ("polygon_sides: 32", "polygon_sides: 040",
+     r"key 'polygon_sides': 040 is a YAML 1\.1 octal number \(it reads as 32\)"),
     ("[8.0, 1.0], [32.0, 1.0]", "[8.0, 1.0], [32, 1:00]", r"line 36, column 34: 1:00 is a YAML 1\.1 base-60 number"),
 ])
 def test_numbers_yaml_1_1_misreads_are_refused_by_key_and_line(tmp_path, old, new, message):
