@@ -225,9 +225,8 @@ class Mission:
                 raise ValueError(f"{task} is not a temporal task")
         self.sequence = sorted((t for t in self.tasks if t.sequenced), key=lambda t: (t.b, t.index))
         # per task, its literals as plain floats (qx, qy, sign, c); per entry, how a sample folds in
-        self._lits = [tuple(zip(*(map(float, col) for col in (t.literals.q[:, 0], t.literals.q[:, 1],
-                                                               t.literals.sign, t.literals.c))))
-                      for t in self.tasks]
+        self._lits = [[(float(q[0]), float(q[1]), float(sign), float(c))
+                       for q, sign, c in zip(t.literals.q, t.literals.sign, t.literals.c)] for t in self.tasks]
         self._folds = [(e.kind, e.main, e.hold, e.formula.a - TIME_TOL, e.formula.b + TIME_TOL)
                        for e in self.entries]
         self._build_monitor()
