@@ -180,16 +180,18 @@ class StagedFolder:
                               f"pass --overwrite to replace them")
 
     def _take_lock(self, lock_path: Path) -> None:
+        flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC  # a planted link is refused, not followed
         while True:
-            fh = open(lock_path, "a+")
+            fh = os.fdopen(os.open(lock_path, flags, 0o644), "r+")
             if not lock_exclusive(fh):
                 fh.seek(0)
                 holder = fh.read(32).strip()
                 fh.close()
-                raise OutputError(f"{self.what} {self.target}: another run (process {holder or '?'}) is writing "
+                raise OutputError(f"{self.what} {self.target}: another run (process "
+                                  f"{holder if holder.isdigit() else '?'}) is writing "
                                   f"it; wait for it to finish or choose another folder")
             try:
-                same = os.stat(lock_path).st_ino == os.fstat(fh.fileno()).st_ino
+                same = os.lstat(lock_path).st_ino == os.fstat(fh.fileno()).st_ino
             except FileNotFoundError:
                 same = False
             if same:  # not a lock file its last holder removed after we opened it
