@@ -283,7 +283,7 @@ SCENARIO_WIDTH = 22
 
 class _Read(BaseModel):
     # What --compare reads of a summary, checked before anything is printed; other keys are ignored.
-    model_config = ConfigDict(extra="allow", strict=True, allow_inf_nan=False, populate_by_name=False)
+    model_config = ConfigDict(extra="ignore", strict=True, allow_inf_nan=False)
 
 
 Rate = Annotated[float, Field(ge=0.0, le=1.0)]
@@ -294,13 +294,10 @@ class TaskRow(_Read):
     name: str
     window: tuple[float, float]
     satisfied_at: float | None = None
-    satisfied: bool | None = None  # reports that say it outright (e.g. a G task's "held")
-    held: bool | None = None
+    satisfied: bool | None = None  # every kind of task reports it (summaries of F tasks only: satisfied_at)
 
     def missed(self) -> bool:
-        if self.satisfied is not None or self.held is not None:
-            return self.satisfied is False or self.held is False
-        return self.satisfied_at is None
+        return self.satisfied is False if self.satisfied is not None else self.satisfied_at is None
 
 
 class EpisodeRow(_Read):

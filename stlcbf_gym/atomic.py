@@ -182,10 +182,10 @@ class StagedFolder:
     def _take_lock(self, lock_path: Path) -> None:
         flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC  # a planted link is refused, not followed
         while True:
-            fh = os.fdopen(os.open(lock_path, flags, 0o644), "r+")
+            fh = os.fdopen(os.open(lock_path, flags, 0o644), "r+b")
             if not lock_exclusive(fh):
                 fh.seek(0)
-                holder = fh.read(32).strip()
+                holder = fh.read(32).strip().decode("ascii", "replace")
                 fh.close()
                 raise OutputError(f"{self.what} {self.target}: another run (process "
                                   f"{holder if holder.isdigit() else '?'}) is writing "
@@ -198,7 +198,7 @@ class StagedFolder:
                 break
             fh.close()
         fh.truncate(0)
-        fh.write(f"{os.getpid()}\n")
+        fh.write(f"{os.getpid()}\n".encode())
         fh.flush()
         self._lock = (fh, lock_path)
 
