@@ -7,6 +7,8 @@ limit is 1.5 m/s), so the shortcut for a feasible reference never hides the faul
 where the STL row is slack at the answer, so every rung that keeps the speed rows hard
 gives the same input: the speed polygon's face along +x, ``v = (1.5 cos(pi/32), 0)``.
 """
+import re
+
 import numpy as np
 import pytest
 
@@ -59,9 +61,14 @@ FAULTS = {"not_solved": not_solved, "nan": nan_solution, "raises": raises}
 
 
 def inject(qp, fault, level):
-    """Replace the solve of one SlackQP (level 'slackqp') or of its backend ('backend')."""
-    target = qp if level == "slackqp" else qp.backend
-    target.solve = fault
+    """Replace the solves of one SlackQP (level 'slackqp': ``solve`` and ``certify``) or
+    of its backends ('backend': OSQP's and the exact certifier's): a fault of the QP, which
+    neither solver can rescue (OSQP alone failing is rescued: see tests/regressions/
+    test_no_rung_is_taken_while_the_one_before_is_feasible.py)."""
+    if level == "slackqp":
+        qp.solve = qp.certify = fault
+    else:
+        qp.backend.solve = qp.certifier.solve = fault
 
 
 def speed_of(robot, u):
@@ -155,7 +162,7 @@ def test_rejection_names_the_violation(make_scenario):
     assert attempt.u is None
     # 2.5 m/s along +x against the face bound 1.5 cos(pi/32) (untightened): about 1.0 m/s
     assert "rejected: constraint violated by" in attempt.result.status
-    violation = float(attempt.result.status.split("violated by ")[1])
+    violation = float(re.search(r"violated by (\S+)", attempt.result.status).group(1))
     assert violation == pytest.approx(2.5 - 1.5 * np.cos(np.pi / 32), rel=5e-3)  # printed to 3 digits
 
 
@@ -210,15 +217,16 @@ class FlakySolver:
 
 
 def test_env_keeps_running_under_random_faults():
-    """600 shielded steps with 30% of the plain and relaxed solves faulted: no exception,
+    """600 shielded steps with 30% of the plain and relaxed solves (OSQP's and the
+    certifier's, independently) faulted: no exception,
     no NaN, every accepted rung-0..2 input keeps the speed limit and the wheel bounds."""
     env = sg.ShieldWrapper(sg.StationEnv(sg.CONFIG_DIR / "train_station.yaml"), timing=False)
     env.reset(seed=0)
     filt, robot = env.filter, env.unwrapped.robot
     rng = np.random.default_rng(5)
-    flaky = [FlakySolver(filt.qp.solve, rng, 0.3, robot, 0),
-             FlakySolver(filt.qp_stl_relaxed.solve, rng, 0.3, robot, 1)]
-    filt.qp.solve, filt.qp_stl_relaxed.solve = flaky
+    flaky = [FlakySolver(getattr(qp, name), rng, 0.3, robot, qp.n_s)
+             for qp in (filt.qp, filt.qp_stl_relaxed) for name in ("solve", "certify")]
+    filt.qp.solve, filt.qp.certify, filt.qp_stl_relaxed.solve, filt.qp_stl_relaxed.certify = flaky
     env.action_space.seed(1)
     rungs = []
     for _ in range(600):

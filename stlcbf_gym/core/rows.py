@@ -62,7 +62,7 @@ class BatchRows:
             d = p[:, None, :] - obs_pos                                      # (k, M, 2)
             dist = np.hypot(d[..., 0], d[..., 1])
             centre = dist < 1e-12  # at an obstacle's centre any unit normal will do (the row is infeasible)
-            d = np.where(centre[..., None], np.array([1.0, 0.0]), d)
+            d = np.where(centre[..., None], np.array([1e-12, 0.0]), d)
             dist = np.maximum(dist, 1e-12)
             n = d / dist[..., None]
             N[:, t.obstacle] = n

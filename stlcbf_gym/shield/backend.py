@@ -231,16 +231,20 @@ class SlackQP:
 
     def solve(self, z_ref: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
         """Solve for this step: z_ref (3,), A (m, 3), bounds (m,). ``x`` = [z, s]."""
+        self._load(z_ref, A, l, u)
+        return self.backend.solve(self._q, self._l, self._u, self._Ax)
+
+    def certify(self, z_ref: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
+        """The same problem as :meth:`solve`, solved by the exact solver."""
+        self._load(z_ref, A, l, u)
+        return self.certifier.solve(self._q, self._l, self._u, self._Ax)
+
+    def _load(self, z_ref: np.ndarray, A: np.ndarray, l: np.ndarray, u: np.ndarray) -> None:
         m = self.m
         self._q[:3] = -self._two_Q @ z_ref
         self._Ax[: 3 * m] = A.ravel(order="F")
         self._l[:m] = l
         self._u[:m] = u
-        return self.backend.solve(self._q, self._l, self._u, self._Ax)
-
-    def certify(self) -> QPResult:
-        """Re-solve the data of the last :meth:`solve` with the exact solver."""
-        return self.certifier.solve(self._q, self._l, self._u, self._Ax)
 
 
 def dense_pattern_csc(rows: int, cols: int) -> sp.csc_matrix:

@@ -99,8 +99,9 @@ class ConstraintSet:
             dist = np.hypot(d[:, 0], d[:, 1])
             if dist.min() < 1e-12:
                 # At an obstacle's centre the normal is undefined: any unit vector will
-                # do; the row is then infeasible (h < 0) and the ladder reports it.
-                d[dist < 1e-12] = (1.0, 0.0)
+                # do (d = 1e-12 e_x: n = e_x); the row is then infeasible (h < 0) and the
+                # ladder reports it.
+                d[dist < 1e-12] = (1e-12, 0.0)
                 dist = np.maximum(dist, 1e-12)
             n = N[self.obstacle]
             np.divide(d, dist[:, None], out=n)

@@ -312,11 +312,12 @@ class SafetyFilter:
         if stl_off:
             lower = lower.copy()
             lower[self.cons.stl] = -NO_BOUND
+        data = (u_ref / self.robot.u_max, self._Az, lower, upper)
         try:
-            attempt = self._accept(qp, qp.solve(u_ref / self.robot.u_max, self._Az, lower, upper), checked, lower, upper)
+            attempt = self._accept(qp, qp.solve(*data), checked, lower, upper)
             if attempt.u is not None or qp.backend is qp.certifier:
                 return attempt
-            exact = self._accept(qp, qp.certify(), checked, lower, upper)
+            exact = self._accept(qp, qp.certify(*data), checked, lower, upper)
         except Exception as err:  # a solver fault must not crash the control loop
             return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
         exact.result.status = f"exact {exact.result.status} (osqp: {attempt.result.status})"

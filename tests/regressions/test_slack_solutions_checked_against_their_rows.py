@@ -31,13 +31,17 @@ def answer(z, n_s):
     return lambda *a, **k: QPResult(x.copy(), "solved", 3, 0.0)
 
 
+def fake(qp, z):
+    """Both of the rung's solvers (OSQP and the exact certifier) report ``z`` as solved."""
+    qp.solve = qp.certify = answer(z, qp.n_s)
+
+
 def test_emergency_answer_breaking_its_rows_is_rejected(make_scenario):
     filt, robot = setup(make_scenario)
     u_ref = robot.wheel_speeds(0.0, [2.5, 0.0, 0.0])
     z = u_ref / robot.u_max
-    filt.qp.solve = answer(z, 0)
-    filt.qp_stl_relaxed.solve = answer(z, filt.qp_stl_relaxed.n_s)
-    filt.qp_emergency.solve = answer(z, filt.qp_emergency.n_s)
+    for qp in (filt.qp, filt.qp_stl_relaxed, filt.qp_emergency):
+        fake(qp, z)
     u, info = filt(np.array([2.0, 5.0, 0.0]), 0.0, u_ref)
     assert info["ladder"] == 3
     assert not np.allclose(u, u_ref)  # the unchecked reference must not be applied
@@ -48,8 +52,8 @@ def test_emergency_answer_breaking_its_rows_is_rejected(make_scenario):
 def test_relaxed_answer_must_cover_the_stl_row_with_its_slack(make_scenario):
     # 10 m in 2 s needs v_x >= 4.7 m/s (tests/test_filter.py): u = 0 breaks the STL row by 4.7 m/s
     filt, robot = setup(make_scenario, formula="F[0,2](dist(goal) <= 0.2)", goal=(12.0, 5.0))
-    filt.qp.solve = answer(np.zeros(3), 0)
-    filt.qp_stl_relaxed.solve = answer(np.zeros(3), filt.qp_stl_relaxed.n_s)  # u = 0 with slack 0
+    fake(filt.qp, np.zeros(3))
+    fake(filt.qp_stl_relaxed, np.zeros(3))  # u = 0 with slack 0
     u, info = filt(np.array([2.0, 5.0, 0.0]), 0.0, robot.wheel_speeds(0.0, [2.5, 0.0, 0.0]))
     stl_row = filt.cons.A[filt.cons.stl] @ u - filt.cons.lower[filt.cons.stl]
     # the faked rung-2 answer (u = 0, slack 0) breaks the STL row, so it is rejected and the
