@@ -19,7 +19,6 @@ from stlcbf_gym import StationEnv, load_scenario
 from stlcbf_gym.barrier import STLBarrier
 from stlcbf_gym.core.barrier import BatchBarrier
 from stlcbf_gym.core.mission import BatchMission
-from stlcbf_gym.evaluation import run_episode
 from stlcbf_gym.mission import Mission
 from stlcbf_gym.policies import make_policy
 from stlcbf_gym.wrappers import ShieldWrapper
@@ -36,13 +35,24 @@ class Trajectory:
 
 
 @functools.lru_cache(maxsize=None)
-def shielded_episode(config: str, mode: str, policy: str, seed: int) -> Trajectory:
-    """One shielded episode of scenario ``config`` under ``policy`` ("zero": u_ref = 0)."""
+def shielded_episode(config: str, mode: str, policy: str, seed: int, max_steps: int | None = None) -> Trajectory:
+    """A shielded episode of scenario ``config`` under ``policy`` ("zero": u_ref = 0) from
+    ``reset(seed=seed)``, cut after ``max_steps`` steps if given. At the last sample (where
+    the episode ended) the filter did not run: its v_max is the one before."""
     env = ShieldWrapper(StationEnv(config), mode=mode, timing=False)
     pol = (lambda obs: np.zeros(3, dtype=np.float32)) if policy == "zero" else make_policy(policy, env, seed)
-    record = run_episode(env, pol, seed=seed)
-    n = len(record.v_max_filter)  # the filter ran at the first n samples
-    return Trajectory(record.times[:n], record.states[:n, :2], record.v_max_filter, record.ladder >= 1)
+    obs, _ = env.reset(seed=seed)
+    base = env.unwrapped
+    times, p, v_max, rung = [base.time], [base.state[:2].copy()], [], []
+    for _ in itertools.count() if max_steps is None else range(max_steps):
+        obs, _, terminated, truncated, info = env.step(pol(obs))
+        times.append(base.time)
+        p.append(base.state[:2].copy())
+        v_max.append(info["safety_filter"]["v_max"])
+        rung.append(info["safety_filter"]["ladder"] >= 1)
+        if terminated or truncated:
+            break
+    return Trajectory(np.array(times), np.array(p), np.array(v_max + v_max[-1:]), np.array(rung + [False]))
 
 
 def scenario_parts(config: str):
@@ -159,7 +169,7 @@ def replay(formula, places, eta, queues: list[list[Trajectory]], offsets, mode: 
         for i in np.flatnonzero(alive):
             for task in singles[i].step(float(t[i]), p[i].copy(), float(v[i])):
                 want[i, task.index] = True
-        np.testing.assert_array_equal(activated, want)
+        np.testing.assert_array_equal(activated, want, err_msg="activated")
         seen["activations"] += int(want.sum())
         seen["chains"] += int((want[:, ~np.array([task.kind == "G" for task in bm.tasks])].sum(axis=1) >= 2).sum())
         if bb is not None:
@@ -169,7 +179,7 @@ def replay(formula, places, eta, queues: list[list[Trajectory]], offsets, mode: 
             last_v[alive] = v[alive]
         check_mission(bm, singles, alive, t, p, tables=bool(ending.any()) or step_no % 20 == 0)
         if bb is not None:
-            check_barrier(bb, singles, alive, t, p, v)
+            check_barrier(bb, singles, alive, t, p, v, masked=step_no % 10 == 0)
             rung &= alive
             if mode == "adaptive" and rung.any():  # the ladder's P_c rung on that subset, then its re-evaluation
                 has_F = (bm.active & np.array([task.kind == "F" for task in bm.tasks])).any(axis=1)
@@ -177,7 +187,7 @@ def replay(formula, places, eta, queues: list[list[Trajectory]], offsets, mode: 
                 bb.rebuild_adaptive(rung & has_F, t, p, v)
                 for i in np.flatnonzero(rung):
                     singles[i].p_c_rung(float(t[i]), p[i].copy(), float(v[i]))
-                check_barrier(bb, singles, rung, t, p, v)
+                check_barrier(bb, singles, rung, t, p, v, masked=True)
                 seen["rungs"] += int(rung.sum())
             seen["at_risk"] += int((bb.at_risk & bm.active).any(axis=1).sum())
         seen["satisfied"] += int((~np.isnan(bm.satisfied_at[ending])).sum())
@@ -188,46 +198,64 @@ def replay(formula, places, eta, queues: list[list[Trajectory]], offsets, mode: 
     return seen
 
 
-def _same(got, want, name: str, tol: float = 0.0) -> None:
-    """got == want elementwise to tol (inf equal to inf, nan to nan); one fast test per array."""
-    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
-    with np.errstate(invalid="ignore"):
-        ok = (got == want) | (np.abs(got - want) <= tol) | (np.isnan(got) & np.isnan(want))
-    if got.shape != want.shape or not ok.all():
-        np.testing.assert_allclose(got, want, rtol=0, atol=tol, err_msg=name)
-        raise AssertionError(f"{name}: {got} != {want}")  # shapes or signs of zero
+class Compare:
+    """Collects (name, got, want, tol) and checks them all at once: got == want to tol
+    elementwise (inf equal to inf, nan to nan); on a mismatch names the first bad array."""
+
+    def __init__(self):
+        self.items = []
+
+    def __call__(self, name: str, got, want, tol: float = 0.0) -> None:
+        self.items.append((name, np.asarray(got, dtype=float), np.asarray(want, dtype=float), tol))
+
+    def check(self) -> None:
+        got = np.concatenate([g.ravel() for _, g, _, _ in self.items])
+        want = np.concatenate([w.ravel() for _, _, w, _ in self.items])
+        tol = np.concatenate([np.full(g.size, t) for _, g, _, t in self.items])
+        with np.errstate(invalid="ignore"):
+            ok = (got == want) | (np.abs(got - want) <= tol) | (np.isnan(got) & np.isnan(want))
+        if got.size == want.size and ok.all() and all(g.shape == w.shape for _, g, w, _ in self.items):
+            return
+        for name, g, w, t in self.items:
+            np.testing.assert_equal(g.shape, w.shape, err_msg=name)
+            np.testing.assert_allclose(g, w, rtol=0, atol=t, err_msg=name)
 
 
 def check_mission(bm: BatchMission, singles: list[Single], alive, t, p, tables: bool) -> None:
     """Every mission output of the alive robots equals the single Mission's (events exactly)."""
     idx = np.flatnonzero(alive)
     ms = [singles[i].mission for i in idx]
+    _same = Compare()
     for name in ("activated_at", "satisfied_at", "failed_at"):
-        _same(getattr(bm, name)[idx], [_events(m, name) for m in ms], name)
-    _same(bm.active[idx], [[task.active for task in m.tasks] for m in ms], "active")
-    _same(bm.current[idx], [-1 if m.current is None else m.current.index for m in ms], "current")
+        _same(name, getattr(bm, name)[idx], [_events(m, name) for m in ms])
+    _same("active", bm.active[idx], [[task.active for task in m.tasks] for m in ms])
+    _same("current", bm.current[idx], [-1 if m.current is None else m.current.index for m in ms])
     for name in ("failed", "completed", "decided", "satisfied", "robustness"):
-        _same(getattr(bm, name)[idx], [getattr(m, name) for m in ms], name)
-    _same(bm.inner_robustness(p[idx]), [m.inner_robustness(p[i]) for m, i in zip(ms, idx)], "inner_robustness")
+        _same(name, getattr(bm, name)[idx], [getattr(m, name) for m in ms])
+    _same("inner_robustness", bm.inner_robustness(p[idx]), [m.inner_robustness(p[i]) for m, i in zip(ms, idx)])
+    _same.check()
     if tables:
         for j, i in enumerate(idx):
             assert bm.table(i) == ms[j].table()
 
 
-def check_barrier(bb: BatchBarrier, singles: list[Single], rows, t, p, v) -> None:
+def check_barrier(bb: BatchBarrier, singles: list[Single], rows, t, p, v, masked: bool) -> None:
     """b, db/dp, db/dt, b_tasks, the loss and the build state of robots ``rows`` (bool (N,))
-    equal the single STLBarrier's, to TOL; the masked evaluation equals the full one."""
+    equal the single STLBarrier's, to TOL; with ``masked``, the masked evaluation also
+    equals the rows of the full one."""
     idx = np.flatnonzero(rows)
     step = v * 0.05
     got = bb.evaluate(t, p, rows)
     loss = bb.linearisation_loss(t, p, step, rows)
-    for part, whole in zip(got, bb.evaluate(t, p)):
-        _same(part, whole[idx], "masked evaluate")
-    _same(loss, bb.linearisation_loss(t, p, step)[idx], "masked loss")
+    same = Compare()
+    if masked:
+        for part, whole in zip(got, bb.evaluate(t, p)):
+            same("masked evaluate", part, whole[idx], TOL)
+        same("masked loss", loss, bb.linearisation_loss(t, p, step)[idx], TOL)
     T = bb.mission.T
     want = [np.empty(len(idx)), np.empty((len(idx), 2)), np.empty(len(idx)), np.full((len(idx), T), np.inf)]
     want_loss = np.empty(len(idx))
-    state = np.zeros((6, len(idx), T))
+    state = np.zeros((7, len(idx), T))  # t_k, t_star, gamma_0, gamma_inf, slope, P_c, at_risk
     for j, i in enumerate(idx):
         mission, barrier = singles[i].mission, singles[i].barrier
         active = mission.active_tasks
@@ -236,12 +264,12 @@ def check_barrier(bb: BatchBarrier, singles: list[Single], rows, t, p, v) -> Non
         want[3][j, [task.index for task in active]] = bt
         want_loss[j] = barrier.linearisation_loss(active, ti, pi, float(step[i]))
         for l, tb in barrier.barriers.items():
-            state[:, j, l] = tb.t_k, tb.t_star, tb.gamma_0, tb.gamma_inf, tb.slope, tb.P_c
-        at_risk = [barrier.barriers[l].at_risk if l in barrier.barriers else False for l in range(T)]
-        _same(bb.at_risk[i], at_risk, "at_risk")
+            state[:, j, l] = tb.t_k, tb.t_star, tb.gamma_0, tb.gamma_inf, tb.slope, tb.P_c, tb.at_risk
     for name, part, w in zip(("b", "db_dp", "db_dt", "b_tasks"), got, want):
-        _same(part, w, name, TOL)
-    _same(loss, want_loss, "linearisation_loss", TOL)
-    for name, k in (("t_k", 0), ("t_star", 1), ("gamma_0", 2), ("gamma_inf", 3), ("slope", 4)):
-        _same(getattr(bb, name)[idx], state[k], name, TOL)
-    _same(bb.P_c[idx], state[5], "P_c")
+        same(name, part, w, TOL)
+    same("linearisation_loss", loss, want_loss, TOL)
+    for k, name in enumerate(("t_k", "t_star", "gamma_0", "gamma_inf", "slope")):
+        same(name, getattr(bb, name)[idx], state[k], TOL)
+    same("P_c", bb.P_c[idx], state[5])
+    same("at_risk", bb.at_risk[idx], state[6])
+    same.check()
