@@ -1,0 +1,313 @@
+"""The world of N robots at once: obstacles on rose curves and speed zones with the look-ahead.
+
+:class:`BatchWorld` holds one obstacle layout per robot (every robot its own random
+placement, all with the scenario's obstacle count ``M = n_static + n_moving``) and answers
+:class:`~stlcbf_gym.world.World`'s per-step queries for all robots in one call, with a
+leading batch axis N: obstacle positions and velocities at each robot's own time
+(METHOD.md §7), the speed limit with the look-ahead (§6), the clearance and the walls.
+Layouts are drawn by :meth:`World.reset <stlcbf_gym.world.World.reset>` itself with each
+robot's generator, so a robot and a single env seeded alike get the same layout.
+
+:class:`Polygon` is the region geometry over N points at once (ray casting and segment
+distances over all edges in one array expression).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..scenario import MovingObstacle, Scenario, StaticObstacle
+from ..world import World
+
+
+class Polygon:
+    """A simple polygon with vertices (E, 2) m, queried at N points at once.
+
+    The edges ``(a_x, a_y, d_x, d_y, |d|^2)`` are formed in float64 exactly as
+    :class:`stlcbf_gym.world.Polygon` forms them, so the answers agree with it.
+    """
+
+    def __init__(self, vertices):
+        self.vertices = np.asarray(vertices, dtype=float)
+        pts = [tuple(map(float, v)) for v in self.vertices]
+        edges = np.array([(ax, ay, bx - ax, by - ay, (bx - ax) ** 2 + (by - ay) ** 2)
+                          for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])])
+        self._ax, self._ay, self._dx, self._dy, self._dd = edges.T
+        self._by = self._ay + self._dy  # the end's y as the ray test forms it
+        self._dy_nonzero = np.where(self._dy == 0.0, 1.0, self._dy)  # horizontal edges never cross a ray
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """Point-in-polygon by ray casting: (N,) bool for points p (N, 2) m."""
+        x, y = p[:, 0:1], p[:, 1:2]
+        crosses = (self._ay > y) != (self._by > y)
+        crosses &= x < self._ax + (y - self._ay) * self._dx / self._dy_nonzero
+        return np.count_nonzero(crosses, axis=1) % 2 == 1
+
+    def boundary_distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance (N,) m from each point p (N, 2) m to the polygon's boundary."""
+        rx, ry = p[:, 0:1] - self._ax, p[:, 1:2] - self._ay
+        s = np.clip((rx * self._dx + ry * self._dy) / self._dd, 0.0, 1.0)
+        gx, gy = rx - s * self._dx, ry - s * self._dy  # from each edge's nearest point to p
+        nearest = np.argmin(gx * gx + gy * gy, axis=1)[:, None]  # one hypot per point, not per edge
+        return np.hypot(np.take_along_axis(gx, nearest, 1)[:, 0], np.take_along_axis(gy, nearest, 1)[:, 0])
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (N,) m of points p (N, 2) m: negative inside, positive outside."""
+        d = self.boundary_distance(p)
+        return np.where(self.contains(p), -d, d)
+
+
+def robot_index(index, n: int) -> np.ndarray:
+    """``index`` (a bool mask (n,) or robot indices (k,)) as an int array (k,)."""
+    index = np.asarray(index)
+    if index.dtype == bool:
+        if index.shape != (n,):
+            raise ValueError(f"a robot mask must have shape ({n},), got {index.shape}")
+        return np.flatnonzero(index)
+    if index.ndim != 1 or index.dtype.kind not in "iu" or (len(index) and not (0 <= index.min() and index.max() < n)):
+        raise ValueError(f"robot indices must be a 1-d integer array within [0, {n}), got {index!r}")
+    return index.astype(np.int64, copy=False)
+
+
+class BatchWorld:
+    """Obstacles and speed zones of N robots, each with its own layout.
+
+    Every robot starts with the layout a fresh :class:`World` of the scenario has (the
+    scenario's list, or for random placement the draw of ``default_rng(0)``); call
+    :meth:`reset` to draw new ones.
+
+    Attributes:
+        n: robots N. n_static, n_moving, n_obstacles: obstacle counts (shared); static first.
+        highest_limit: the highest zone limit, m/s. body_radius: L, m.
+        max_obstacle_speed: (N,) m/s, an upper bound of each robot's obstacle speeds,
+            ``max |a w| sqrt(1 + k^2)`` (0 without movers).
+        static_centers (N, S, 2) m; radii (N, M) m; mov_center (N, Mm, 2) m; mov_amp (N, Mm) m;
+        mov_k (N, Mm); mov_w (N, Mm) rad/s; mov_phase (N, Mm) rad: the layouts.
+    """
+
+    def __init__(self, scenario: Scenario, n: int):
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+            raise ValueError(f"n (the number of robots) must be an integer >= 1, got {n!r}")
+        self.scenario, self.n = scenario, int(n)
+        self._template = World.from_scenario(scenario)  # draws random layouts with World.reset itself
+        w = self._template
+        self.n_static, self.n_moving = w.n_static, w.n_moving
+        self.n_obstacles = w.n_obstacles
+        self.highest_limit = w.highest_limit
+        self.default_limit, self.region_limits = w.default_limit, list(w.region_limits)
+        self.crowd_radius, self.crowd_limit = w.crowd_radius, w.crowd_limit
+        self.regions = [Polygon(poly.vertices) for poly in w.regions]
+        self.body_radius = w.body_radius
+        m = scenario.map
+        self.map_bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
+        N, S, Mm, M = self.n, self.n_static, self.n_moving, self.n_obstacles
+        self.static_centers = np.zeros((N, S, 2))
+        self.radii = np.zeros((N, M))
+        self.mov_center = np.zeros((N, Mm, 2))
+        self.mov_amp, self.mov_k, self.mov_w, self.mov_phase = (np.zeros((N, Mm)) for _ in range(4))
+        self.max_obstacle_speed = np.zeros(N)
+        # Positions and velocities live in complex buffers (x + iy), as in World; the
+        # (N, M, 2) float arrays handed out are views of them.
+        self._z = np.zeros((N, M), dtype=complex)
+        self._zv = np.zeros((N, M), dtype=complex)
+        self._positions = self._z.view(np.float64).reshape(N, M, 2)
+        self._velocities = self._zv.view(np.float64).reshape(N, M, 2)
+        self._mov_c = np.zeros((N, Mm), dtype=complex)
+        self._mov_aw = np.zeros((N, Mm))
+        self._copy_layout(np.arange(N), w)
+
+    # ----------------------------------------------------------------- layouts
+    def reset(self, index, rngs: list[np.random.Generator]) -> None:
+        """Draw the layouts of robots ``index`` (bool mask (N,) or indices (k,)).
+
+        ``rngs[j]`` draws robot ``index[j]``'s layout by ``World.reset(rngs[j])``: the same
+        draws in the same order as a single env's reset with that generator. Fixed
+        placement draws nothing and restores the scenario's list.
+        """
+        index = robot_index(index, self.n)
+        if len(rngs) != len(index):
+            raise ValueError(f"rngs must hold one generator per robot reset: {len(index)} robots, got {len(rngs)}")
+        w = self._template
+        if self.scenario.obstacles.placement != "random":
+            w.reset()
+            self._copy_layout(index, w)
+            return
+        for i, rng in zip(index.tolist(), rngs):
+            w.reset(rng)
+            self._copy_layout(np.array([i]), w)
+
+    def set_from_worlds(self, index, worlds: list[World]) -> None:
+        """Copy robot ``index[j]``'s layout from ``worlds[j]`` (single-robot Worlds of this scenario)."""
+        index = robot_index(index, self.n)
+        if len(worlds) != len(index):
+            raise ValueError(f"worlds must hold one World per robot: {len(index)} robots, got {len(worlds)}")
+        for j, (i, w) in enumerate(zip(index.tolist(), worlds)):
+            if (w.n_static, w.n_moving) != (self.n_static, self.n_moving):
+                raise ValueError(f"worlds[{j}] has {w.n_static} static and {w.n_moving} moving "
+                                 f"obstacles; this batch has {self.n_static} and {self.n_moving}")
+            self._copy_layout(np.array([i]), w)
+
+    def _copy_layout(self, index: np.ndarray, w: World) -> None:
+        """Give robots ``index`` (k,) the layout of ``w``; forget cached answers."""
+        S = self.n_static
+        self.static_centers[index] = w.static_centers
+        self.radii[index] = w.radii
+        self.mov_center[index] = w.mov_center
+        self.mov_amp[index], self.mov_k[index] = w.mov_amp, w.mov_k
+        self.mov_w[index], self.mov_phase[index] = w.mov_w, w.mov_phase
+        self.max_obstacle_speed[index] = w.max_obstacle_speed()
+        self._mov_c[index] = w.mov_center[:, 0] + 1j * w.mov_center[:, 1]
+        self._mov_aw[index] = w.mov_amp * w.mov_w
+        self._z[index, :S] = w.static_centers[:, 0] + 1j * w.static_centers[:, 1]
+        self._obstacles_t = None
+        self._geometry_key = None
+
+    def world(self, i: int) -> World:
+        """Robot ``i``'s layout as a single-robot :class:`World` (rendering, reports, policies)."""
+        w = World.from_scenario(self.scenario)
+        static = [StaticObstacle(center=tuple(c), radius=r)
+                  for c, r in zip(self.static_centers[i].tolist(), self.radii[i, : self.n_static].tolist())]
+        moving = [MovingObstacle(center=tuple(c), amplitude=a, petals=k, angular_speed=om, phase=ph, radius=r)
+                  for c, a, k, om, ph, r in zip(self.mov_center[i].tolist(), self.mov_amp[i].tolist(),
+                                                self.mov_k[i].tolist(), self.mov_w[i].tolist(),
+                                                self.mov_phase[i].tolist(), self.radii[i, self.n_static:].tolist())]
+        w._set(static, moving)
+        return w
+
+    def start_states(self, index, rngs: list[np.random.Generator]) -> np.ndarray:
+        """Start states (k, 3) ``[p_x, p_y, theta]`` of robots ``index``, drawn as StationEnv.reset does.
+
+        ``rngs[j]`` perturbs robot ``index[j]``'s start uniformly within
+        ``+-robot.start_perturbation`` m around the start place; call it after :meth:`reset`
+        with the same generators (the single env draws the layout first). A start in
+        collision at t = 0 or outside the walls is a bug (validation and placement exclude
+        it) and raises RuntimeError.
+        """
+        index = robot_index(index, self.n)
+        if len(rngs) != len(index):
+            raise ValueError(f"rngs must hold one generator per robot reset: {len(index)} robots, got {len(rngs)}")
+        r = self.scenario.robot
+        start = np.tile(np.asarray(self.scenario.places[r.start_place], dtype=float), (len(index), 1))
+        if r.start_perturbation > 0:
+            for j, rng in enumerate(rngs):
+                start[j] += rng.uniform(-1.0, 1.0, size=2) * r.start_perturbation
+        clearance = self.clearance(start, np.zeros(len(index)), index)
+        bad = np.flatnonzero((clearance < 0.0) | ~self.inside_walls(start))
+        if len(bad):
+            j = int(bad[0])
+            raise RuntimeError(
+                f"robot {int(index[j])} would start in collision at {start[j].tolist()} m (clearance "
+                f"{clearance[j]:.4g} m, inside the walls: {bool(self.inside_walls(start[j:j + 1])[0])}); scenario "
+                "validation and obstacle placement should make this impossible: please report it as a bug")
+        return np.column_stack([start, np.full(len(index), r.start_heading)])
+
+    # --------------------------------------------------------------- obstacles
+    def obstacles(self, t: np.ndarray, index=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Obstacles at each robot's time t (N,) s: positions (N, M, 2) m, velocities (N, M, 2) m/s, radii (N, M) m.
+
+        Static obstacles come first. Without ``index`` the arrays are reused buffers (copy
+        them to keep them past the next call; a repeated call at the same t costs a
+        comparison). With ``index`` (mask or indices, k robots) and t (k,), fresh arrays
+        of those robots only.
+        """
+        if index is not None:
+            index = robot_index(index, self.n)
+            z = self._z[index]
+            zv = self._zv[index]
+            self._rose(index, np.asarray(t, dtype=float), z, zv)
+            k = len(index)
+            return z.view(np.float64).reshape(k, -1, 2), zv.view(np.float64).reshape(k, -1, 2), self.radii[index]
+        t = self._times(t)
+        if self.n_moving and not (self._obstacles_t is not None and np.array_equal(t, self._obstacles_t)):
+            self._rose(slice(None), t, self._z, self._zv)
+            self._obstacles_t = t.copy()
+        return self._positions, self._velocities, self.radii
+
+    def _rose(self, rows, t: np.ndarray, z: np.ndarray, zv: np.ndarray) -> None:
+        """Write the movers of robots ``rows`` at times t into z, zv (complex, (k, M)):
+        p = c + a cos(ks) e^{is}, dp/dt = a w e^{is} (i cos(ks) - k sin(ks))."""
+        w, k = self.mov_w[rows], self.mov_k[rows]
+        s = w * t[:, None] + self.mov_phase[rows]
+        e = np.exp(1j * s)
+        ks = k * s
+        ck = np.cos(ks)
+        z[:, self.n_static:] = self._mov_c[rows] + self.mov_amp[rows] * ck * e
+        zv[:, self.n_static:] = self._mov_aw[rows] * e * (1j * ck - k * np.sin(ks))
+
+    def _times(self, t) -> np.ndarray:
+        """t as a float array (N,): each robot's time, s (a scalar is every robot's)."""
+        t = np.asarray(t, dtype=float)
+        if t.ndim == 0:
+            return np.full(self.n, float(t))
+        if t.shape != (self.n,):
+            raise ValueError(f"t must be a scalar or an array of shape ({self.n},) (each robot's time, s), "
+                             f"got shape {t.shape}")
+        return t
+
+    def obstacle_distances(self, p: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Distances (N, M) m from each robot's position p (N, 2) m to its obstacles' centres
+        at time t (N,) s (kept for the last (p, t), like :meth:`speed_limit`'s geometry)."""
+        return self._geometry(p, t)[1]
+
+    def clearance(self, p: np.ndarray, t: np.ndarray, index=None) -> np.ndarray:
+        """Smallest gap (N,) m between each robot's disc (centre p (N, 2) m, radius L) and
+        its obstacles' discs at time t (N,) s; +inf without obstacles. ``index``: as
+        :meth:`obstacles`, with p (k, 2) and t (k,)."""
+        if not self.n_obstacles:
+            return np.full(len(p), np.inf)
+        if index is None:
+            centre, radii = self.obstacle_distances(p, t), self.radii
+        else:
+            pos, _, radii = self.obstacles(t, index)
+            centre = _centre_distances(pos, p)
+        return np.min(centre - radii, axis=1) - self.body_radius
+
+    def inside_walls(self, p: np.ndarray) -> np.ndarray:
+        """(N,) bool: each robot's disc (centre p (N, 2) m, radius L) lies inside the map's walls."""
+        x0, x1, y0, y1 = self.map_bounds
+        L = self.body_radius
+        x, y = p[:, 0], p[:, 1]
+        return (x0 + L <= x) & (x <= x1 - L) & (y0 + L <= y) & (y <= y1 - L)
+
+    # ------------------------------------------------------------------- zones
+    def speed_limit(self, p: np.ndarray, t: np.ndarray, reach: float | np.ndarray = 0.0,
+                    obstacle_reach: float | np.ndarray = 0.0) -> np.ndarray:
+        """v_max (N,) m/s: for each robot the lowest limit of any place within ``reach`` m of p (N, 2) m.
+
+        Args:
+            p: positions (N, 2), m. t: times (N,) s.
+            reach: how far each robot may move before the limit is next evaluated, m (scalar or (N,)).
+            obstacle_reach: how far any obstacle may move meanwhile, m (scalar or (N,); widens the crowd).
+        """
+        signed, centre = self._geometry(p, t)
+        if self.n_obstacles and self.crowd_radius > 0.0:
+            nearest = np.min(centre, axis=1)
+        else:
+            nearest = np.full(self.n, np.inf)
+        limit = np.full(self.n, np.inf)
+        fully_inside_region = np.zeros(self.n, dtype=bool)
+        reach = np.asarray(reach, dtype=float)
+        for sd, region_limit in zip(signed, self.region_limits):
+            np.minimum(limit, region_limit, out=limit, where=sd < reach)  # the reach disc touches the region
+            fully_inside_region |= sd <= -reach  # the reach disc lies inside it
+        np.minimum(limit, self.default_limit, out=limit, where=~fully_inside_region)
+        np.minimum(limit, self.crowd_limit, out=limit, where=nearest < self.crowd_radius + reach + obstacle_reach)
+        return limit
+
+    def _geometry(self, p: np.ndarray, t: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Signed distances (N,) m to every region and the distances (N, M) m to each
+        robot's obstacle centres, kept for the last (p, t): the env, the filter and the
+        observation ask about the same points with different reaches."""
+        t = self._times(t)
+        key = self._geometry_key
+        if key is not None and np.array_equal(key[0], p) and np.array_equal(key[1], t):
+            return self._geometry_value
+        signed = [poly.signed_distance(p) for poly in self.regions]
+        centre = _centre_distances(self.obstacles(t)[0], p)
+        self._geometry_key = (np.array(p, dtype=float), t.copy())
+        self._geometry_value = (signed, centre)
+        return self._geometry_value
+
+
+def _centre_distances(pos: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Distances (k, M) m from points p (k, 2) to obstacle centres pos (k, M, 2), formed as World forms them."""
+    return np.hypot(pos[..., 0] - p[:, 0:1], pos[..., 1] - p[:, 1:2])
