@@ -38,6 +38,13 @@ limit of the place the robot is in, at either end of the step), else 0, as in
 safety-gymnasium. ``terminated`` when the formula is decided (all tasks satisfied, or
 one failed) or on a collision; ``truncated`` at the horizon. After either, ``step()``
 raises ``RuntimeError`` until ``reset()``.
+
+``info["robustness"]`` (m) is the STL monitor's ``rho(formula, 0)`` on the trajectory so
+far (windows clipped to it, as :func:`stlcbf_gym.stl.monitor.robustness` does), and
+``info["mission_satisfied"]`` is ``robustness > 0``: at the episode's end it is the
+evaluation's verdict. ``info["mission_failed"]``: the task plan broke (a window missed,
+a ``G`` side violated). At the end, ``info["tasks"]`` reports every temporal task once,
+in written order (:meth:`~stlcbf_gym.mission.Mission.table`).
 """
 from __future__ import annotations
 
@@ -247,7 +254,8 @@ class StationEnv(gym.Env):
         info = {
             "time": t, "cost": cost, "collision": collision, "speed_violation": speed_violation,
             "speed": speed, "v_max_here": limit, "clearance": clearance,
-            "mission_satisfied": self.mission.satisfied, "mission_failed": self.mission.failed,
+            "mission_satisfied": self.mission.satisfied, "robustness": self.mission.robustness,
+            "mission_failed": self.mission.failed,
         }
         if terminated or truncated:
             info["tasks"] = self.mission.table()
