@@ -127,3 +127,18 @@ def test_fixed_mode_has_no_rebuilds_and_mode_is_checked():
     assert bar.t_star[0, 0] == 17.0 and bar.t_k[0, 0] == 0.0
     with pytest.raises(ValueError, match="mode must be 'adaptive' or 'fixed'"):
         BatchBarrier(mission, "smooth", ETA, B0, 0.9, 0.025, 0.5)
+
+
+def test_shapes_are_checked_by_name():
+    mission, bar = make("F[0,10](dist(A) <= 0.2)", 3)
+    t, p, v = np.zeros(3), np.zeros((3, 2)), np.ones(3)
+    with pytest.raises(ValueError, match=r"p must have shape \(3, 2\) \(one per robot, m\), got \(2, 3\)"):
+        mission.update(t, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"t must have shape \(3,\)"):
+        bar.evaluate(np.zeros(2), p)
+    with pytest.raises(ValueError, match=r"robots must be a bool mask of shape \(3,\)"):
+        bar.increment_counter(np.array([0, 2]))
+    with pytest.raises(ValueError, match=r"tasks must be a bool mask of shape \(N, T\) = \(3, 1\)"):
+        bar.build(np.ones((3, 2), dtype=bool), t, p, v)
+    with pytest.raises(ValueError, match=r"step must have shape \(3,\)"):
+        bar.linearisation_loss(t, p, 0.1)

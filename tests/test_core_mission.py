@@ -41,7 +41,8 @@ def test_literal_values_equal_literals_of_every_task():
                 want_h, want_grad = task.literals.value_and_grad(p[i])
                 assert h[i, task.index] == want_h or abs(h[i, task.index] - want_h) <= 1e-12
                 np.testing.assert_allclose(grad[i, task.index], want_grad, rtol=0, atol=1e-12)
-                assert remaining[i, task.index] == pytest.approx(task.literals.remaining_distance(p[i]), rel=0, abs=1e-12)
+                want_remaining = task.literals.remaining_distance(p[i])
+                assert remaining[i, task.index] == pytest.approx(want_remaining, rel=0, abs=1e-12)
                 assert loss[i, task.index] == pytest.approx(task.literals.linearisation_loss(p[i], step[i]),
                                                             rel=0, abs=1e-12)
             np.testing.assert_array_equal(batch.inner_robustness(p)[i], mission.inner_robustness(p[i]))
@@ -58,6 +59,20 @@ def test_conjunction_by_hand():
     np.testing.assert_allclose(grad[0, 0], g, atol=1e-15)
     assert batch.inner_robustness(p)[0, 0] == 0.5
     assert batch.remaining_distance(p)[0, 0] == 0.5  # the reach goal's centre; the avoid literal holds
+
+
+def test_loss_of_a_conjunction_on_its_ridge_by_hand():
+    """Midway between A and B both reach literals are equal and their gradients opposite:
+    the smooth minimum's gradient is 0, so its own bend eta |D|^2 / 2 adds in full."""
+    batch = BatchMission(parse("F[0,10](dist(A) <= 1 & dist(B) <= 1)"), PLACES, ETA, 1)
+    mid = (PLACES["A"] + PLACES["B"]) / 2.0
+    d = float(np.hypot(*(PLACES["B"] - PLACES["A"]))) / 2.0
+    step = 0.05
+    h, grad = batch.literal_values(mid[None])
+    assert h[0, 0] == pytest.approx(1.0 - d - math.log(2.0) / ETA, abs=1e-12)
+    np.testing.assert_allclose(grad[0, 0], [0.0, 0.0], atol=1e-12)
+    want = step * step / (2.0 * (d - step)) + ETA * step * step / 2.0
+    assert batch.linearisation_loss(mid[None], np.array([step]))[0, 0] == pytest.approx(want, abs=1e-12)
 
 
 def test_tasks_met_at_their_activation_are_chained_in_one_call():
@@ -91,9 +106,10 @@ def test_a_missed_deadline_fails_and_stops_the_sequence():
 
 def test_left_side_of_until_is_checked_up_to_the_right_side():
     batch = BatchMission(parse("(dist(C) >= 1 U[2,10] dist(B) <= 0.5)"), PLACES, ETA, 2)
-    # both robots reach B at t = 3; robot 1 passes C (left side violated) at t = 1
+    # both robots reach B at t = 3; robot 1 passes C (left side violated) at t = 1, robot 0
+    # only at t = 4, after its right side was met (the left side is not asked for then)
     for t in (0.0, 1.0, 3.0, 4.0):
-        p0 = PLACES["B"] if t >= 3.0 else np.array([8.0, 8.0])
+        p0 = PLACES["B"] if t == 3.0 else PLACES["C"] if t == 4.0 else np.array([8.0, 8.0])
         p1 = PLACES["B"] if t >= 3.0 else (PLACES["C"] if t == 1.0 else np.array([8.0, 8.0]))
         batch.update(np.full(2, t), np.array([p0, p1]))
     np.testing.assert_array_equal(batch.satisfied_at[:, 0], [3.0, 3.0])  # the right side, met by both

@@ -1,17 +1,19 @@
 """Time-varying STL barrier of N robots: :class:`~stlcbf_gym.barrier.STLBarrier`'s construction
-(METHOD.md §3-4) over arrays (N, T), one ``gamma`` per robot and task.
+(METHOD.md §3-4) over arrays, one ``gamma`` per robot and task.
 
 Per robot ``i`` and task ``l``: ``b_il(t) = h_l(p_i) - gamma_il(t)``, ``gamma_il`` linear from
 ``gamma_0`` at the (re)build time ``t_k`` to ``gamma_inf`` at ``t*``, constant after; the
 composite ``b_i`` is the smooth minimum over the robot's active tasks (+inf with none).
 Inactive tasks carry ``b_il = +inf`` in ``b_tasks``: their term of the smooth minimum is 0.
+The state is stored task-major (T, N), like :class:`~stlcbf_gym.core.mission.BatchMission`'s;
+the attributes are (N, T) views.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..barrier import STLBarrier
-from .mission import BatchMission, _rows
+from .mission import BatchMission, robot_mask, select
 
 
 class BatchBarrier:
@@ -27,79 +29,81 @@ class BatchBarrier:
         P_c (int; 0 after reset, kept by rebuilds).
     """
 
+    _FIELDS = ("t_k", "t_star", "gamma_0", "gamma_inf", "slope", "at_risk", "P_c")
+
     def __init__(self, mission: BatchMission, mode: str, eta: float, b0: float, P_i: float, P_r: float,
                  P_c_floor: float):
         self.P_c_max = STLBarrier(mode, eta, b0, P_i, P_r, P_c_floor).P_c_max  # also checks the mode
         self.mission, self.mode, self.eta, self.b0 = mission, mode, float(eta), float(b0)
         self.P_i, self.P_r = P_i, P_r
-        h_opt = np.array([task.literals.h_opt for task in mission.tasks])
-        self._gamma_inf = np.where(np.isfinite(h_opt), 0.5 * h_opt, 0.2 * self.b0)  # (T,)
-        self._is_F = np.array([task.kind == "F" for task in mission.tasks])
-        self._a = np.array([task.a for task in mission.tasks])
-        self._b = np.array([task.b for task in mission.tasks])
-        shape = (mission.n, mission.T)
-        self.t_k, self.t_star, self.gamma_0, self.gamma_inf, self.slope = (np.zeros(shape) for _ in range(5))
-        self.at_risk = np.zeros(shape, dtype=bool)
-        self.P_c = np.zeros(shape, dtype=np.int64)
+        tasks = mission.tasks
+        h_opt = np.array([task.literals.h_opt for task in tasks])
+        self._gamma_inf = np.where(np.isfinite(h_opt), 0.5 * h_opt, 0.2 * self.b0)[:, None]  # (T, 1)
+        self._is_F = np.array([task.kind == "F" for task in tasks])[:, None]
+        self._a = np.array([task.a for task in tasks])[:, None]
+        self._b = np.array([task.b for task in tasks])[:, None]
+        shape = (mission.T, mission.n)
+        self._state = {name: np.zeros(shape, dtype=bool if name == "at_risk" else np.int64 if name == "P_c" else float)
+                       for name in self._FIELDS}
+
+    t_k = property(lambda self: self._state["t_k"].T)
+    t_star = property(lambda self: self._state["t_star"].T)
+    gamma_0 = property(lambda self: self._state["gamma_0"].T)
+    gamma_inf = property(lambda self: self._state["gamma_inf"].T)
+    slope = property(lambda self: self._state["slope"].T)
+    at_risk = property(lambda self: self._state["at_risk"].T)
+    P_c = property(lambda self: self._state["P_c"].T)
 
     def reset(self, index) -> None:
         """Forget the barriers of robots ``index`` (int array (k,), bool mask (N,) or slice)."""
-        for field in (self.t_k, self.t_star, self.gamma_0, self.gamma_inf, self.slope, self.at_risk, self.P_c):
-            field[index] = 0
+        for field in self._state.values():
+            field[:, index] = 0
 
     def build(self, tasks: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
         """(Re)build the ``gamma`` of the tasks of the mask (N, T) at times t (N,) s from
         positions p (N, 2) m with speed limits v_max (N,) m/s (:meth:`STLBarrier.build`)."""
+        mission, state = self.mission, self._state
+        tasks = np.asarray(tasks)
+        if tasks.shape != (mission.n, mission.T) or tasks.dtype != bool:
+            raise ValueError(f"tasks must be a bool mask of shape (N, T) = {(mission.n, mission.T)}, got {tasks.dtype} "
+                             f"array of shape {tasks.shape}")
         rows = np.flatnonzero(tasks.any(axis=1))
         if rows.size == 0:
             return
-        sel = tasks[rows]
-        t, p = np.asarray(t, dtype=float)[rows, None], np.asarray(p, dtype=float)[rows]
-        h, _ = self.mission.literal_values(p)
+        sel = tasks[rows].T  # (T, k)
+        _, t, p, v_max = select(mission.n, None, t=t, p=p, v_max=v_max)
+        t, p, v_max = t[rows], p[rows], v_max[rows]
+        geometry = mission._geometry(p)
+        h = mission._smooth(geometry)[0]
         gamma_0 = np.minimum(h - self.b0, self._gamma_inf)
         at_risk = np.zeros(sel.shape, dtype=bool)
         if self.mode == "fixed":
-            t_star_F = np.broadcast_to(self._b, sel.shape)
+            t_star_F = self._b
         else:
-            rate = (self.P_i - self.P_r * self.P_c[rows]) * np.asarray(v_max, dtype=float)[rows, None]
-            t_star_F = t + self.mission.remaining_distance(p) / rate
+            rate = (self.P_i - self.P_r * state["P_c"][:, rows]) * v_max
+            t_star_F = t + mission._remaining(geometry) / rate
             at_risk = self._is_F & (t_star_F > self._b)
             t_star_F = np.where(at_risk, self._b, t_star_F)
         t_star = np.where(self._is_F, t_star_F, np.maximum(self._a, t))
         span = t_star - t
-        slope = np.where(span > 0.0, (self._gamma_inf - gamma_0) / np.where(span > 0.0, span, 1.0), 0.0)
-        for field, value in ((self.t_k, t), (self.t_star, t_star), (self.gamma_0, gamma_0),
-                             (self.gamma_inf, self._gamma_inf), (self.slope, slope), (self.at_risk, at_risk)):
-            field[rows] = np.where(sel, value, field[rows])
+        positive = span > 0.0
+        slope = np.where(positive, (self._gamma_inf - gamma_0) / np.where(positive, span, 1.0), 0.0)
+        for name, value in (("t_k", t), ("t_star", t_star), ("gamma_0", gamma_0), ("gamma_inf", self._gamma_inf),
+                            ("slope", slope), ("at_risk", at_risk)):
+            field = state[name]
+            field[:, rows] = np.where(sel, value, field[:, rows])
 
     def rebuild_adaptive(self, robots: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
         """Rebuild every active ``F`` task of the robots of the bool mask (N,) (adaptive mode
         only; no-op in fixed mode). t (N,) s, p (N, 2) m, v_max (N,) m/s."""
         if self.mode == "adaptive":
-            self.build(self.mission.active & self._is_F & robots[:, None], t, p, v_max)
+            self.build((self.mission._active & self._is_F & robot_mask(self.mission.n, robots)).T, t, p, v_max)
 
     def increment_counter(self, robots: np.ndarray) -> None:
         """P_c += 1 for every active ``F`` task of the robots of the bool mask (N,), unless
         that would cross the floor."""
-        self.P_c += self.mission.active & self._is_F & robots[:, None] & (self.P_c < self.P_c_max)
-
-    def _terms(self, t: np.ndarray, p: np.ndarray, rows):
-        """Per-task terms at (p (N, 2) m, t (N,) s) of the robots ``rows`` (k of them): b_l
-        (k, T) m (+inf if inactive), dh/dp (k, T, 2), gamma' (k, T) m/s, normalised
-        smooth-minimum weights w (k, T), their min m (k,), sum (k,), and has_finite (k,)."""
-        t = np.asarray(t, dtype=float)[rows, None]
-        p = np.asarray(p, dtype=float)[rows]
-        h, grad = self.mission.literal_values(p)
-        before = t < self.t_star[rows]
-        slope = self.slope[rows]
-        gamma = np.where(before, self.gamma_0[rows] + slope * (t - self.t_k[rows]), self.gamma_inf[rows])
-        b_l = np.where(self.mission.active[rows], h - gamma, np.inf)
-        m = b_l.min(axis=1)
-        has_finite = np.isfinite(m)
-        w = np.exp(-self.eta * (b_l - np.where(has_finite, m, 0.0)[:, None]))
-        total = np.where(has_finite, w.sum(axis=1), 1.0)
-        w /= total[:, None]
-        return b_l, p, grad, np.where(before, slope, 0.0), w, m, total, has_finite
+        P_c = self._state["P_c"]
+        P_c += self.mission._active & self._is_F & robot_mask(self.mission.n, robots) & (P_c < self.P_c_max)
 
     def evaluate(self, t: np.ndarray, p: np.ndarray, robots: np.ndarray | None = None):
         """Composite barrier at (p (N, 2) m, t (N,) s) of all robots, or of those of the bool
@@ -109,21 +113,50 @@ class BatchBarrier:
             b (k,) m (+inf with no active task), db/dp (k, 2), db/dt (k,) m/s and the
             per-task b_l (k, T) m (+inf for inactive tasks).
         """
-        b_l, _, grad, dgamma, w, m, total, has_finite = self._terms(t, p, _rows(robots))
-        b = np.where(has_finite, m - np.log(total) / self.eta, np.inf)
-        return b, np.einsum("kt,ktj->kj", w, grad), -np.einsum("kt,kt->k", w, dgamma), b_l
+        return self._evaluate(t, p, robots, None)[:4]
 
     def linearisation_loss(self, t: np.ndarray, p: np.ndarray, step: np.ndarray,
                            robots: np.ndarray | None = None) -> np.ndarray:
         """How far ``b`` can fall below its linear prediction over one step that moves each
         robot at most step (N,) m, at (p (N, 2) m, t (N,) s): (k,) m for all robots or those
         of the bool mask (N,) (:meth:`STLBarrier.linearisation_loss`)."""
-        rows = _rows(robots)
-        step = np.asarray(step, dtype=float)[rows]
-        _, p, grad, _, w, _, _, _ = self._terms(t, p, rows)
-        losses = self.mission.linearisation_loss(p, step, grad)
-        g = np.einsum("kt,ktj->kj", w, grad)
-        spread = np.einsum("kt,kt->k", w, np.einsum("ktj,ktj->kt", grad, grad)) - np.einsum("kj,kj->k", g, g)
-        several = self.mission.active[rows].sum(axis=1) >= 2
-        bend = np.where(several, self.eta * step * step * np.maximum(spread, 0.0) / 2.0, 0.0)
-        return np.einsum("kt,kt->k", w, losses) + bend
+        return self._evaluate(t, p, robots, step)[4]
+
+    def evaluate_with_loss(self, t: np.ndarray, p: np.ndarray, step: np.ndarray,
+                           robots: np.ndarray | None = None):
+        """:meth:`evaluate` and :meth:`linearisation_loss` at once (the literals evaluated
+        once): b, db/dp, db/dt, b_tasks, loss."""
+        return self._evaluate(t, p, robots, step)
+
+    def _evaluate(self, t, p, robots, step):
+        """Smooth minimum over the active tasks of the robots of the mask (k of them); the
+        linearisation loss too if ``step`` (N,) m is given (else None)."""
+        mission, state = self.mission, self._state
+        if step is None:
+            rows, t, p = select(mission.n, robots, t=t, p=p)
+        else:
+            rows, t, p, step = select(mission.n, robots, t=t, p=p, step=step)
+        geometry = mission._geometry(p)
+        h, gx, gy = mission._smooth(geometry)
+        before = t < state["t_star"][:, rows]
+        slope = state["slope"][:, rows]
+        gamma = np.where(before, state["gamma_0"][:, rows] + slope * (t - state["t_k"][:, rows]),
+                         state["gamma_inf"][:, rows])
+        active = mission._active[:, rows]
+        b_l = np.where(active, h - gamma, np.inf)  # (T, k)
+        m = b_l.min(axis=0)
+        some = np.isfinite(m)
+        w = np.exp(-self.eta * (b_l - np.where(some, m, 0.0)))
+        total = np.where(some, w.sum(axis=0), 1.0)
+        w /= total
+        b = np.where(some, m - np.log(total) / self.eta, np.inf)
+        g_x, g_y = (w * gx).sum(axis=0), (w * gy).sum(axis=0)
+        db_dt = -(w * np.where(before, slope, 0.0)).sum(axis=0)
+        loss = None
+        if step is not None:
+            losses = mission._losses(geometry, step, gx, gy)
+            spread = (w * (gx * gx + gy * gy)).sum(axis=0) - (g_x * g_x + g_y * g_y)  # sum_l w_l |g_l - g|^2
+            several = active.sum(axis=0) >= 2
+            bend = np.where(several, self.eta * step * step * np.maximum(spread, 0.0) / 2.0, 0.0)
+            loss = (w * losses).sum(axis=0) + bend
+        return b, np.stack([g_x, g_y], axis=-1), db_dt, b_l.T, loss

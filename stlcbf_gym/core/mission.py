@@ -1,16 +1,18 @@
 """Mission bookkeeping of N robots over one shared formula: :class:`~stlcbf_gym.mission.Mission`'s
-semantics (METHOD.md §3, §9) over arrays with a leading robot axis N.
+semantics (METHOD.md §3, §9) over arrays with a robot axis N.
 
 The task template (names, kinds, windows, literals, the written-order entries) is the one
-:class:`~stlcbf_gym.mission.Mission` builds; only the per-robot state is batched:
-
-* event times ``activated_at``, ``satisfied_at``, ``failed_at`` (N, T) s, ``nan`` for none;
-* the index of each robot's next sequenced task, and the monitor's folded robustness per
-  entry (N, E) m.
+:class:`~stlcbf_gym.mission.Mission` builds; only the per-robot state is batched: event
+times ``activated_at``, ``satisfied_at``, ``failed_at`` (N, T) s (``nan`` for none), the
+index of each robot's next sequenced task, and the monitor's folded robustness per entry.
 
 Literals of all tasks are stacked (L of them) and evaluated for all robots in one vector
-op; ``_members`` (T, W) gathers each task's literals, padded with a sentinel column (+inf
-for minima, 0 for maxima), as ``Mission._build_monitor`` lays them out.
+op; ``_members`` (W, T) gathers each task's literals, padded with a sentinel row (+inf for
+minima, 0 for maxima and weights), as ``Mission._build_monitor`` lays them out.
+
+Layout: the state is stored task-major, (T, N) and (E, N), so that the reductions over
+tasks and literals run over the leading axis (contiguous rows, one vector op each); the
+public attributes are (N, T) views of it.
 """
 from __future__ import annotations
 
@@ -25,9 +27,35 @@ def _none_if_nan(x: float) -> float | None:
     return None if np.isnan(x) else float(x)
 
 
-def _rows(robots: np.ndarray | None) -> slice | np.ndarray:
-    """All robots (a view) or the robots of the bool mask (N,) (an index array)."""
-    return slice(None) if robots is None else np.flatnonzero(robots)
+_PER_ROBOT = {"t": ((), "s"), "p": ((2,), "m"), "v_max": ((), "m/s"), "step": ((), "m")}
+
+
+def robot_mask(n: int, robots) -> np.ndarray:
+    """``robots`` checked as a bool mask (n,)."""
+    robots = np.asarray(robots)
+    if robots.shape != (n,) or robots.dtype != bool:
+        raise ValueError(f"robots must be a bool mask of shape ({n},), got {robots.dtype} array of shape "
+                         f"{robots.shape}")
+    return robots
+
+
+def select(n: int, robots, **arrays) -> list:
+    """[rows, *arrays[rows]]: the robots of the bool mask ``robots`` (n,) as an index array
+    (None: all, as a slice, so that indexing gives views), and the per-robot arrays, each
+    checked for its shape (t (n,) s, p (n, 2) m, v_max (n,) m/s, step (n,) m)."""
+    rows = slice(None) if robots is None else np.flatnonzero(robot_mask(n, robots))
+    out = [rows]
+    for name, value in arrays.items():
+        tail, unit = _PER_ROBOT[name]
+        value = np.asarray(value, dtype=float)
+        if value.shape != (n, *tail):
+            raise ValueError(f"{name} must have shape {(n, *tail)} (one per robot, {unit}), got {value.shape}")
+        out.append(value[rows])
+    return out
+
+
+def _column(values) -> np.ndarray:
+    return np.asarray(values)[:, None]
 
 
 class BatchMission:
@@ -44,6 +72,8 @@ class BatchMission:
             event fields of these Task objects stay None: the events are the arrays below).
         entries: the temporal tasks as written (E of them).
         activated_at, satisfied_at, failed_at: (N, T) s, ``nan`` = not (yet).
+        active: (N, T) bool, activated and neither satisfied nor failed (``o_l = 1``);
+            kept by :meth:`update` and :meth:`reset`.
     """
 
     def __init__(self, formula: Formula, places: dict[str, np.ndarray], eta: float, n: int):
@@ -52,106 +82,142 @@ class BatchMission:
         template = Mission(formula, places, eta)
         self.n, self.eta = int(n), float(eta)
         self.tasks, self.entries = template.tasks, template.entries
-        self.T = len(self.tasks)
+        self.T = T = len(self.tasks)
         tasks = self.tasks
-        # stacked literals (L,) and each task's members (T, W), padded with the sentinel index L
-        self._q, self._sign, self._c = template._q, template._sign, template._c
-        self._members = template._members
+        # stacked literals, as columns (L, 1), and each task's members (T, W) padded with L
+        self._qx, self._qy = _column(template._q[:, 0]), _column(template._q[:, 1])
+        self._sign, self._c = _column(template._sign), _column(template._c)
         self._reach = self._sign > 0
+        self._members = template._members.T.copy()  # (W, T): reductions over members run over axis 0
         count = np.array([t.literals.n for t in tasks])
-        self._empty = count == 0  # ``true``: h = +inf
-        self._multi = count >= 2  # the smooth minimum's bend applies
-        owner = np.repeat(np.arange(self.T), count)
-        self._alone = (count == 1)[owner]  # (L,) the only literal of its task: gradient 0 at its centre
-        # task template (T,)
-        self._is_G = np.array([t.kind == "G" for t in tasks])
-        self._a = np.array([t.a for t in tasks])
-        self._b = np.array([t.b for t in tasks])
-        self._has_until = np.array([t.until_of is not None for t in tasks])
-        self._until_of = np.array([t.index if t.until_of is None else t.until_of for t in tasks])
-        self._sequence = np.array([t.index for t in template.sequence], dtype=np.int64)
+        #: every task is one literal, in order: per-task arrays are the per-literal ones
+        self._one_each = bool((count == 1).all())
+        self._empty = _column(count == 0)  # ``true``: h = +inf
+        self._multi = _column(count >= 2)  # the smooth minimum's own bend applies
+        self._alone = _column((count == 1)[np.repeat(np.arange(T), count)])  # gradient 0 at its centre
+        # task template (T, 1)
+        self._is_G = _column([t.kind == "G" for t in tasks])
         self._is_sequenced = ~self._is_G
-        # entries (E,): windows already widened by TIME_TOL, as Mission folds them
-        self._main, self._left, self._always = template._main, template._left, template._always
-        self._entry_a, self._entry_b = template._a, template._b
-        self.activated_at = np.full((self.n, self.T), np.nan)
-        self.satisfied_at = np.full((self.n, self.T), np.nan)
-        self.failed_at = np.full((self.n, self.T), np.nan)
-        self._next = np.zeros(self.n, dtype=np.int64)
+        self._a = np.array([t.a for t in tasks])
+        self._a_lo = _column(self._a - TIME_TOL)
+        self._b_lo = _column([t.b - TIME_TOL for t in tasks])
+        self._b_hi = _column([t.b + TIME_TOL for t in tasks])
+        self._has_until = _column([t.until_of is not None for t in tasks])
+        self._plain_G = self._is_G & ~self._has_until
+        self._until_of = np.array([t.index if t.until_of is None else t.until_of for t in tasks])
+        self._any_until = bool(self._has_until.any())
+        self._sequence = np.array([t.index for t in template.sequence], dtype=np.int64)
+        # entries (E, 1); windows already widened by TIME_TOL, as Mission folds them
+        self._main, self._left = template._main, template._left
+        self._always = _column(template._always)
+        self._entry_a, self._entry_b = _column(template._a), _column(template._b)
         E = len(self.entries)
-        self._rho = np.empty((self.n, E))
-        self._prefix = np.empty((self.n, E))
-        self._left_until = np.empty((self.n, E))
+        self._act, self._sat, self._fail = (np.full((T, self.n), np.nan) for _ in range(3))
+        self._active = np.zeros((T, self.n), dtype=bool)
+        self._next = np.zeros(self.n, dtype=np.int64)
+        self._rho, self._prefix, self._left_until = (np.empty((E, self.n)) for _ in range(3))
         self.reset(slice(None))
 
     def reset(self, index) -> None:
         """Start new episodes for robots ``index`` (int array (k,), bool mask (N,) or slice)."""
-        for events in (self.activated_at, self.satisfied_at, self.failed_at):
-            events[index] = np.nan
+        for events in (self._act, self._sat, self._fail):
+            events[:, index] = np.nan
+        self._active[:, index] = False
         self._next[index] = 0
-        self._rho[index] = np.where(self._always, np.inf, -np.inf)
-        self._prefix[index] = np.inf
-        self._left_until[index] = np.inf
+        self._rho[:, index] = np.where(self._always, np.inf, -np.inf)
+        self._prefix[:, index] = np.inf
+        self._left_until[:, index] = np.inf
 
-    # ------------------------------------------------------------ literals
-    def _distances(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """p - q (k, L, 2) m and |p - q| (k, L) m for positions p (k, 2)."""
-        diff = p[:, None, :] - self._q
-        return diff, np.linalg.norm(diff, axis=-1)
+    activated_at = property(lambda self: self._act.T)
+    satisfied_at = property(lambda self: self._sat.T)
+    failed_at = property(lambda self: self._fail.T)
+    active = property(lambda self: self._active.T)
 
-    def _gather(self, per_literal: np.ndarray, fill: float) -> np.ndarray:
-        """(k, L, ...) per literal -> (k, T, W, ...) per task member, padding with ``fill``."""
-        pad = np.full(per_literal[:, :1].shape, fill)
-        return np.concatenate([per_literal, pad], axis=1)[:, self._members]
+    # ------------------------------------------------------------ literals (task-major)
+    def _geometry(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """p - q per literal and robot: dx, dy (L, k) m and the distance (L, k) m, p (k, 2)."""
+        dx = p[:, 0] - self._qx
+        dy = p[:, 1] - self._qy
+        return dx, dy, np.sqrt(dx * dx + dy * dy)
 
+    def _per_task(self, per_literal: np.ndarray, fill: float) -> np.ndarray:
+        """(L, k) per literal -> (W, T, k) per task member, padding with ``fill``."""
+        pad = np.full((1, per_literal.shape[1]), fill)
+        return np.concatenate([per_literal, pad])[self._members]
+
+    def _max_per_task(self, per_literal: np.ndarray) -> np.ndarray:
+        """Max over each task's literals (T, k) of a non-negative (L, k); 0 for ``true``."""
+        return per_literal if self._one_each else self._per_task(per_literal, 0.0).max(axis=0)
+
+    def _inner(self, p: np.ndarray) -> np.ndarray:
+        """Exact robustness of every task's inner formula (T, k) m at p (k, 2)."""
+        h = self._sign * (self._c - self._geometry(p)[2])
+        return h if self._one_each else self._per_task(h, np.inf).min(axis=0)
+
+    def _smooth(self, geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each task's smooth h_psi (T, k) m and its gradient dh/dx, dh/dy (T, k), as
+        :meth:`Literals.value_and_grad` (h = +inf and gradient 0 for ``true``)."""
+        dx, dy, d = geometry
+        h = self._sign * (self._c - d)
+        scale = -self._sign / np.maximum(d, 1e-12)
+        centre = self._alone & (d <= 1e-12)
+        if centre.any():  # as Literals' one-literal case: gradient 0 there
+            scale = np.where(centre, 0.0, scale)
+        gx, gy = scale * dx, scale * dy
+        if self._one_each:
+            return h, gx, gy
+        h = self._per_task(h, np.inf)  # (W, T, k)
+        m = np.where(self._empty, 0.0, h.min(axis=0))
+        w = np.exp(-self.eta * (h - m))
+        total = np.where(self._empty, 1.0, w.sum(axis=0))
+        w /= total
+        value = np.where(self._empty, np.inf, m - np.log(total) / self.eta)
+        return value, (w * self._per_task(gx, 0.0)).sum(axis=0), (w * self._per_task(gy, 0.0)).sum(axis=0)
+
+    def _remaining(self, geometry) -> np.ndarray:
+        """Delta s (T, k) m: distance to the farthest reach goal's centre plus how far any
+        avoid literal is violated (:meth:`Literals.remaining_distance`)."""
+        d = geometry[2]
+        violation = np.maximum(self._sign * (d - self._c), 0.0)
+        if self._one_each:
+            return np.where(self._reach, d, violation)
+        return self._max_per_task(np.where(self._reach, d, 0.0)) + self._max_per_task(
+            np.where(self._reach, 0.0, violation))
+
+    def _losses(self, geometry, step: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+        """Each task's linearisation loss (T, k) m for moves of at most step (k,) m
+        (:meth:`Literals.linearisation_loss`); gx, gy (T, k) its smooth gradient."""
+        room = geometry[2] - step
+        bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
+        loss = self._max_per_task(np.where(self._reach, np.minimum(bend, 2.0 * step), 0.0))
+        if self._one_each:
+            return loss
+        flat = np.maximum(0.0, 1.0 - (gx * gx + gy * gy))
+        return loss + np.where(self._multi, self.eta * step * step * flat / 2.0, 0.0)
+
+    # ------------------------------------------------------------ literals (robot-major API)
     def inner_robustness(self, p: np.ndarray) -> np.ndarray:
         """Exact robustness (m) of every task's inner formula at positions p (k, 2): (k, T).
 
         Min over the conjunction's literals, +inf for ``true``; the same floats as
         :meth:`Mission.inner_robustness`."""
-        h = self._sign * (self._c - self._distances(p)[1])
-        return self._gather(h, np.inf).min(axis=-1)
+        return self._inner(np.asarray(p, dtype=float)).T
 
     def literal_values(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each task's smooth ``h_psi`` (k, T) m and ``dh_psi/dp`` (k, T, 2) at p (k, 2), as
-        :meth:`Literals.value_and_grad` (h = +inf and gradient 0 for ``true``)."""
-        diff, d = self._distances(p)
-        h = self._gather(self._sign * (self._c - d), np.inf)  # (k, T, W)
-        at_centre = self._alone & (d <= 1e-12)  # as Literals' one-literal case: gradient 0 there
-        unit = np.where(at_centre[..., None], 0.0, diff / np.maximum(d, 1e-12)[..., None])
-        grads = self._gather(-self._sign[:, None] * unit, 0.0)  # (k, T, W, 2)
-        if h.shape[-1] == 1:  # no conjunction: the literal itself
-            return h[..., 0], grads[..., 0, :]
-        m = np.where(self._empty, 0.0, h.min(axis=-1))
-        w = np.exp(-self.eta * (h - m[..., None]))
-        total = np.where(self._empty, 1.0, w.sum(axis=-1))
-        value = np.where(self._empty, np.inf, m - np.log(total) / self.eta)
-        return value, np.einsum("ktw,ktwj->ktj", w / total[..., None], grads)
+        """Each task's smooth ``h_psi`` (k, T) m and ``dh_psi/dp`` (k, T, 2) at p (k, 2)."""
+        h, gx, gy = self._smooth(self._geometry(np.asarray(p, dtype=float)))
+        return h.T, np.stack([gx.T, gy.T], axis=-1)
 
     def remaining_distance(self, p: np.ndarray) -> np.ndarray:
-        """Delta s (k, T) m at p (k, 2): distance to the farthest reach goal's centre plus
-        how far any avoid literal is violated (:meth:`Literals.remaining_distance`)."""
-        d = np.hypot(p[:, None, 0] - self._q[:, 0], p[:, None, 1] - self._q[:, 1])
-        h = self._sign * (self._c - d)
-        far = self._gather(np.where(self._reach, d, 0.0), 0.0).max(axis=-1)
-        return far + self._gather(np.where(self._reach, 0.0, np.maximum(-h, 0.0)), 0.0).max(axis=-1)
+        """Delta s (k, T) m at p (k, 2) (:meth:`Literals.remaining_distance`)."""
+        return self._remaining(self._geometry(np.asarray(p, dtype=float))).T
 
-    def linearisation_loss(self, p: np.ndarray, step: np.ndarray, grad: np.ndarray | None = None) -> np.ndarray:
+    def linearisation_loss(self, p: np.ndarray, step: np.ndarray) -> np.ndarray:
         """How far each task's ``h_psi(p + D)`` can fall below its linear prediction for
-        ``|D| <= step`` (k, T) m, at p (k, 2) with step (k,) m (:meth:`Literals.linearisation_loss`).
-
-        ``grad`` (k, T, 2): ``literal_values(p)[1]`` if already computed."""
-        step = np.asarray(step, dtype=float)[:, None]
-        d = np.hypot(p[:, None, 0] - self._q[:, 0], p[:, None, 1] - self._q[:, 1])
-        room = d - step
-        bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
-        loss = self._gather(np.where(self._reach, np.minimum(bend, 2.0 * step), 0.0), 0.0).max(axis=-1)
-        if not self._multi.any():
-            return loss
-        if grad is None:
-            grad = self.literal_values(p)[1]
-        flat = np.maximum(0.0, 1.0 - np.einsum("ktj,ktj->kt", grad, grad))
-        return loss + np.where(self._multi, self.eta * step * step * flat / 2.0, 0.0)
+        ``|D| <= step``: (k, T) m at p (k, 2), step (k,) m (:meth:`Literals.linearisation_loss`)."""
+        geometry = self._geometry(np.asarray(p, dtype=float))
+        _, gx, gy = self._smooth(geometry)
+        return self._losses(geometry, np.asarray(step, dtype=float), gx, gy).T
 
     # ------------------------------------------------------------ events
     def update(self, t: np.ndarray, p: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
@@ -161,97 +227,100 @@ class BatchMission:
         Returns activated (N, T) bool: tasks activated by this call (their barriers must be
         built now); False for robots outside ``robots``.
         """
-        rows = _rows(robots)
-        t, p = np.asarray(t, dtype=float)[rows], np.asarray(p, dtype=float)[rows]
-        values = self.inner_robustness(p)
-        act, sat, fail = self.activated_at[rows], self.satisfied_at[rows], self.failed_at[rows]
+        rows, t, p = select(self.n, robots, t=t, p=p)
+        k = len(t)
+        values = self._inner(p)  # (T, k)
+        act, sat, fail, active = self._act[:, rows], self._sat[:, rows], self._fail[:, rows], self._active[:, rows]
         self._observe(rows, t, values, sat)
-        tc = t[:, None]
-        in_window = (self._a - TIME_TOL <= tc) & (tc <= self._b + TIME_TOL)
-        late = tc > self._b + TIME_TOL
+        in_window = (self._a_lo <= t) & (t <= self._b_hi)
+        late = t > self._b_hi
         met_now = in_window & (values > 0.0)
         activated = self._is_G & np.isnan(act) & np.isnan(fail)
         act[activated] = 0.0
+        active |= activated
         # sequenced tasks: check the active ones, activate the next, check it at once, ...
         nxt = self._next[rows]
-        going = np.ones(len(t), dtype=bool)
+        going = np.ones(k, dtype=bool)
         n_seq = len(self._sequence)
         while True:
-            live = self._is_sequenced & np.isnan(sat) & np.isnan(fail) & ~np.isnan(act) & going[:, None]
-            np.copyto(sat, tc, where=live & met_now)
-            np.copyto(fail, tc, where=live & late)
+            live = active & self._is_sequenced & going
+            hit, lost = live & met_now, live & late
+            np.copyto(sat, t, where=hit)
+            np.copyto(fail, t, where=lost)
+            active &= ~(hit | lost)
             if n_seq == 0:
                 break
             cand = self._sequence[np.minimum(nxt, n_seq - 1)]
             prev = self._sequence[np.maximum(nxt - 1, 0)]
-            first = nxt == 0
-            ready = first | (~np.isnan(sat[np.arange(len(t)), prev]) & (t >= self._a[cand] - TIME_TOL))
+            ready = (nxt == 0) | (~np.isnan(sat[prev, np.arange(k)]) & (t >= self._a[cand] - TIME_TOL))
             going &= (nxt < n_seq) & ready
             if not going.any():
                 break
-            k = np.flatnonzero(going)
-            act[k, cand[k]] = t[k]
-            activated[k, cand[k]] = True
-            nxt[k] += 1
+            j = np.flatnonzero(going)
+            act[cand[j], j] = t[j]
+            activated[cand[j], j] = active[cand[j], j] = True
+            nxt[j] += 1
         # G tasks (and the left sides of U)
-        live = self._is_G & np.isnan(sat) & np.isnan(fail) & ~np.isnan(act)
+        live = active & self._is_G
         broken = live & in_window & (values <= 0.0)
         rest = live & ~broken
-        right_sat, right_fail = sat[:, self._until_of], fail[:, self._until_of]
-        hold = rest & self._has_until
-        np.copyto(sat, right_sat, where=hold & ~np.isnan(right_sat))
-        np.copyto(fail, right_fail, where=hold & np.isnan(right_sat) & ~np.isnan(right_fail))
-        np.copyto(sat, tc, where=rest & ~self._has_until & (tc >= self._b - TIME_TOL))
-        np.copyto(fail, tc, where=broken)
-        self.activated_at[rows], self.satisfied_at[rows], self.failed_at[rows] = act, sat, fail
+        ended = rest & self._plain_G & (t >= self._b_lo)
+        np.copyto(sat, t, where=ended)
+        np.copyto(fail, t, where=broken)
+        active &= ~(broken | ended)
+        if self._any_until:
+            right_sat, right_fail = sat[self._until_of], fail[self._until_of]
+            hold = rest & self._has_until
+            right_met, right_lost = hold & ~np.isnan(right_sat), hold & np.isnan(right_sat) & ~np.isnan(right_fail)
+            np.copyto(sat, right_sat, where=right_met)
+            np.copyto(fail, right_fail, where=right_lost)
+            active &= ~(right_met | right_lost)
+        if robots is None:  # the views were written in place
+            return activated.T
+        self._act[:, rows], self._sat[:, rows], self._fail[:, rows], self._active[:, rows] = act, sat, fail, active
         self._next[rows] = nxt
-        if robots is None:
-            return activated
         out = np.zeros((self.n, self.T), dtype=bool)
-        out[rows] = activated
+        out[rows] = activated.T
         return out
 
     def _observe(self, rows, t: np.ndarray, values: np.ndarray, sat: np.ndarray) -> None:
-        """Fold one sample (values (k, T) m at t (k,) s) into each entry's robustness at
-        time 0 (the monitor's recursion; ``sat`` (k, T) the satisfaction times before it)."""
-        main = values[:, self._main]
-        left = np.concatenate([values, np.full((len(t), 1), np.inf)], axis=1)[:, self._left]
-        prefix = np.minimum(self._prefix[rows], left)
-        rho = self._rho[rows]
-        tc = t[:, None]
-        in_window = (self._entry_a <= tc) & (tc <= self._entry_b)
-        hit = np.where(self._always, np.minimum(rho, main), np.maximum(rho, np.minimum(main, prefix)))
-        met = ~self._always & ~np.isnan(sat[:, self._main])
-        open_ = (tc <= self._entry_b) & ~met
-        left_until = self._left_until[rows]
-        self._rho[rows] = np.where(in_window, hit, rho)
-        self._prefix[rows] = prefix
-        self._left_until[rows] = np.where(open_, np.minimum(left_until, left), left_until)
+        """Fold one sample (values (T, k) m at t (k,) s) into each entry's robustness at
+        time 0 (the monitor's recursion; ``sat`` (T, k) the satisfaction times before it)."""
+        main = values[self._main]
+        rho = self._rho[:, rows]
+        in_window = (self._entry_a <= t) & (t <= self._entry_b)
+        if self._any_until:
+            left = np.concatenate([values, np.full((1, len(t)), np.inf)])[self._left]
+            prefix = np.minimum(self._prefix[:, rows], left)
+            met = ~self._always & ~np.isnan(sat[self._main])
+            left_until = self._left_until[:, rows]
+            self._left_until[:, rows] = np.where((t <= self._entry_b) & ~met, np.minimum(left_until, left), left_until)
+            self._prefix[:, rows] = prefix
+            reached = np.minimum(main, prefix)
+        else:  # every left side is ``true``: prefix and left_until stay +inf
+            reached = main
+        hit = np.where(self._always, np.minimum(rho, main), np.maximum(rho, reached))
+        self._rho[:, rows] = np.where(in_window, hit, rho)
 
     # ------------------------------------------------------------ state
-    @property
-    def active(self) -> np.ndarray:
-        """(N, T) bool: activated, and neither satisfied nor failed (``o_l = 1``)."""
-        return ~np.isnan(self.activated_at) & np.isnan(self.satisfied_at) & np.isnan(self.failed_at)
-
     @property
     def current(self) -> np.ndarray:
         """(N,) int: index into ``tasks`` of the first sequenced task not yet satisfied (the
         active one, or else the next to activate), -1 if none (:attr:`Mission.current`)."""
-        open_ = np.isnan(self.satisfied_at[:, self._sequence])
-        if open_.shape[1] == 0:
+        if len(self._sequence) == 0:
             return np.full(self.n, -1, dtype=np.int64)
-        return np.where(open_.any(axis=1), self._sequence[open_.argmax(axis=1)], -1)
+        open_ = np.isnan(self._sat[self._sequence])  # (S, N)
+        return np.where(open_.any(axis=0), self._sequence[open_.argmax(axis=0)], -1)
 
     @property
     def failed(self) -> np.ndarray:
         """(N,) bool: a sequenced task missed its window or a ``G`` side was violated."""
-        return (~np.isnan(self.failed_at)).any(axis=1)
+        return (~np.isnan(self._fail)).any(axis=0)
 
     @property
     def completed(self) -> np.ndarray:
         """(N,) bool: every task's events happened."""
-        return ~np.isnan(self.satisfied_at).any(axis=1)
+        return ~np.isnan(self._sat).any(axis=0)
 
     @property
     def decided(self) -> np.ndarray:
@@ -260,7 +329,7 @@ class BatchMission:
     @property
     def robustness(self) -> np.ndarray:
         """(N,) m: rho(formula, 0) on each robot's samples so far."""
-        return self._rho.min(axis=1)
+        return self._rho.min(axis=0)
 
     @property
     def satisfied(self) -> np.ndarray:
@@ -269,7 +338,6 @@ class BatchMission:
 
     def table(self, i: int) -> list[dict]:
         """Robot i's :meth:`Mission.table`: one row per temporal task, in written order."""
-        act, sat = self.activated_at[i], self.satisfied_at[i]
-        return [task_row(entry, float(self._rho[i, j]), _none_if_nan(act[entry.main]), _none_if_nan(sat[entry.main]),
-                         bool(self._left_until[i, j] > 0.0))
+        return [task_row(entry, float(self._rho[j, i]), _none_if_nan(self._act[entry.main, i]),
+                         _none_if_nan(self._sat[entry.main, i]), bool(self._left_until[j, i] > 0.0))
                 for j, entry in enumerate(self.entries)]
