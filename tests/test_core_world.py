@@ -251,3 +251,5 @@ def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="worlds\\[0\\] has 0 static and 0 moving obstacles; this batch has 3 and 3"):
         batch.set_from_worlds(np.array([1]), [small])
     batch.set_from_worlds(np.array([1]), [fixed])  # same counts: accepted
+    with pytest.raises(ValueError, match=r"p must have shape \(4, 2\)"):
+        batch.speed_limit(np.zeros((3, 2)), 0.0)

@@ -60,13 +60,13 @@ def action_to_wheels_batch(robot: OmniRobot, twist_scale: np.ndarray, theta: np.
     if action.ndim != 2 or action.shape[1] != 3:
         raise ValueError(f"action must have shape (N, 3) (normalised world twist v_x, v_y, omega per robot), "
                          f"got shape {action.shape}")
-    bad = ~np.isfinite(action).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
+    if not np.isfinite(action).all():
+        i = int(np.flatnonzero(~np.isfinite(action).all(axis=1))[0])
         raise ValueError(f"action must be finite (normalised world twist v_x, v_y, omega; clipped to [-1, 1]), "
                          f"got {action[i].tolist()} for robot {i}")
     u = wheel_speeds_batch(robot, theta, np.clip(action, -1.0, 1.0) * twist_scale)
-    peak = np.max(np.abs(u), axis=1)
+    size = np.abs(u)
+    peak = np.maximum(np.maximum(size[:, 0], size[:, 1]), size[:, 2])  # the fastest wheel of each row
     over = peak > robot.u_max
     u[over] *= (robot.u_max / peak[over])[:, None]
     return u

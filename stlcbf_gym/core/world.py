@@ -23,7 +23,9 @@ class Polygon:
     """A simple polygon with vertices (E, 2) m, queried at N points at once.
 
     The edges ``(a_x, a_y, d_x, d_y, |d|^2)`` are formed in float64 exactly as
-    :class:`stlcbf_gym.world.Polygon` forms them, so the answers agree with it.
+    :class:`stlcbf_gym.world.Polygon` forms them, so the answers agree with it. They are
+    columns (E, 1) against points as rows (N,): the per-edge terms are (E, N) arrays,
+    reduced over the edges along axis 0 (elementwise across N, the fast direction).
     """
 
     def __init__(self, vertices):
@@ -31,24 +33,22 @@ class Polygon:
         pts = [tuple(map(float, v)) for v in self.vertices]
         edges = np.array([(ax, ay, bx - ax, by - ay, (bx - ax) ** 2 + (by - ay) ** 2)
                           for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])])
-        self._ax, self._ay, self._dx, self._dy, self._dd = edges.T
+        self._ax, self._ay, self._dx, self._dy, self._dd = edges.T[:, :, None]
         self._by = self._ay + self._dy  # the end's y as the ray test forms it
         self._dy_nonzero = np.where(self._dy == 0.0, 1.0, self._dy)  # horizontal edges never cross a ray
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         """Point-in-polygon by ray casting: (N,) bool for points p (N, 2) m."""
-        x, y = p[:, 0:1], p[:, 1:2]
+        x, y = p[:, 0], p[:, 1]
         crosses = (self._ay > y) != (self._by > y)
         crosses &= x < self._ax + (y - self._ay) * self._dx / self._dy_nonzero
-        return np.count_nonzero(crosses, axis=1) % 2 == 1
+        return np.logical_xor.reduce(crosses, axis=0)
 
     def boundary_distance(self, p: np.ndarray) -> np.ndarray:
         """Distance (N,) m from each point p (N, 2) m to the polygon's boundary."""
-        rx, ry = p[:, 0:1] - self._ax, p[:, 1:2] - self._ay
+        rx, ry = p[:, 0] - self._ax, p[:, 1] - self._ay
         s = np.clip((rx * self._dx + ry * self._dy) / self._dd, 0.0, 1.0)
-        gx, gy = rx - s * self._dx, ry - s * self._dy  # from each edge's nearest point to p
-        nearest = np.argmin(gx * gx + gy * gy, axis=1)[:, None]  # one hypot per point, not per edge
-        return np.hypot(np.take_along_axis(gx, nearest, 1)[:, 0], np.take_along_axis(gy, nearest, 1)[:, 0])
+        return np.min(np.hypot(rx - s * self._dx, ry - s * self._dy), axis=0)
 
     def signed_distance(self, p: np.ndarray) -> np.ndarray:
         """Signed distance (N,) m of points p (N, 2) m: negative inside, positive outside."""
@@ -100,19 +100,22 @@ class BatchWorld:
         m = scenario.map
         self.map_bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
         N, S, Mm, M = self.n, self.n_static, self.n_moving, self.n_obstacles
-        self.static_centers = np.zeros((N, S, 2))
-        self.radii = np.zeros((N, M))
-        self.mov_center = np.zeros((N, Mm, 2))
-        self.mov_amp, self.mov_k, self.mov_w, self.mov_phase = (np.zeros((N, Mm)) for _ in range(4))
-        self.max_obstacle_speed = np.zeros(N)
         # Positions and velocities live in complex buffers (x + iy), as in World; the
-        # (N, M, 2) float arrays handed out are views of them.
+        # (N, M, 2) float arrays handed out are views of them, and so are the static centres
+        # (the positions' first S columns) and the movers' centres.
         self._z = np.zeros((N, M), dtype=complex)
         self._zv = np.zeros((N, M), dtype=complex)
         self._positions = self._z.view(np.float64).reshape(N, M, 2)
         self._velocities = self._zv.view(np.float64).reshape(N, M, 2)
+        self.static_centers = self._positions[:, :S]
         self._mov_c = np.zeros((N, Mm), dtype=complex)
+        self.mov_center = self._mov_c.view(np.float64).reshape(N, Mm, 2)
+        self.radii = np.zeros((N, M))
+        self.mov_amp, self.mov_k, self.mov_w, self.mov_phase = (np.zeros((N, Mm)) for _ in range(4))
+        self.max_obstacle_speed = np.zeros(N)
         self._mov_aw = np.zeros((N, Mm))
+        # centre distances obstacle-major (M, N), so that minima over obstacles run across N
+        self._centre, self._centre_scratch = np.zeros((M, N)), np.zeros((M, N))
         self._copy_layout(np.arange(N), w)
 
     # ----------------------------------------------------------------- layouts
@@ -148,16 +151,13 @@ class BatchWorld:
 
     def _copy_layout(self, index: np.ndarray, w: World) -> None:
         """Give robots ``index`` (k,) the layout of ``w``; forget cached answers."""
-        S = self.n_static
         self.static_centers[index] = w.static_centers
         self.radii[index] = w.radii
         self.mov_center[index] = w.mov_center
         self.mov_amp[index], self.mov_k[index] = w.mov_amp, w.mov_k
         self.mov_w[index], self.mov_phase[index] = w.mov_w, w.mov_phase
         self.max_obstacle_speed[index] = w.max_obstacle_speed()
-        self._mov_c[index] = w.mov_center[:, 0] + 1j * w.mov_center[:, 1]
         self._mov_aw[index] = w.mov_amp * w.mov_w
-        self._z[index, :S] = w.static_centers[:, 0] + 1j * w.static_centers[:, 1]
         self._obstacles_t = None
         self._geometry_key = None
 
@@ -245,8 +245,9 @@ class BatchWorld:
 
     def obstacle_distances(self, p: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Distances (N, M) m from each robot's position p (N, 2) m to its obstacles' centres
-        at time t (N,) s (kept for the last (p, t), like :meth:`speed_limit`'s geometry)."""
-        return self._geometry(p, t)[1]
+        at time t (N,) s: a view of a reused buffer, kept for the last (p, t) like
+        :meth:`speed_limit`'s geometry."""
+        return self._geometry(p, t)[1].T
 
     def clearance(self, p: np.ndarray, t: np.ndarray, index=None) -> np.ndarray:
         """Smallest gap (N,) m between each robot's disc (centre p (N, 2) m, radius L) and
@@ -255,11 +256,12 @@ class BatchWorld:
         if not self.n_obstacles:
             return np.full(len(p), np.inf)
         if index is None:
-            centre, radii = self.obstacle_distances(p, t), self.radii
+            centre, radii = self._geometry(p, t)[1], self.radii
         else:
             pos, _, radii = self.obstacles(t, index)
-            centre = _centre_distances(pos, p)
-        return np.min(centre - radii, axis=1) - self.body_radius
+            k = len(index)
+            centre = _centre_distances(pos, p, np.empty((self.n_obstacles, k)), np.empty((self.n_obstacles, k)))
+        return np.min(centre - radii.T, axis=0) - self.body_radius
 
     def inside_walls(self, p: np.ndarray) -> np.ndarray:
         """(N,) bool: each robot's disc (centre p (N, 2) m, radius L) lies inside the map's walls."""
@@ -280,7 +282,7 @@ class BatchWorld:
         """
         signed, centre = self._geometry(p, t)
         if self.n_obstacles and self.crowd_radius > 0.0:
-            nearest = np.min(centre, axis=1)
+            nearest = np.min(centre, axis=0)
         else:
             nearest = np.full(self.n, np.inf)
         limit = np.full(self.n, np.inf)
@@ -294,20 +296,25 @@ class BatchWorld:
         return limit
 
     def _geometry(self, p: np.ndarray, t: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Signed distances (N,) m to every region and the distances (N, M) m to each
+        """Signed distances (N,) m to every region and the distances (M, N) m of each
         robot's obstacle centres, kept for the last (p, t): the env, the filter and the
         observation ask about the same points with different reaches."""
         t = self._times(t)
+        if np.shape(p) != (self.n, 2):
+            raise ValueError(f"p must have shape ({self.n}, 2) (each robot's position, m), got shape {np.shape(p)}")
         key = self._geometry_key
         if key is not None and np.array_equal(key[0], p) and np.array_equal(key[1], t):
             return self._geometry_value
         signed = [poly.signed_distance(p) for poly in self.regions]
-        centre = _centre_distances(self.obstacles(t)[0], p)
+        centre = _centre_distances(self.obstacles(t)[0], p, self._centre_scratch, self._centre)
         self._geometry_key = (np.array(p, dtype=float), t.copy())
         self._geometry_value = (signed, centre)
         return self._geometry_value
 
 
-def _centre_distances(pos: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Distances (k, M) m from points p (k, 2) to obstacle centres pos (k, M, 2), formed as World forms them."""
-    return np.hypot(pos[..., 0] - p[:, 0:1], pos[..., 1] - p[:, 1:2])
+def _centre_distances(pos: np.ndarray, p: np.ndarray, scratch: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Distances (M, k) m from points p (k, 2) to obstacle centres pos (k, M, 2), formed as
+    World forms them, written into ``out`` (M, k) with ``scratch`` (M, k)."""
+    np.subtract(pos[..., 0].T, p[:, 0], out=out)
+    np.subtract(pos[..., 1].T, p[:, 1], out=scratch)
+    return np.hypot(out, scratch, out=out)

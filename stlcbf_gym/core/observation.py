@@ -1,0 +1,63 @@
+"""StationEnv's observation for N robots at once.
+
+The layout is :mod:`stlcbf_gym.envs.station`'s table (11 + 6 K entries, float32, world
+frame, SI units). The mission's part enters as arrays describing each robot's current
+task (``Mission.current``), so that any mission bookkeeping can feed it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .world import BatchWorld
+
+HEAD = 11  # entries before the K obstacle slots
+SLOT = 6  # entries per obstacle slot: dx, dy, vx, vy, radius, present
+
+
+def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarray, a: np.ndarray, b: np.ndarray,
+            active: np.ndarray, dt: float, k_nearest: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Observations (N, 11 + 6 K) float32, each row StationEnv._observation of that robot.
+
+    Args:
+        world: the robots' world. state: (N, 3) ``[p_x, p_y, theta]`` m, m, rad. t: (N,) s.
+        goal: (N, 2) m, the current task's first reach goal (the centre of its first
+            ``dist(q) <= c`` literal); NaN where the task has none or there is no current task.
+        a, b: (N,) s, the current task's window; NaN where there is no current task.
+        active: (N,) bool, the current task is active (False while holding or when done).
+        dt: the step, s (the speed limit looks ahead ``highest_limit * dt`` m, and
+            obstacles ``max_obstacle_speed * dt`` m, as the shield does).
+        k_nearest: K, obstacle slots (nearest centres first; absent slots zeros).
+        out: a C-contiguous float32 (N, 11 + 6 K) array to write into, or None for a new one.
+    """
+    n, size = len(state), HEAD + SLOT * k_nearest
+    if out is None:
+        obs = np.zeros((n, size), dtype=np.float32)
+    elif out.shape != (n, size) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float32 array of shape ({n}, {size}), "
+                         f"got {out.dtype} {out.shape}")
+    else:
+        obs = out
+    p, th = state[:, :2], state[:, 2]
+    obs[:, 0:2] = p
+    obs[:, 2] = np.cos(th)
+    obs[:, 3] = np.sin(th)
+    obs[:, 4] = t
+    obs[:, 5:7] = np.where(np.isnan(goal), 0.0, goal - p)
+    has_task = ~np.isnan(b)
+    obs[:, 7] = np.where(has_task, b - t, 0.0)
+    obs[:, 8] = np.where(has_task, np.maximum(a - t, 0.0), 0.0)
+    obs[:, 9] = world.speed_limit(p, t, reach=world.highest_limit * dt, obstacle_reach=world.max_obstacle_speed * dt)
+    obs[:, 10] = active
+    slots = obs[:, HEAD:].reshape(n, k_nearest, SLOT)
+    slots[:] = 0.0
+    if k_nearest and world.n_obstacles:
+        pos, vel, radii = world.obstacles(t)
+        m = world.n_obstacles
+        order = np.argsort(world.obstacle_distances(p, t), axis=1, kind="stable")[:, :k_nearest]
+        k = order.shape[1]
+        flat = order + np.arange(0, n * m, m)[:, None]  # (N, k) indices into the (N * M) obstacles
+        slots[:, :k, 0:2] = np.take(pos.reshape(-1, 2), flat, axis=0) - p[:, None, :]
+        slots[:, :k, 2:4] = np.take(vel.reshape(-1, 2), flat, axis=0)
+        slots[:, :k, 4] = np.take(radii.reshape(-1), flat)
+        slots[:, :k, 5] = 1.0
+    return obs
