@@ -164,7 +164,7 @@ def replay(formula, places, eta, queues: list[list[Trajectory]], offsets, mode: 
             t[i], p[i], v[i] = tr.times[k], tr.p[k], tr.v_max[k]
             rung[i] = tr.p_c_rung[k] or rng.random() < extra_rungs
         # the filter's order: update, build the activated, rebuild where v_max changed
-        activated = bm.update(t, p, alive)
+        activated = bm.update(t, p, None if alive.all() else alive)  # both paths: views and index arrays
         want = np.zeros((n, T), dtype=bool)
         for i in np.flatnonzero(alive):
             for task in singles[i].step(float(t[i]), p[i].copy(), float(v[i])):
@@ -252,6 +252,8 @@ def check_barrier(bb: BatchBarrier, singles: list[Single], rows, t, p, v, masked
         for part, whole in zip(got, bb.evaluate(t, p)):
             same("masked evaluate", part, whole[idx], TOL)
         same("masked loss", loss, bb.linearisation_loss(t, p, step)[idx], TOL)
+        for part, whole in zip((*got, loss), bb.evaluate_with_loss(t, p, step, rows)):
+            same("evaluate_with_loss", part, whole)
     T = bb.mission.T
     want = [np.empty(len(idx)), np.empty((len(idx), 2)), np.empty(len(idx)), np.full((len(idx), T), np.inf)]
     want_loss = np.empty(len(idx))
