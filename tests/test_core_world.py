@@ -253,3 +253,6 @@ def test_bad_arguments_are_named():
     batch.set_from_worlds(np.array([1]), [fixed])  # same counts: accepted
     with pytest.raises(ValueError, match=r"p must have shape \(4, 2\)"):
         batch.speed_limit(np.zeros((3, 2)), 0.0)
+    with pytest.raises(ValueError, match=r"t must be a scalar or an array of shape \(2,\) \(the time of each robot in index"):
+        batch.obstacles(np.zeros(3), np.array([0, 2]))
+    np.testing.assert_array_equal(batch.obstacles(1.5, np.array([0, 2]))[0], batch.obstacles(1.5)[0][[0, 2]])

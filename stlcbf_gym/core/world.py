@@ -211,10 +211,14 @@ class BatchWorld:
         """
         if index is not None:
             index = robot_index(index, self.n)
+            k = len(index)
+            t = np.asarray(t, dtype=float)
+            if t.shape not in ((), (k,)):
+                raise ValueError(f"t must be a scalar or an array of shape ({k},) (the time of each robot in index, s), "
+                                 f"got shape {t.shape}")
             z = self._z[index]
             zv = self._zv[index]
-            self._rose(index, np.asarray(t, dtype=float), z, zv)
-            k = len(index)
+            self._rose(index, np.broadcast_to(t, (k,)), z, zv)
             return z.view(np.float64).reshape(k, -1, 2), zv.view(np.float64).reshape(k, -1, 2), self.radii[index]
         t = self._times(t)
         if self.n_moving and not (self._obstacles_t is not None and np.array_equal(t, self._obstacles_t)):
