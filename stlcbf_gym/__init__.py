@@ -1,7 +1,9 @@
 """stlcbf_gym: a train-station navigation environment with an adaptive CBF-STL safety filter.
 
 Importing the package registers the Gymnasium ids ``stlcbf_gym/TrainStation-v0``,
-``stlcbf_gym/Example1-v0`` and ``stlcbf_gym/Example2-v0``.
+``stlcbf_gym/TrainStationRandom-v0`` (the randomised station of the RL work),
+``stlcbf_gym/Example1-v0`` and ``stlcbf_gym/Example2-v0``, each with a vector entry point
+(``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", shield=...)``).
 """
 from pathlib import Path
 
@@ -18,6 +20,7 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 ENV_IDS = {
     "stlcbf_gym/TrainStation-v0": "train_station.yaml",
+    "stlcbf_gym/TrainStationRandom-v0": "train_station_random.yaml",
     "stlcbf_gym/Example1-v0": "example1.yaml",
     "stlcbf_gym/Example2-v0": "example2.yaml",
 }
@@ -25,7 +28,9 @@ for _env_id, _file in ENV_IDS.items():
     if _env_id not in gym.registry:
         # ``config=`` in gym.make overrides the default scenario file; the env ends
         # itself at the scenario's horizon, so no TimeLimit wrapper is added.
-        gym.register(id=_env_id, entry_point="stlcbf_gym.envs:StationEnv", kwargs={"config": str(CONFIG_DIR / _file)})
+        gym.register(id=_env_id, entry_point="stlcbf_gym.envs:StationEnv",
+                     vector_entry_point="stlcbf_gym.envs.vector:StationVectorEnv",
+                     kwargs={"config": str(CONFIG_DIR / _file)})
 
 __all__ = ["CONFIG_DIR", "ENV_IDS", "OmniRobot", "SafetyFilter", "Scenario", "ScenarioError", "ShieldWrapper",
            "StationEnv", "World", "load_scenario"]

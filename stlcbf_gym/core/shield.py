@@ -1,0 +1,202 @@
+"""The CBF-STL safety filter for N robots at once, with the exact active-set solver.
+
+:class:`BatchShield` does for every robot of a batch what
+:class:`~stlcbf_gym.shield.SafetyFilter` does for one with ``solver="exact"``: the same
+rows, the same QPs (it takes their definitions from a template ``SafetyFilter``), the same
+acceptance checks and the same ladder, which each robot climbs on its own:
+
+0. the plain QP (or ``u_ref`` itself where it satisfies the tightened rows);
+1. adaptive mode, robots with an active ``F`` task: ``P_c += 1``, rebuild, plain QP again;
+2. robots with an active task: the STL row relaxed by a slack;
+3. the emergency QP (speed, obstacle and wall rows relaxed, STL row off); should even
+   that fail, the robot brakes (``u = 0``).
+
+Each rung is one batched solve over the robots still on the ladder, so a robot that
+falls back costs the others nothing but that smaller solve.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..scenario import Scenario
+from ..shield import SafetyFilter, active_set
+from ..shield.backend import SlackQP
+from ..shield.constraints import NO_BOUND
+from .barrier import BatchBarrier
+from .mission import BatchMission
+from .rows import BatchRows
+from .world import BatchWorld
+
+#: ``report["solver_status"]`` codes beyond :mod:`~stlcbf_gym.shield.active_set`'s:
+#: ``u_ref`` accepted without a solve, and the brake after a failed emergency rung.
+REFERENCE_FEASIBLE, BRAKE = -1, -2
+STATUS_NAMES = {REFERENCE_FEASIBLE: "reference_feasible", BRAKE: "brake",
+                **dict(enumerate(active_set.STATUS_NAMES))}
+
+
+class BatchShield:
+    """The safety filter of N robots of one scenario.
+
+    Args:
+        scenario: the scenario (formula, places, robot, filter parameters).
+        world: the robots' obstacles and zones. mission: their shared mission bookkeeping
+            (the caller updates it at every sample and passes what it activated).
+        mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018).
+    """
+
+    def __init__(self, scenario: Scenario, world: BatchWorld, mission: BatchMission, mode: str = "adaptive"):
+        exact = scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
+        self.template = tpl = SafetyFilter.from_scenario(exact, mode=mode, world=world.world(0), timing=False)
+        self.n, self.mode, self.dt = world.n, mode, scenario.dt
+        self.robot, self.params, self.world, self.mission = tpl.robot, tpl.params, world, mission
+        p = self.params
+        self.barrier = BatchBarrier(mission, mode, p.eta, p.b0, p.P_i, p.P_r, p.P_c_floor)
+        c = tpl.cons
+        m = scenario.map
+        self.rows = BatchRows(self.n, self.robot, p.polygon_sides, c.n_obstacles, (m.x.low, m.x.high, m.y.low, m.y.high),
+                              p.k_alpha, p.k_obstacle, p.k_wall, p.obstacle_margin)
+        self._row_scale = tpl._row_scale
+        self._Az = np.repeat(tpl._Az[None], self.n, axis=0)       # (N, m, 3) rows in z = u / u_max
+        self._l_qp = np.zeros((self.n, c.m))
+        self._u_qp = np.zeros((self.n, c.m))
+        self._has_F = np.array([task.kind == "F" for task in mission.tasks])
+        self.reset(np.arange(self.n))
+
+    def reset(self, index: np.ndarray) -> None:
+        """Start new episodes for robots ``index`` (k,) (their layouts already drawn)."""
+        self.barrier.reset(index)
+        if not hasattr(self, "_last_v_max"):
+            self._last_v_max = np.full(self.n, np.nan)
+        self._last_v_max[index] = np.nan
+        radii = self.world.obstacles(np.zeros(self.n))[2]
+        self._keep_out2 = (self.robot.body_radius + radii + self.params.obstacle_margin) ** 2
+
+    # ------------------------------------------------------------------ per step
+    def __call__(self, state: np.ndarray, t: np.ndarray, u_ref: np.ndarray,
+                 activated: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Filter ``u_ref`` for every robot.
+
+        Args:
+            state: (N, 3) poses, m, m, rad. t: (N,) times, s. u_ref: (N, 3) wheel speeds, rad/s.
+            activated: (N, T) bool, the tasks the mission activated at this sample.
+        Returns:
+            ``u_safe`` (N, 3) rad/s and the report, arrays with a leading N: ``ladder``,
+            ``solver_status`` (codes of :data:`STATUS_NAMES`), ``solver_iterations``, ``b``
+            (m), ``v_max`` (m/s), ``P_c``, ``stl_slack`` (m/s), ``intervention_norm``
+            (rad/s), ``intervened``, ``u_ref``, ``u_safe``.
+        """
+        n, p, theta = self.n, state[:, :2], state[:, 2]
+        world = self.world
+        v_max = world.speed_limit(p, t, reach=world.highest_limit * self.dt,
+                                  obstacle_reach=world.max_obstacle_speed * self.dt)
+        self.barrier.build(activated, t, p, v_max)
+        changed = ~np.isnan(self._last_v_max) & (v_max != self._last_v_max)
+        if changed.any():
+            self.barrier.rebuild_adaptive(changed, t, p, v_max)
+        self._last_v_max = v_max
+        omega_ref = np.abs(u_ref @ self.robot._g0[2])
+        pos, vel, _ = world.obstacles(t)
+        every = np.ones(n, dtype=bool)
+        b = self._assemble(every, state, t, v_max, omega_ref, pos, vel)
+
+        u = np.zeros((n, 3))
+        ladder = np.zeros(n, dtype=np.int8)
+        status = np.full(n, active_set.MAX_ITER, dtype=np.int8)
+        iterations = np.zeros(n, dtype=np.int64)
+        hard = self.rows.speed.start  # rung 2 keeps the rows from the speed polygon on; plain rungs all
+        left = self._rung(self.template.qp, np.arange(n), u_ref, u, status, iterations, 0)
+        if self.mode == "adaptive" and left.size:
+            retry = left[self.mission.active[left][:, self._has_F].any(axis=1)]
+            if retry.size:
+                mask = np.zeros(n, dtype=bool)
+                mask[retry] = True
+                self.barrier.increment_counter(mask)
+                self.barrier.rebuild_adaptive(mask, t, p, v_max)
+                b[retry] = self._assemble(mask, state, t, v_max, omega_ref, pos, vel)
+                ladder[retry] = 1
+                failed = self._rung(self.template.qp, retry, u_ref, u, status, iterations, 0)
+                left = np.union1d(np.setdiff1d(left, retry), failed)
+        if left.size:
+            relax = left[np.isfinite(b[left])]
+            if relax.size:
+                ladder[relax] = 2
+                failed = self._rung(self.template.qp_stl_relaxed, relax, u_ref, u, status, iterations, hard)
+                left = np.union1d(np.setdiff1d(left, relax), failed)
+        if left.size:
+            ladder[left] = 3
+            failed = self._rung(self.template.qp_emergency, left, u_ref, u, status, iterations,
+                                self.rows.wheel.start, stl_off=True)
+            u[failed] = 0.0
+            status[failed] = BRAKE
+
+        diff = u - u_ref
+        norm = np.sqrt(np.sum(diff * diff, axis=1))
+        rows = self.rows
+        stl = np.maximum(0.0, rows.lower[:, rows.stl] - np.sum(rows.A[:, rows.stl] * u, axis=1))
+        P_c = np.where(self.mission.active, self.barrier.P_c, 0).max(axis=1, initial=0)
+        report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,
+                  "b": b, "v_max": v_max, "P_c": P_c, "stl_slack": stl, "intervention_norm": norm,
+                  "intervened": norm > 1e-9 * (1.0 + self.robot.u_max)}
+        return u, report
+
+    def _assemble(self, robots: np.ndarray, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
+        """Barrier and rows of the robots of the bool mask (N,); also their tightened rows in
+        z. Returns their b (k,) m."""
+        idx = np.flatnonzero(robots)
+        step = v_max * self.dt
+        b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, robots)
+        margin = np.where(b < np.inf, (loss + step[idx] * omega_ref[idx] * self.dt / 2.0) / self.dt, 0.0)
+        rows = self.rows
+        rows.update(idx, state[idx, :2], state[idx, 2], b, db_dp, db_dt, v_max[idx], pos[idx], vel[idx],
+                    self._keep_out2[idx], margin)
+        self._Az[idx, : rows.n_planar] = rows.A[idx, : rows.n_planar] * self.robot.u_max
+        tight = self.params.tightening
+        self._l_qp[idx] = (rows.lower[idx] + tight) * self._row_scale
+        self._u_qp[idx] = (rows.upper[idx] - tight) * self._row_scale
+        return b
+
+    def _rung(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
+              stl_off: bool = False) -> np.ndarray:
+        """Solve ``qp`` for robots ``sub`` (k,); write accepted inputs into ``u`` (and
+        ``status``, ``iterations``). Returns the robots of ``sub`` that failed."""
+        robots = sub
+        rows, tight = self.rows, self.params.tightening
+        if qp.n_s == 0:  # u_ref inside the tightened rows is its own minimiser
+            Au = (rows.A[robots] @ u_ref[sub][..., None])[..., 0]
+            inside = np.all((Au >= rows.lower[robots] + tight) & (Au <= rows.upper[robots] - tight), axis=1)
+            u[sub[inside]] = u_ref[sub[inside]]
+            status[sub[inside]] = REFERENCE_FEASIBLE
+            sub = robots = sub[~inside]
+            if not sub.size:
+                return sub
+        Az, lo, hi = self._Az[robots], self._l_qp[robots], self._u_qp[robots]
+        if stl_off:
+            lo = lo.copy()
+            lo[:, rows.stl] = -NO_BOUND
+        z_ref = u_ref[sub] / self.robot.u_max
+        f = np.concatenate([-(z_ref @ qp._two_Q.T), np.broadcast_to(qp._q[3:], (len(sub), qp.n_s))], axis=1)
+        A, lo_full, hi_full = Az, lo, hi
+        if qp.n_s:
+            S = np.broadcast_to(qp._S_rows, (len(sub), *qp._S_rows.shape))
+            tail = np.broadcast_to(np.eye(qp.n_s, 3 + qp.n_s, 3), (len(sub), qp.n_s, 3 + qp.n_s))
+            A = np.concatenate([np.concatenate([Az, S], axis=2), tail], axis=1)
+            lo_full = np.concatenate([lo, np.zeros((len(sub), qp.n_s))], axis=1)
+            hi_full = np.concatenate([hi, np.full((len(sub), qp.n_s), NO_BOUND)], axis=1)
+        result = active_set.solve_batch(qp.certifier._H, f, A, lo_full, hi_full)
+        x = result.x
+        ok = result.solved & np.all(np.isfinite(x), axis=1)
+        z = np.where(ok[:, None], x[:, :3], 0.0)
+        cand = z * self.robot.u_max
+        violation = rows.violation(robots, cand, slice(checked_from, rows.m))
+        if qp.n_s:  # the rung's own rows with its slacks, against the untightened bounds
+            scale = self._row_scale
+            slack = np.where(ok[:, None], x[:, 3:], 0.0)
+            own_rows = (Az @ z[..., None])[..., 0] + slack @ qp._S_rows.T
+            own = np.maximum(lo - tight * scale - own_rows, own_rows - hi - tight * scale)
+            own = np.maximum(own, np.maximum(-slack, 0.0) @ np.abs(qp._S_rows).T)
+            violation = np.maximum(violation, (np.maximum(own, 0.0) / scale).max(axis=1))
+        ok &= violation <= self.params.feasibility_tol
+        u[sub[ok]] = cand[ok]
+        status[sub] = result.status
+        iterations[sub] = result.iterations
+        return sub[~ok]

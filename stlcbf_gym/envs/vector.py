@@ -1,0 +1,257 @@
+"""The Gymnasium vector env: N robots of one scenario, stepped at once by the batched core.
+
+``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", shield=...)``
+builds a :class:`StationVectorEnv` for every registered id. Sub-env ``i`` is the
+:class:`~stlcbf_gym.envs.StationEnv` of the same scenario seeded ``seed + i``, step for
+step: the same layouts, starts, rewards, costs and terminations (tests check it), with
+the shield ``"adaptive"`` or ``"fixed"`` (the exact solver; :class:`~stlcbf_gym.core.shield.BatchShield`)
+or ``None`` (the bare robot).
+
+Autoreset: ``SAME_STEP`` (``metadata["autoreset_mode"]``). A sub-env that terminates or
+truncates is reset within the same ``step``; the returned observation is the new
+episode's first, and ``info["final_obs"]`` / ``info["final_info"]`` (masked by
+``info["_final_obs"]``) hold the last one's, as Gymnasium's ``SyncVectorEnv`` does in
+that mode. Its generator is not reseeded: its next episode draws on, like
+``StationEnv.reset(seed=None)``.
+
+Info: a dict of arrays with a leading N (Gymnasium's convention): the single env's keys
+(``time``, ``cost``, ``collision``, ``speed_violation``, ``speed``, ``v_max_here``,
+``clearance``, ``mission_satisfied``, ``robustness``, ``mission_failed``), and with the
+shield ``info["safety_filter"]``, the batched filter report (``ladder``,
+``solver_status``, ``b``, ``v_max``, ``P_c``, ``stl_slack``, ``intervention_norm``,
+``intervened``, ``u_ref``, ``u_safe``). ``info["tasks"]`` (an object array, masked by
+``info["_tasks"]``) holds the per-task table of the sub-envs whose episode ended.
+``render()`` draws sub-env ``render_index``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from ..core.mission import BatchMission
+from ..core.observation import observe
+from ..core.robot import action_to_wheels_batch, step_batch, twist_batch
+from ..core.shield import BatchShield
+from ..core.world import BatchWorld
+from ..reward import RewardTerms, goal_distance
+from ..scenario import Scenario
+from ..shield.filter import MODES
+from .station import COLLISION_PENALTY, FAILURE_PENALTY, SPEED_TOL, TASK_REWARD, StationEnv
+
+SHIELDS = (*MODES, None)
+
+
+class StationVectorEnv(gym.vector.VectorEnv):
+    """N copies of a scenario, stepped as arrays.
+
+    Args:
+        num_envs: N >= 1.
+        config: a scenario file, a :class:`~stlcbf_gym.scenario.Scenario` or a dict (as StationEnv).
+        shield: ``"adaptive"``, ``"fixed"`` or ``None``.
+        reward: a :class:`~stlcbf_gym.rl.RewardSpec` to add the RL reward's terms (as
+            :class:`~stlcbf_gym.rl.RLRewardWrapper` does; ``info["reward_terms"]``), or None.
+        render_mode: ``None`` or ``"rgb_array"``. render_index: the sub-env ``render()`` draws.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int, config: str | Path | Scenario | dict, shield: str | None = "adaptive",
+                 reward=None, render_mode: str | None = None, render_index: int = 0):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if shield not in SHIELDS:
+            raise ValueError(f"shield must be one of {SHIELDS}, got {shield!r}")
+        if not 0 <= render_index < num_envs:
+            raise ValueError(f"render_index must lie in [0, num_envs = {num_envs}), got {render_index!r}")
+        self.template = StationEnv(config, render_mode=render_mode)
+        sc = self.scenario = self.template.scenario
+        self.num_envs, self.shield, self.render_mode, self.render_index = int(num_envs), shield, render_mode, render_index
+        n = self.num_envs
+        self.single_action_space = self.template.action_space
+        self.single_observation_space = self.template.observation_space
+        self.action_space = batch_space(self.single_action_space, n)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.robot, self.dt, self.n_steps = self.template.robot, sc.dt, self.template.n_steps
+        self.twist_scale = self.template.twist_scale
+        self.world = BatchWorld(sc, n)
+        self.mission = BatchMission(sc.stl, self.template.places, sc.filter.eta, n)
+        self.filter = BatchShield(sc, self.world, self.mission, mode=shield) if shield else None
+        self.reward_terms = None if reward is None else RewardTerms(
+            reward, n, sc.dt, self.robot.wheel_radius, self.robot.body_radius, sc.filter.obstacle_margin)
+        tasks = self.mission.tasks
+        #: per task: the first reach goal (T, 2) m (NaN without one) and the window (T,) s
+        self._task_goal = np.array([t.literals.q[t.literals.reach][0] if t.literals.reach.any() else (np.nan, np.nan)
+                                    for t in tasks]).reshape(-1, 2)
+        self._task_a = np.array([t.a for t in tasks])
+        self._task_b = np.array([t.b for t in tasks])
+        self.state = np.zeros((n, 3))
+        self.step_index = np.zeros(n, dtype=np.int64)
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self._activated = np.zeros((n, self.mission.T), dtype=bool)
+        self._limit_here = np.zeros(n)
+        self._distance = np.zeros(n)
+        self._n_satisfied = np.zeros(n, dtype=np.int64)
+        self._started = False
+
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) times, s."""
+        return self.step_index * self.dt
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """Reset every sub-env; ``seed`` int gives sub-env i ``seed + i``, a list one each."""
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int, None or a list of {n} seeds, got {len(seeds)}")
+        for i, s in enumerate(seeds):
+            if s is not None or not self._started:
+                self._rngs[i] = seeding.np_random(s)[0]
+        self._started = True
+        self._reset(np.arange(n))
+        obs = self._observe()
+        if self.reward_terms is not None:
+            self.reward_terms.reset(np.arange(n), self.state[:, :2], goal_distance(obs))
+        return obs, {}
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=float)
+        n = self.num_envs
+        if actions.shape != (n, 3) or not np.all(np.isfinite(actions)):
+            raise ValueError(f"actions must be a finite array of shape ({n}, 3) (normalised world twists), "
+                             f"got shape {actions.shape}")
+        if not self._started:
+            raise RuntimeError("StationVectorEnv.step() was called before reset(); call reset(seed=...) first")
+        u = action_to_wheels_batch(self.robot, self.twist_scale, self.state[:, 2], actions)
+        report = None
+        if self.filter is not None:
+            u, report = self.filter(self.state, self.time, u, self._activated)
+        mission = self.mission
+        current = mission.current.copy()
+        rows = np.arange(n)
+        was_active = (current >= 0) & mission.active[rows, np.maximum(current, 0)]
+        self.state = step_batch(self.robot, self.state, u, self.dt)
+        self.step_index += 1
+        t, p = self.time, self.state[:, :2]
+
+        v = twist_batch(self.robot, np.zeros(n), u)
+        speed = np.hypot(v[:, 0], v[:, 1])
+        limit_end = self.world.speed_limit(p, t)
+        limit = np.minimum(self._limit_here, limit_end)
+        self._limit_here = limit_end
+        speed_violation = speed > limit + SPEED_TOL
+        clearance = self.world.clearance(p, t)
+        collision = (clearance < 0.0) | ~self.world.inside_walls(p)
+        self._activated = mission.update(t, p)
+        n_satisfied = np.sum(~np.isnan(mission.satisfied_at), axis=1)
+        satisfied = n_satisfied - self._n_satisfied
+        self._n_satisfied = n_satisfied
+        distance = self._goal_distance(p)
+        after = mission.current
+        now_active = mission.active[rows, np.maximum(after, 0)]
+        same = (current >= 0) & (current == after) & now_active
+        progress = np.where(same, self._distance - distance, 0.0)
+        self._distance = distance
+        failed = mission.failed
+        cost = (collision | speed_violation).astype(float)
+        reward = progress + TASK_REWARD * satisfied - FAILURE_PENALTY * failed - COLLISION_PENALTY * collision - cost
+        terminated = mission.decided | collision
+        truncated = ~terminated & (self.step_index >= self.n_steps)
+        info = {"time": t.copy(), "cost": cost, "collision": collision, "speed_violation": speed_violation,
+                "speed": speed, "v_max_here": limit, "clearance": clearance,
+                "mission_satisfied": mission.satisfied.copy(), "robustness": mission.robustness.copy(),
+                "mission_failed": failed.copy()}
+        if report is not None:
+            info["safety_filter"] = report
+        obs = self._observe()
+        if self.reward_terms is not None:
+            pos, _, radii = self.world.obstacles(t)
+            people = slice(self.world.n_static, None)
+            holding = (current >= 0) & ~was_active & (current == after) & ~now_active
+            norm = None if report is None else report["intervention_norm"]
+            terms = self.reward_terms(reward, cost, p, goal_distance(obs), was_active, holding, norm,
+                                      pos[:, people], radii[:, people])
+            info["reward_terms"] = terms
+            reward = sum(terms.values())
+        done = terminated | truncated
+        if done.any():
+            ended = np.flatnonzero(done)
+            tasks = np.empty(n, dtype=object)
+            for i in ended:
+                tasks[i] = mission.table(int(i))
+            info["tasks"], info["_tasks"] = tasks, done.copy()
+            final_obs = obs.copy()
+            final_info = {key: value for key, value in info.items()}
+            self._reset(ended)
+            obs = self._observe()
+            if self.reward_terms is not None:
+                self.reward_terms.reset(ended, self.state[ended, :2], goal_distance(obs[ended]))
+            info["final_obs"], info["_final_obs"] = final_obs, done.copy()
+            info["final_info"] = final_info
+        return obs, reward, terminated, truncated, info
+
+    # --------------------------------------------------------------- internals
+    def _reset(self, index: np.ndarray) -> None:
+        """Start new episodes for sub-envs ``index`` (k,), drawing from their generators
+        in the single env's order: the layout, then the start perturbation."""
+        rngs = [self._rngs[i] for i in index]
+        self.world.reset(index, rngs)
+        self.state[index] = self.world.start_states(index, rngs)
+        self.step_index[index] = 0
+        zero = np.zeros(self.num_envs)
+        self.mission.reset(index)
+        reset_mask = np.zeros(self.num_envs, dtype=bool)
+        reset_mask[index] = True
+        activated = self.mission.update(zero, self.state[:, :2], reset_mask)
+        self._activated[index] = activated[index]
+        if self.filter is not None:
+            self.filter.reset(index)
+        self._n_satisfied[index] = np.sum(~np.isnan(self.mission.satisfied_at[index]), axis=1)
+        self._limit_here[index] = self.world.speed_limit(self.state[:, :2], zero)[index]
+        self._distance[index] = self._goal_distance(self.state[:, :2])[index]
+
+    def _goal_distance(self, p: np.ndarray) -> np.ndarray:
+        """(N,) distance (m) to each robot's current task's farthest reach goal (0 if none)."""
+        current = self.mission.current
+        remaining = self.mission.remaining_distance(p)
+        return np.where(current >= 0, remaining[np.arange(self.num_envs), np.maximum(current, 0)], 0.0)
+
+    def _observe(self) -> np.ndarray:
+        """(N, obs_dim) float32: StationEnv's observation of every robot."""
+        current = self.mission.current
+        has = current >= 0
+        task = np.maximum(current, 0)
+        rows = np.arange(self.num_envs)
+        goal = np.where(has[:, None], self._task_goal[task], np.nan)
+        a = np.where(has, self._task_a[task], np.nan)
+        b = np.where(has, self._task_b[task], np.nan)
+        active = has & self.mission.active[rows, task]
+        return observe(self.world, self.state, self.time, goal, a, b, active, self.dt, self.template.k_nearest)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from ..plotting import StationRenderer
+
+        if getattr(self, "_renderer", None) is None:
+            self._renderer = StationRenderer(self.scenario, human=False)
+        i = self.render_index
+        return self._renderer.draw(self.world.world(i), float(self.time[i]), self.state[i],
+                                   self.state[i : i + 1, :2], self.mission.view(i))
+
+    def close(self, **kwargs):
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None

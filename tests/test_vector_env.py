@@ -1,0 +1,134 @@
+"""The vector env against N single envs: the same trajectories, rewards, costs, ends and rungs.
+
+Sub-env i of ``StationVectorEnv(N, ...)`` reset with ``seed`` must be the single
+``StationEnv`` reset with ``seed + i`` (and, after an episode ends, reset with
+``seed=None``), shielded by ``ShieldWrapper`` with the exact solver (the batch's).
+Actions come from policies driving the single envs, so both sides get the same ones.
+"""
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import stlcbf_gym  # noqa: F401  (registers the ids)
+from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
+from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.policies import make_policy
+from stlcbf_gym.rl import RewardSpec, RLRewardWrapper
+
+
+def scenario(name: str, dt: float | None = None, short: bool = False):
+    """A shipped scenario with the exact solver; optionally a coarser dt and (``short``)
+    only the first task of the mission, so that episodes end within the test."""
+    data = yaml.safe_load((CONFIG_DIR / name).read_text())
+    data.setdefault("filter", {})["solver"] = "exact"
+    if dt is not None:
+        data["dt"] = dt
+    if short:
+        data["formula"], data["horizon"] = "F[0,10](dist(home_pose) <= 0.2) & F[5,15](dist(platform_1) <= 0.2)", 15.0
+    return data
+
+
+def singles(config, n, shield, reward):
+    envs = []
+    for _ in range(n):
+        env = StationEnv(config)
+        if shield:
+            env = ShieldWrapper(env, mode=shield, timing=False)
+        if reward is not None:
+            env = RLRewardWrapper(env, reward)
+        envs.append(env)
+    return envs
+
+
+def same_rows(rows, expected) -> bool:
+    """Task tables equal, floats to 1e-9 (robustness sums differ in their last bits)."""
+    def close(a, b):
+        if isinstance(a, float) and isinstance(b, float):
+            return a == pytest.approx(b, abs=1e-9)
+        return a == b
+    return len(rows) == len(expected) and all(
+        row.keys() == exp.keys() and all(close(row[k], exp[k]) for k in row) for row, exp in zip(rows, expected))
+
+
+CASES = [
+    ("train_station_random.yaml", 0.05, "adaptive", "random"),
+    ("train_station_random.yaml", 0.05, "fixed", "chase_person"),
+    ("train_station_random.yaml", 0.05, None, "ram"),
+    ("train_station.yaml", 0.05, "adaptive", None),
+    ("example1.yaml", None, "fixed", None),
+    ("example1.yaml", None, "adaptive", "flip"),
+]
+
+
+@pytest.mark.parametrize("name, dt, shield, policy_name", CASES)
+def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
+    n, seed, steps = 4, 7, 700
+    config = scenario(name, dt, short=name == "train_station_random.yaml")
+    reward = RewardSpec() if policy_name == "random" else None
+    venv = StationVectorEnv(n, config, shield=shield, reward=reward)
+    envs = singles(config, n, shield, reward)
+    obs_v, _ = venv.reset(seed=seed)
+    obs_s = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
+    policies = [make_policy(policy_name, env, seed + i) if policy_name else None for i, env in enumerate(envs)]
+    episodes = 0
+    for _ in range(steps):
+        np.testing.assert_allclose(obs_v, np.array(obs_s), rtol=0, atol=1e-5)
+        actions = np.array([p(o) if p else np.zeros(3) for p, o in zip(policies, obs_s)], dtype=float)
+        obs_v, reward_v, term_v, trunc_v, info_v = venv.step(actions)
+        for i, env in enumerate(envs):
+            o, r, term, trunc, info = env.step(actions[i])
+            base = env.unwrapped
+            assert (term_v[i], trunc_v[i]) == (term, trunc)
+            assert reward_v[i] == pytest.approx(r, abs=1e-9)
+            for key in ("cost", "collision", "speed_violation", "mission_satisfied", "mission_failed"):
+                assert info_v[key][i] == info[key], key
+            assert info_v["clearance"][i] == pytest.approx(info["clearance"], abs=1e-9)
+            if shield:
+                sf = info["safety_filter"]
+                assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
+                assert info_v["safety_filter"]["P_c"][i] == sf["P_c"]
+                # rad/s; 1e-9 of u_max is 4e-9 m/s of rim speed
+                np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
+                                           atol=1e-9 * base.robot.u_max)
+            if term or trunc:
+                episodes += 1
+                assert info_v["_final_obs"][i]
+                np.testing.assert_allclose(info_v["final_obs"][i], o, rtol=0, atol=1e-5)
+                assert same_rows(info_v["tasks"][i], info["tasks"])
+                o, _ = env.reset()
+                if policies[i] is not None:
+                    policies[i].reset(seed + i + 1000 * episodes)
+            else:
+                np.testing.assert_allclose(venv.state[i], base.state, rtol=0, atol=1e-9)
+            obs_s[i] = o
+    if name == "train_station_random.yaml":
+        assert episodes >= n  # autoreset was exercised
+
+
+def test_make_vec_builds_it_for_every_registered_id():
+    for env_id in stlcbf_gym.ENV_IDS:
+        for shield in ("adaptive", "fixed", None):
+            venv = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point", shield=shield)
+            obs, _ = venv.reset(seed=0)
+            assert obs.shape == (3, *venv.single_observation_space.shape)
+            obs, reward, term, trunc, info = venv.step(np.zeros((3, 3)))
+            assert reward.shape == (3,) and term.dtype == bool
+            assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+            venv.close()
+
+
+def test_bad_arguments_are_named():
+    config = CONFIG_DIR / "example1.yaml"
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+        StationVectorEnv(0, config)
+    with pytest.raises(ValueError, match="shield must be one of"):
+        StationVectorEnv(2, config, shield="always")
+    venv = StationVectorEnv(2, config)
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.step(np.zeros((2, 3)))
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        venv.step(np.zeros(3))
+    with pytest.raises(ValueError, match="finite"):
+        venv.step(np.full((2, 3), np.nan))
