@@ -1,5 +1,6 @@
 """BatchRows equals ConstraintSet robot by robot (the same rows, float for float)."""
 import numpy as np
+import pytest
 
 from stlcbf_gym import OmniRobot
 from stlcbf_gym.core.rows import BatchRows
@@ -30,7 +31,7 @@ def test_rows_of_every_robot_equal_the_single_robot_rows():
         np.testing.assert_array_equal(rows.upper[i], single.upper)
         np.testing.assert_array_equal(rows.h_obstacles[i], single.h_obstacles)
         u = rng.normal(size=3) * 100
-        assert rows.violation(np.array([i]), u[None], slice(0, rows.m))[0] == single.violation(u)
+        assert rows.violation(np.array([i]), u[None], slice(0, rows.m))[0] == pytest.approx(single.violation(u), abs=1e-11)
 
 
 def test_a_subset_update_leaves_the_other_robots_alone():

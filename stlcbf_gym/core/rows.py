@@ -38,10 +38,11 @@ class BatchRows:
         self.h_obstacles = np.zeros((n, n_obstacles))     # (N, M) m^2
         self._G0 = t._G0
 
-    def update(self, robots: np.ndarray, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
+    def update(self, robots: np.ndarray | slice, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
                db_dt: np.ndarray, v_max: np.ndarray, obs_pos: np.ndarray, obs_vel: np.ndarray,
                keep_out2: np.ndarray, stl_margin: np.ndarray) -> None:
-        """Fill the rows of the robots ``robots`` (k,) int, from their arrays (leading k).
+        """Fill the rows of the robots ``robots`` (k,) int, or ``slice(None)`` for all
+        (then in place), from their arrays (leading k).
 
         p (k, 2) m, theta (k,) rad, b (k,) m (+inf: STL row off), db_dp (k, 2),
         db_dt (k,) m/s, v_max (k,) m/s, obs_pos (k, M, 2) m, obs_vel (k, M, 2) m/s,
@@ -49,11 +50,11 @@ class BatchRows:
         """
         t = self.template
         c, s = np.cos(theta), np.sin(theta)
-        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)   # (k, 2, 2)
-        G = rot @ self._G0                                                   # (k, 2, 3)
-        self.G[robots] = G
-        N = self.N[robots]
-        lower = self.lower[robots]
+        G = self.G[robots]  # (k, 2, 3): G(theta) = Rot(theta) G(0), row by row
+        g0x, g0y = self._G0
+        np.subtract(c[:, None] * g0x, s[:, None] * g0y, out=G[:, 0])
+        np.add(s[:, None] * g0x, c[:, None] * g0y, out=G[:, 1])
+        N, lower = self.N[robots], self.lower[robots]  # views for a slice, copies for indices
         on = b < np.inf
         N[:, 0] = np.where(on[:, None], db_dp, 0.0)
         lower[:, 0] = np.where(on, -t.k_alpha * np.where(on, b, 0.0) - db_dt + stl_margin, -NO_BOUND)
@@ -62,10 +63,11 @@ class BatchRows:
             d = p[:, None, :] - obs_pos                                      # (k, M, 2)
             dist = np.hypot(d[..., 0], d[..., 1])
             centre = dist < 1e-12  # at an obstacle's centre any unit normal will do (the row is infeasible)
-            d = np.where(centre[..., None], np.array([1e-12, 0.0]), d)
-            dist = np.maximum(dist, 1e-12)
-            n = d / dist[..., None]
-            N[:, t.obstacle] = n
+            if centre.any():
+                d = np.where(centre[..., None], np.array([1e-12, 0.0]), d)
+                dist = np.maximum(dist, 1e-12)
+            n = N[:, t.obstacle]
+            np.divide(d, dist[..., None], out=n)
             h = dist * dist - keep_out2
             self.h_obstacles[robots] = h
             closing = n[..., 0] * obs_vel[..., 0] + n[..., 1] * obs_vel[..., 1]
@@ -73,9 +75,10 @@ class BatchRows:
         x_low, x_high, y_low, y_high = t._walls
         x, y = p[:, 0], p[:, 1]
         k = -t.k_wall
-        lower[:, t.wall] = np.stack([k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y)], -1)
-        self.N[robots] = N
-        self.lower[robots] = lower
+        walls = lower[:, t.wall]
+        walls[:, 0], walls[:, 1], walls[:, 2], walls[:, 3] = k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y)
+        if not isinstance(robots, slice):
+            self.G[robots], self.N[robots], self.lower[robots] = G, N, lower
         self.A[robots, : self.n_planar] = N @ G
 
     def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:

@@ -143,33 +143,33 @@ class BatchShield:
         """Barrier and rows of the robots of the bool mask (N,); also their tightened rows in
         z. Returns their b (k,) m."""
         idx = np.flatnonzero(robots)
+        rows_of = slice(None) if len(idx) == self.n else idx  # all robots: in place
         step = v_max * self.dt
         b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, robots)
         margin = np.where(b < np.inf, (loss + step[idx] * omega_ref[idx] * self.dt / 2.0) / self.dt, 0.0)
         rows = self.rows
-        rows.update(idx, state[idx, :2], state[idx, 2], b, db_dp, db_dt, v_max[idx], pos[idx], vel[idx],
-                    self._keep_out2[idx], margin)
-        self._Az[idx, : rows.n_planar] = rows.A[idx, : rows.n_planar] * self.robot.u_max
+        rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],
+                    vel[rows_of], self._keep_out2[rows_of], margin)
+        self._Az[rows_of, : rows.n_planar] = rows.A[rows_of, : rows.n_planar] * self.robot.u_max
         tight = self.params.tightening
-        self._l_qp[idx] = (rows.lower[idx] + tight) * self._row_scale
-        self._u_qp[idx] = (rows.upper[idx] - tight) * self._row_scale
+        self._l_qp[rows_of] = (rows.lower[rows_of] + tight) * self._row_scale
+        self._u_qp[rows_of] = (rows.upper[rows_of] - tight) * self._row_scale
         return b
 
     def _rung(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
               stl_off: bool = False) -> np.ndarray:
         """Solve ``qp`` for robots ``sub`` (k,); write accepted inputs into ``u`` (and
         ``status``, ``iterations``). Returns the robots of ``sub`` that failed."""
-        robots = sub
         rows, tight = self.rows, self.params.tightening
         if qp.n_s == 0:  # u_ref inside the tightened rows is its own minimiser
-            Au = (rows.A[robots] @ u_ref[sub][..., None])[..., 0]
-            inside = np.all((Au >= rows.lower[robots] + tight) & (Au <= rows.upper[robots] - tight), axis=1)
+            Au = (rows.A[sub] @ u_ref[sub][..., None])[..., 0]
+            inside = np.all((Au >= rows.lower[sub] + tight) & (Au <= rows.upper[sub] - tight), axis=1)
             u[sub[inside]] = u_ref[sub[inside]]
             status[sub[inside]] = REFERENCE_FEASIBLE
-            sub = robots = sub[~inside]
+            sub = sub[~inside]
             if not sub.size:
                 return sub
-        Az, lo, hi = self._Az[robots], self._l_qp[robots], self._u_qp[robots]
+        Az, lo, hi = self._Az[sub], self._l_qp[sub], self._u_qp[sub]
         if stl_off:
             lo = lo.copy()
             lo[:, rows.stl] = -NO_BOUND
@@ -187,7 +187,7 @@ class BatchShield:
         ok = result.solved & np.all(np.isfinite(x), axis=1)
         z = np.where(ok[:, None], x[:, :3], 0.0)
         cand = z * self.robot.u_max
-        violation = rows.violation(robots, cand, slice(checked_from, rows.m))
+        violation = rows.violation(sub, cand, slice(checked_from, rows.m))
         if qp.n_s:  # the rung's own rows with its slacks, against the untightened bounds
             scale = self._row_scale
             slack = np.where(ok[:, None], x[:, 3:], 0.0)
