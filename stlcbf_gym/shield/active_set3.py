@@ -37,16 +37,19 @@ iteration later). Residuals are taken in z on the rows as given (``a z = n x``),
 the few normals in play are ever transformed.
 
 Every step is an elementwise operation on (3, L) or (3, 3, L) arrays of the L problems
-still running, lanes last, plus one batched (L, m, 3) @ (L, 3) product and one pass
-over (L, m) for the residuals per iteration. Finished problems leave the working set
+still running, lanes last, plus one batched (L, m, 3) @ (L, 3) product and four
+elementwise passes over (L, m) for the residuals per iteration. Finished problems leave the working set
 once they are a quarter of it. No loop over problems or rows, only over iterations.
 
 Backends. The code is written once against the array API (through ``array_api_compat``):
 numpy arrays (or lists) in give numpy arrays out, torch tensors (CPU or CUDA) in give
 tensors on the same device out, by the same algorithm step for step. numpy is the
-default on the CPU: on ``benchmarks/bench_active_set3.py``'s filter-like problems it is
-faster than torch CPU tensors, whose per-operation overhead dominates arrays of a few
-thousand elements (figures in that benchmark's docstring).
+default on the CPU: on ``benchmarks/bench_active_set3.py``'s filter-like problems (m = 46,
+one thread, a loaded 2-core machine) it solved 171,000 problems/s at N = 1024 and 184,000
+at N = 16,384, against 76,000 and 93,000 for the same code on torch CPU tensors made
+from the numpy arrays (``torch.from_numpy``), whose per-operation overhead is higher
+(``active_set.solve_batch``: 68,000 and 29,000). At N = 1 the ~200 array operations per
+iteration cost ~0.7 ms a solve: small batches pay for Python, not for the maths.
 """
 from __future__ import annotations
 
