@@ -67,7 +67,8 @@ def main() -> None:
             t = median_time(lambda: solve_batch3(*data), args.repeats, sync)
             rows.append((f"solve_batch3 {name}", t, solve_batch3(*data)))
         for name, t, result in rows:
-            status, iterations, objective = (to_numpy(getattr(result, k)) for k in ("status", "iterations", "objective"))
+            status, iterations, objective = (to_numpy(getattr(result, k))
+                                             for k in ("status", "iterations", "objective"))
             ok = (status == SOLVED) & (generic.status == SOLVED)
             worst = np.max(np.abs(objective[ok] - generic.objective[ok]) /
                            np.maximum(1.0, np.abs(generic.objective[ok])), initial=0.0)
