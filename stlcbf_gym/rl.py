@@ -231,6 +231,13 @@ class RLRewardWrapper(gym.Wrapper):
         return obs, float(sum(info["reward_terms"].values())), terminated, truncated, info
 
 
+def training_seed(low: int, high: int, n_envs: int, offset: int, rank: int, episode: int) -> int:
+    """The reset seed of env ``rank``'s ``episode``-th episode (:class:`TrainingSeeds`):
+    ``low + (offset + rank + n_envs * episode) mod (high - low)``. With the first four
+    arguments bound (``functools.partial``) it is the vector env's ``episode_seeds``."""
+    return low + (offset + rank + n_envs * episode) % (high - low)
+
+
 class TrainingSeeds(gym.Wrapper):
     """Every reset uses the next seed of a deterministic sequence in ``[low, high)``.
 
@@ -251,8 +258,7 @@ class TrainingSeeds(gym.Wrapper):
         self.last_seed: int | None = None
 
     def reset(self, *, seed=None, options=None):
-        span = self.high - self.low
-        self.last_seed = self.low + (self.offset + self.rank + self.n_envs * self.episode) % span
+        self.last_seed = training_seed(self.low, self.high, self.n_envs, self.offset, self.rank, self.episode)
         self.episode += 1
         obs, info = self.env.reset(seed=self.last_seed, options=options)
         info["seed"] = self.last_seed

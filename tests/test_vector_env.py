@@ -5,6 +5,8 @@ Sub-env i of ``StationVectorEnv(N, ...)`` reset with ``seed`` must be the single
 ``seed=None``), shielded by ``ShieldWrapper`` with the exact solver (the batch's).
 Actions come from policies driving the single envs, so both sides get the same ones.
 """
+import functools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,7 +16,7 @@ import stlcbf_gym  # noqa: F401  (registers the ids)
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.policies import make_policy
-from stlcbf_gym.rl import RewardSpec, RLRewardWrapper
+from stlcbf_gym.rl import RewardSpec, RLRewardWrapper, TrainingSeeds, training_seed
 
 
 def scenario(name: str, dt: float | None = None, short: bool = False):
@@ -29,14 +31,16 @@ def scenario(name: str, dt: float | None = None, short: bool = False):
     return data
 
 
-def singles(config, n, shield, reward):
+def singles(config, n, shield, reward, train_seeds=None):
     envs = []
-    for _ in range(n):
+    for i in range(n):
         env = StationEnv(config)
         if shield:
             env = ShieldWrapper(env, mode=shield, timing=False)
         if reward is not None:
             env = RLRewardWrapper(env, reward)
+        if train_seeds is not None:
+            env = TrainingSeeds(env, *train_seeds, rank=i, n_envs=n, offset=5)
         envs.append(env)
     return envs
 
@@ -66,8 +70,10 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
     n, seed, steps = 4, 7, 700
     config = scenario(name, dt, short=name == "train_station_random.yaml")
     reward = RewardSpec() if policy_name == "random" else None
-    venv = StationVectorEnv(n, config, shield=shield, reward=reward)
-    envs = singles(config, n, shield, reward)
+    train_seeds = (0, 1000) if policy_name == "ram" else None  # TrainingSeeds' schedule, as in training
+    schedule = None if train_seeds is None else functools.partial(training_seed, *train_seeds, n, 5)
+    venv = StationVectorEnv(n, config, shield=shield, reward=reward, episode_seeds=schedule)
+    envs = singles(config, n, shield, reward, train_seeds)
     obs_v, _ = venv.reset(seed=seed)
     obs_s = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
     policies = [make_policy(policy_name, env, seed + i) if policy_name else None for i, env in enumerate(envs)]

@@ -55,13 +55,17 @@ class StationVectorEnv(gym.vector.VectorEnv):
         shield: ``"adaptive"``, ``"fixed"`` or ``None``.
         reward: a :class:`~stlcbf_gym.rl.RewardSpec` to add the RL reward's terms (as
             :class:`~stlcbf_gym.rl.RLRewardWrapper` does; ``info["reward_terms"]``), or None.
+        episode_seeds: ``episode_seeds(i, k)`` gives the seed of sub-env i's k-th episode
+            (k = 0, 1, ...), replacing any seed passed to :meth:`reset` (as
+            :class:`~stlcbf_gym.rl.TrainingSeeds` does; :func:`~stlcbf_gym.rl.training_seed`);
+            None: sub-envs draw on from their generators.
         render_mode: ``None`` or ``"rgb_array"``. render_index: the sub-env ``render()`` draws.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs: int, config: str | Path | Scenario | dict, shield: str | None = "adaptive",
-                 reward=None, render_mode: str | None = None, render_index: int = 0):
+                 reward=None, episode_seeds=None, render_mode: str | None = None, render_index: int = 0):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if shield not in SHIELDS:
@@ -92,6 +96,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self.state = np.zeros((n, 3))
         self.step_index = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self.episode_seeds = episode_seeds
+        self._episodes = np.zeros(n, dtype=np.int64)  # episodes started, per sub-env
         self._activated = np.zeros((n, self.mission.T), dtype=bool)
         self._limit_here = np.zeros(n)
         self._distance = np.zeros(n)
@@ -205,6 +211,10 @@ class StationVectorEnv(gym.vector.VectorEnv):
     def _reset(self, index: np.ndarray) -> None:
         """Start new episodes for sub-envs ``index`` (k,), drawing from their generators
         in the single env's order: the layout, then the start perturbation."""
+        if self.episode_seeds is not None:
+            for i in index:
+                self._rngs[i] = seeding.np_random(int(self.episode_seeds(int(i), int(self._episodes[i]))))[0]
+        self._episodes[index] += 1
         rngs = [self._rngs[i] for i in index]
         self.world.reset(index, rngs)
         self.state[index] = self.world.start_states(index, rngs)
