@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scenario import Scenario
-from ..shield import SafetyFilter, active_set
+from ..shield import SafetyFilter, active_set, active_set3
 from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
@@ -182,7 +182,8 @@ class BatchShield:
             A = np.concatenate([np.concatenate([Az, S], axis=2), tail], axis=1)
             lo_full = np.concatenate([lo, np.zeros((len(sub), qp.n_s))], axis=1)
             hi_full = np.concatenate([hi, np.full((len(sub), qp.n_s), NO_BOUND)], axis=1)
-        result = active_set.solve_batch(qp.certifier._H, f, A, lo_full, hi_full)
+        solve = active_set3.solve_batch3 if qp.n_s == 0 else active_set.solve_batch  # 3 unknowns: closed forms
+        result = solve(qp.certifier._H, f, A, lo_full, hi_full)
         x = result.x
         ok = result.solved & np.all(np.isfinite(x), axis=1)
         z = np.where(ok[:, None], x[:, :3], 0.0)
