@@ -138,3 +138,23 @@ def test_bad_arguments_are_named():
         venv.step(np.zeros(3))
     with pytest.raises(ValueError, match="finite"):
         venv.step(np.full((2, 3), np.nan))
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
+    not __import__("torch").cuda.is_available(), reason="no CUDA device here"))])
+def test_the_shield_on_torch_follows_the_numpy_shield(device):
+    """The same solver on torch tensors (CPU, or CUDA where present) gives the numpy path's trajectories."""
+    config = scenario("train_station_random.yaml", 0.05, short=True)
+    paths = []
+    for dev in (None, device):
+        venv = StationVectorEnv(4, config, shield="adaptive", device=dev)
+        venv.reset(seed=3)
+        rng = np.random.default_rng(0)
+        states, rungs = [], []
+        for _ in range(150):
+            _, _, _, _, info = venv.step(rng.uniform(-1, 1, (4, 3)))
+            states.append(venv.state.copy())
+            rungs.append(info["safety_filter"]["ladder"].copy())
+        paths.append((np.array(states), np.array(rungs)))
+    np.testing.assert_allclose(paths[1][0], paths[0][0], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(paths[1][1], paths[0][1])

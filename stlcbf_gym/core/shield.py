@@ -16,6 +16,8 @@ falls back costs the others nothing but that smaller solve.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..scenario import Scenario
@@ -42,12 +44,23 @@ class BatchShield:
         world: the robots' obstacles and zones. mission: their shared mission bookkeeping
             (the caller updates it at every sample and passes what it activated).
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018).
+        device: where the plain rungs' QPs are solved: None (numpy, the default) or a
+            torch device (``"cpu"``, ``"cuda"``): the same solver on torch tensors
+            (:func:`~stlcbf_gym.shield.active_set3.solve_batch3` is written once for both).
+            The rest of the step, and the rare slack rungs, stay in numpy.
     """
 
-    def __init__(self, scenario: Scenario, world: BatchWorld, mission: BatchMission, mode: str = "adaptive"):
+    def __init__(self, scenario: Scenario, world: BatchWorld, mission: BatchMission, mode: str = "adaptive",
+                 device: str | None = None):
         exact = scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
         self.template = tpl = SafetyFilter.from_scenario(exact, mode=mode, world=world.world(0), timing=False)
         self.n, self.mode, self.dt = world.n, mode, scenario.dt
+        self.device = None
+        if device is not None:
+            import torch  # only with a torch device
+
+            self.device = torch.device(device)
+            self._torch = torch
         self.robot, self.params, self.world, self.mission = tpl.robot, tpl.params, world, mission
         p = self.params
         self.barrier = BatchBarrier(mission, mode, p.eta, p.b0, p.P_i, p.P_r, p.P_c_floor)
@@ -182,8 +195,12 @@ class BatchShield:
             A = np.concatenate([np.concatenate([Az, S], axis=2), tail], axis=1)
             lo_full = np.concatenate([lo, np.zeros((len(sub), qp.n_s))], axis=1)
             hi_full = np.concatenate([hi, np.full((len(sub), qp.n_s), NO_BOUND)], axis=1)
-        solve = active_set3.solve_batch3 if qp.n_s == 0 else active_set.solve_batch  # 3 unknowns: closed forms
-        result = solve(qp.certifier._H, f, A, lo_full, hi_full)
+        if qp.n_s:
+            result = active_set.solve_batch(qp.certifier._H, f, A, lo_full, hi_full)
+        elif self.device is None:  # 3 unknowns: the closed forms
+            result = active_set3.solve_batch3(qp.certifier._H, f, A, lo_full, hi_full)
+        else:
+            result = self._solve_on_device(qp.certifier._H, f, A, lo_full, hi_full)
         x = result.x
         ok = result.solved & np.all(np.isfinite(x), axis=1)
         z = np.where(ok[:, None], x[:, :3], 0.0)
@@ -201,3 +218,11 @@ class BatchShield:
         status[sub] = result.status
         iterations[sub] = result.iterations
         return sub[~ok]
+
+    def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
+        """solve_batch3 on torch tensors on ``self.device``; the result back in numpy."""
+        torch = self._torch
+        result = active_set3.solve_batch3(*(torch.as_tensor(np.ascontiguousarray(v), device=self.device)
+                                            for v in (H, f, A, lo, hi)))
+        return active_set.ActiveSetResult(*(getattr(result, field.name).cpu().numpy()
+                                            for field in dataclasses.fields(result)))

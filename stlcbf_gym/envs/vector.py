@@ -59,13 +59,16 @@ class StationVectorEnv(gym.vector.VectorEnv):
             (k = 0, 1, ...), replacing any seed passed to :meth:`reset` (as
             :class:`~stlcbf_gym.rl.TrainingSeeds` does; :func:`~stlcbf_gym.rl.training_seed`);
             None: sub-envs draw on from their generators.
+        device: where the shield's QPs are solved: None (numpy) or a torch device
+            (``"cpu"``, ``"cuda"``; :class:`~stlcbf_gym.core.shield.BatchShield`).
         render_mode: ``None`` or ``"rgb_array"``. render_index: the sub-env ``render()`` draws.
     """
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs: int, config: str | Path | Scenario | dict, shield: str | None = "adaptive",
-                 reward=None, episode_seeds=None, render_mode: str | None = None, render_index: int = 0):
+                 reward=None, episode_seeds=None, device: str | None = None, render_mode: str | None = None,
+                 render_index: int = 0):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if shield not in SHIELDS:
@@ -84,7 +87,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self.twist_scale = self.template.twist_scale
         self.world = BatchWorld(sc, n)
         self.mission = BatchMission(sc.stl, self.template.places, sc.filter.eta, n)
-        self.filter = BatchShield(sc, self.world, self.mission, mode=shield) if shield else None
+        self.filter = BatchShield(sc, self.world, self.mission, mode=shield, device=device) if shield else None
         self.reward_terms = None if reward is None else RewardTerms(
             reward, n, sc.dt, self.robot.wheel_radius, self.robot.body_radius, sc.filter.obstacle_margin)
         tasks = self.mission.tasks
