@@ -29,8 +29,9 @@ idx   entry
 ====  ===============================================================================
 
 Reward (simple, documented; the RL issue may tune it):
-``progress`` (m the robot came closer to the active goal this step) ``+ 10`` per task
-satisfied ``- 10`` if the mission fails (a window missed or a ``G`` task violated)
+``progress`` (m the robot came closer to the active goal this step) ``+ 10`` per temporal
+task of the formula met (an ``U`` once, when its right side is met; a ``G`` at its window's
+end) ``- 10`` if the mission fails (a window missed or a ``G`` task violated)
 ``- 10`` on a collision ``- info["cost"]``.
 
 ``info["cost"]`` is 1 on a step with a collision or a speed violation (speed above the
@@ -265,7 +266,9 @@ class StationEnv(gym.Env):
 
     # --------------------------------------------------------------- internals
     def _count_satisfied(self) -> int:
-        return sum(task.satisfied_at is not None for task in self.mission.tasks)
+        """Temporal tasks met so far (an ``U`` once, by its right side; a ``G`` at its window's end)."""
+        tasks = self.mission.tasks
+        return sum(tasks[entry.main].satisfied_at is not None for entry in self.mission.entries)
 
     def _goal_distance(self) -> float:
         """Distance (m) to the current task's farthest reach goal (0 if none)."""

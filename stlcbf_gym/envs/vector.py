@@ -96,6 +96,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
                                     for t in tasks]).reshape(-1, 2)
         self._task_a = np.array([t.a for t in tasks])
         self._task_b = np.array([t.b for t in tasks])
+        self._entry_main = np.array([entry.main for entry in self.mission.entries])
         self.state = np.zeros((n, 3))
         self.step_index = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
@@ -163,7 +164,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         clearance = self.world.clearance(p, t)
         collision = (clearance < 0.0) | ~self.world.inside_walls(p)
         self._activated = mission.update(t, p)
-        n_satisfied = np.sum(~np.isnan(mission.satisfied_at), axis=1)
+        n_satisfied = self._count_satisfied()
         satisfied = n_satisfied - self._n_satisfied
         self._n_satisfied = n_satisfied
         distance = self._goal_distance(p)
@@ -230,9 +231,13 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self._activated[index] = activated[index]
         if self.filter is not None:
             self.filter.reset(index)
-        self._n_satisfied[index] = np.sum(~np.isnan(self.mission.satisfied_at[index]), axis=1)
+        self._n_satisfied[index] = self._count_satisfied()[index]
         self._limit_here[index] = self.world.speed_limit(self.state[:, :2], zero)[index]
         self._distance[index] = self._goal_distance(self.state[:, :2])[index]
+
+    def _count_satisfied(self) -> np.ndarray:
+        """(N,) temporal tasks met so far (as StationEnv counts them)."""
+        return np.sum(~np.isnan(self.mission.satisfied_at[:, self._entry_main]), axis=1)
 
     def _goal_distance(self, p: np.ndarray) -> np.ndarray:
         """(N,) distance (m) to each robot's current task's farthest reach goal (0 if none)."""
