@@ -209,9 +209,9 @@ class World:
         limit = np.inf
         fully_inside_region = False
         for sd, region_limit in zip(signed, self.region_limits):
-            if sd < reach:  # the reach disk touches the region
+            if sd <= reach:  # the reach disk touches the (closed) region
                 limit = min(limit, region_limit)
-            if sd <= -reach:  # the reach disk lies inside it
+            if sd < -reach:  # the reach disk lies strictly inside it (a boundary point is in both zones)
                 fully_inside_region = True
         if not fully_inside_region:
             limit = min(limit, self.default_limit)

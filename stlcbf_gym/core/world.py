@@ -293,8 +293,8 @@ class BatchWorld:
         fully_inside_region = np.zeros(self.n, dtype=bool)
         reach = np.asarray(reach, dtype=float)
         for sd, region_limit in zip(signed, self.region_limits):
-            np.minimum(limit, region_limit, out=limit, where=sd < reach)  # the reach disc touches the region
-            fully_inside_region |= sd <= -reach  # the reach disc lies inside it
+            np.minimum(limit, region_limit, out=limit, where=sd <= reach)  # the disc touches the (closed) region
+            fully_inside_region |= sd < -reach  # strictly inside (a boundary point is in both zones)
         np.minimum(limit, self.default_limit, out=limit, where=~fully_inside_region)
         np.minimum(limit, self.crowd_limit, out=limit, where=nearest < self.crowd_radius + reach + obstacle_reach)
         return limit
