@@ -106,7 +106,7 @@ class OmniRobot:
             b = dt * wdt / 2.0
         else:
             a = np.sin(wdt) / w
-            b = (1.0 - np.cos(wdt)) / w
+            b = 2.0 * np.sin(wdt / 2.0) ** 2 / w  # (1 - cos wdt) / w without the cancellation of slow turns
         # Integral of Rot(th + w s) over s in [0, dt] = Rot(th) @ [[a, -b], [b, a]].
         dx_b = a * vx - b * vy
         dy_b = b * vx + a * vy

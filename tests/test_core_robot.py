@@ -18,11 +18,9 @@ def test_step_agrees_with_single_robot_over_random_states_and_inputs(robot, rng)
     n = 400
     state = random_states(rng, n)
     u = rng.uniform(-robot.u_max, robot.u_max, (n, 3))
-    # turns too small for sin(wdt)/w (the series branch), either side of its threshold
-    # turns too small for sin(wdt)/w (the series branch, |w dt| < 1e-9) and slow turns; in
-    # between (1e-9 < |w dt| < 1e-4), 1 - cos(w dt) cancels in both codes alike and a last-bit
-    # difference in w moves the result by up to 1e-10 m
-    omega = rng.choice([0.0, 1e-13, -1e-12, 2e-10, -1e-3, 5e-3], size=100)
+    # turns too small for sin(wdt)/w (the series branch, |w dt| < 1e-9), slow turns
+    # (1e-9 < |w dt| < 1e-4, where 1 - cos(w dt) used to cancel) and faster ones
+    omega = rng.choice([0.0, 1e-13, -1e-12, 2e-10, 3e-7, -2e-5, 1e-4, -1e-3, 5e-3], size=100)
     u[:100] = [robot.wheel_speeds(0.0, (0.7, -0.4, w)) for w in omega]
     for dt in (0.01, 0.05, 0.3):
         batch = step_batch(robot, state, u, dt)
@@ -94,3 +92,22 @@ def test_action_to_wheels_refuses_non_finite_and_misshaped_actions():
         action_to_wheels_batch(robot, np.ones(3), np.zeros(4), action)
     with pytest.raises(ValueError, match=r"action must have shape \(N, 3\)"):
         action_to_wheels_batch(robot, np.ones(3), np.zeros(4), np.zeros((4, 2)))
+
+
+def test_slow_turns_are_integrated_without_cancellation():
+    """The arc's lateral term b = (1 - cos w dt) / w against its series
+    dt (w dt) / 2 (1 - (w dt)^2 / 12), exact to ~1e-20 here: 1 - cos cancelled and lost up to
+    1e-9 m per step for 1e-9 < |w dt| < 1e-4."""
+    robot = OmniRobot()
+    dt, v = 0.05, 2.0
+    for wdt in (3e-9, 1e-7, 4e-6, 8e-5):
+        w = wdt / dt
+        u = robot.wheel_speeds(0.0, (v, 0.0, w))
+        w_exact = (robot.g(0.0) @ u)[2]  # the turn the wheels give, in the code's own rounding
+        x = robot.step(np.zeros(3), u, dt)
+        k = w_exact * dt
+        a, b = dt * (1.0 - k * k / 6.0), dt * k / 2.0 * (1.0 - k * k / 12.0)
+        vx, vy = (robot.g(0.0) @ u)[:2]
+        assert abs(x[1] - (b * vx + a * vy)) < 1e-15
+        batch = step_batch(robot, np.zeros((1, 3)), u[None], dt)[0]
+        assert abs(batch[1] - (b * vx + a * vy)) < 1e-15

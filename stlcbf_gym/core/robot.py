@@ -87,7 +87,7 @@ def step_batch(robot: OmniRobot, state: np.ndarray, u: np.ndarray, dt: float) ->
     w_turning = np.where(small, 1.0, w)
     # sin(wdt)/w and (1 - cos wdt)/w; to second order where the turn is tiny.
     a = np.where(small, dt * (1.0 - wdt * wdt / 6.0), np.sin(wdt) / w_turning)
-    b = np.where(small, dt * wdt / 2.0, (1.0 - np.cos(wdt)) / w_turning)
+    b = np.where(small, dt * wdt / 2.0, 2.0 * np.sin(wdt / 2.0) ** 2 / w_turning)  # no cancellation in slow turns
     # Integral of Rot(th + w s) over s in [0, dt] = Rot(th) @ [[a, -b], [b, a]].
     dx_b, dy_b = a * vx - b * vy, b * vx + a * vy
     th = state[:, 2]
