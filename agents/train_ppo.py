@@ -1,6 +1,8 @@
 """Train PPO (stable-baselines3) on the station, under the CBF-STL shield or without it.
 
     python agents/train_ppo.py --config configs/ppo.yaml [--seed S] [--no-shield] [--resume]
+    python agents/train_ppo.py --config configs/ppo_vector.yaml     # the batched vector env, 64 envs
+    python agents/train_ppo.py --config configs/ppo.yaml --num-envs 256   # vector env, 256 envs x n_steps
 
 Everything goes to ``runs/<name>/`` (``--runs-dir``; ``<name>`` from the config or
 ``--name``):
@@ -19,8 +21,8 @@ Everything goes to ``runs/<name>/`` (``--runs-dir``; ``<name>`` from the config 
 ``--no-shield`` without ``--name`` names the run ``<name>_noshield``. ``--resume``
 continues from ``checkpoints/latest.json`` with the run's saved config (the step count
 goes on; ``--total-timesteps`` may raise the target). ``--seed`` fixes PPO's, torch's and
-the envs' seeds: the same command repeats a run on the same machine (``vec_env: dummy``
-and ``subproc`` alike: the envs are stepped in lock-step, each from its own seeds;
+the envs' seeds: the same command repeats a run on the same machine (``vec_env: dummy``,
+``subproc`` and ``vector`` alike: the envs are stepped in lock-step, each from its own seeds;
 tested with ``dummy``). A resumed run is not
 bit-identical to an uninterrupted one: the envs' seed sequence restarts at an offset that
 depends on the step count, and the random generators' states are not in a checkpoint.
@@ -45,9 +47,9 @@ import yaml
 
 from stlcbf_gym.atomic import atomic_write, write_json
 from stlcbf_gym.names import is_safe_name
-from stlcbf_gym.rl import (RUN_NAME_RULE, AtomicCheckpointCallback, CheckpointError, ConfigError,
+from stlcbf_gym.rl import (MAX_VECTOR_ENVS, RUN_NAME_RULE, AtomicCheckpointCallback, CheckpointError, ConfigError,
                            MissionStatsCallback, latest_checkpoint, load_checkpoint, load_train_config, make_vec,
-                           plot_training_curves, save_model, save_vecnormalize, vecnormalize_path)
+                           new_model, plot_training_curves, save_model, save_vecnormalize, vecnormalize_path)
 
 RUN_FILES = ("config.yaml", "final_model.zip", "checkpoints")
 
@@ -59,7 +61,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent folder of the run (default runs/)")
     parser.add_argument("--seed", type=int, help="seed (>= 0); overrides the config's")
     parser.add_argument("--total-timesteps", type=int, help="env steps in all (>= 1); overrides the config's")
-    parser.add_argument("--n-envs", type=int, help="parallel envs (>= 1); overrides the config's")
+    envs = parser.add_mutually_exclusive_group()
+    envs.add_argument("--n-envs", type=int, help="parallel envs (>= 1); overrides the config's")
+    envs.add_argument("--num-envs", type=int, metavar="N",
+                      help=f"train on the batched vector env with N sub-envs (1..{MAX_VECTOR_ENVS}): sets "
+                           f"vec_env: vector and n_envs: N (ppo.n_steps stays per env)")
     shield = parser.add_mutually_exclusive_group()
     shield.add_argument("--shield", dest="shield", action="store_true", default=None,
                         help="train under the shield (the config's default)")
@@ -74,6 +80,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--total-timesteps must be >= 1, got {args.total_timesteps}")
     if args.n_envs is not None and args.n_envs < 1:
         parser.error(f"--n-envs must be >= 1, got {args.n_envs}")
+    if args.num_envs is not None and not 1 <= args.num_envs <= MAX_VECTOR_ENVS:
+        parser.error(f"--num-envs must lie in [1, {MAX_VECTOR_ENVS}], got {args.num_envs}")
     if args.name is not None and not is_safe_name(args.name):
         parser.error(f"--name {RUN_NAME_RULE}, got {args.name!r}")
     if args.resume and args.overwrite:
@@ -82,8 +90,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--config is required (or --resume --name NAME)")
     if args.resume and args.config is None and args.name is None:
         parser.error("--resume needs --name NAME or --config (to find runs/<name>/)")
-    if args.resume and (args.seed is not None or args.n_envs is not None or args.shield is not None):
-        parser.error("--resume continues the saved config: --seed, --n-envs and --shield/--no-shield cannot change")
+    if args.resume and (args.seed is not None or args.n_envs is not None or args.num_envs is not None
+                        or args.shield is not None):
+        parser.error("--resume continues the saved config: --seed, --n-envs, --num-envs and --shield/--no-shield "
+                     "cannot change")
     return args
 
 
@@ -96,6 +106,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     overrides = {"seed": args.seed, "total_timesteps": args.total_timesteps, "n_envs": args.n_envs,
                  "shield": args.shield, "name": args.name}
+    if args.num_envs is not None:
+        overrides.update(vec_env="vector", n_envs=args.num_envs)
     # -------------------------------------------------------- config and run folder
     if args.runs_dir.exists() and not args.runs_dir.is_dir():
         return _fail(f"--runs-dir {args.runs_dir} is not a folder")
@@ -129,9 +141,7 @@ def main(argv=None) -> int:
                      f"total_timesteps = {config.total_timesteps}; pass a larger --total-timesteps")
 
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)  # small MLP: one thread is fastest, and leaves the cores to the envs
     if not args.resume:
@@ -156,14 +166,7 @@ def main(argv=None) -> int:
             except CheckpointError as err:
                 return _fail(f"--resume: {err}")
         else:
-            venv = VecNormalize(venv, norm_obs=config.normalize.obs, norm_reward=config.normalize.reward,
-                                clip_obs=config.normalize.clip_obs, gamma=config.ppo.gamma)
-            p = config.ppo
-            model = PPO("MlpPolicy", venv, learning_rate=p.learning_rate, n_steps=p.n_steps,
-                        batch_size=p.batch_size, n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda,
-                        clip_range=p.clip_range, ent_coef=p.ent_coef, vf_coef=p.vf_coef,
-                        max_grad_norm=p.max_grad_norm, seed=config.seed, device=p.device, verbose=0,
-                        policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init})
+            venv, model = new_model(config, venv)
         model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
         ckpt = AtomicCheckpointCallback(max(config.checkpoint_every // config.n_envs, 1), str(run / "checkpoints"),
                                         name_prefix="ckpt")

@@ -60,6 +60,8 @@ from .scenario import Scenario, ScenarioError, load_scenario
 from .wrappers import ShieldWrapper
 
 HELD_OUT_SEEDS = (100_000, 100_200)  # [low, high): the evaluation's held-out seeds (README)
+MAX_PROCESS_ENVS = 64  # n_envs of the subproc/dummy vec envs (one env object, or process, each)
+MAX_VECTOR_ENVS = 8192  # n_envs of the batched vector env
 LATEST = "latest.json"
 RUN_NAME_RULE = f"must name a folder inside the runs folder: {NAME_RULE}"
 
@@ -120,8 +122,12 @@ class TrainConfig(_Model):
     Attributes:
         name: the run folder ``runs/<name>/``. scenario: scenario YAML. shield: train under
         the shield. mode: its barrier mode. seed: the run's seed (PPO, torch, the seed
-        sequence). total_timesteps: env steps in all. n_envs: parallel envs. vec_env:
-        ``subproc`` (SB3 ``SubprocVecEnv``, one process per env) or ``dummy`` (in-process).
+        sequence). total_timesteps: env steps in all. n_envs: parallel envs (at most
+        :data:`MAX_PROCESS_ENVS` for ``subproc``/``dummy``, :data:`MAX_VECTOR_ENVS` for ``vector``).
+        vec_env: ``subproc`` (SB3 ``SubprocVecEnv``, one process per env), ``dummy``
+        (in-process, one env after the other) or ``vector`` (one batched
+        :class:`~stlcbf_gym.envs.vector.StationVectorEnv` stepping all envs as arrays; the
+        same episodes, seeds and rewards).
         train_seeds: ``[low, high)`` of the reset seeds, disjoint from the held-out range.
         checkpoint_every: env steps between checkpoints. reward, normalize, ppo: as above.
     """
@@ -132,8 +138,8 @@ class TrainConfig(_Model):
     mode: Literal["adaptive", "fixed"] = "adaptive"
     seed: Annotated[int, Field(ge=0, lt=2**31)] = 0
     total_timesteps: Annotated[int, Field(ge=1)]
-    n_envs: Annotated[int, Field(ge=1, le=64)] = 2
-    vec_env: Literal["subproc", "dummy"] = "subproc"
+    n_envs: Annotated[int, Field(ge=1, le=MAX_VECTOR_ENVS)] = 2
+    vec_env: Literal["subproc", "dummy", "vector"] = "subproc"
     train_seeds: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]] = (0, HELD_OUT_SEEDS[0])
     checkpoint_every: Annotated[int, Field(ge=1)] = 100_000
     reward: RewardSpec = RewardSpec()
@@ -149,6 +155,9 @@ class TrainConfig(_Model):
 
     @model_validator(mode="after")
     def _checks(self):
+        if self.vec_env != "vector" and self.n_envs > MAX_PROCESS_ENVS:
+            raise ValueError(f"field 'n_envs' = {self.n_envs} must be <= {MAX_PROCESS_ENVS} with vec_env "
+                             f"{self.vec_env!r} (one env object each); vec_env 'vector' allows up to {MAX_VECTOR_ENVS}")
         lo, hi = self.train_seeds
         if not lo < hi:
             raise ValueError(f"field 'train_seeds' = [{lo}, {hi}] must have low < high")
@@ -310,9 +319,22 @@ def env_factory(scenario: Scenario | str | Path, **kwargs) -> Callable[[], gym.E
 
 
 def make_vec(config: TrainConfig, scenario: Scenario | str | Path, seed_offset: int = 0):
-    """The training VecEnv of a config: ``n_envs`` envs in SB3's SubprocVecEnv or DummyVecEnv."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    """The training VecEnv of a config: ``n_envs`` envs in SB3's SubprocVecEnv or DummyVecEnv
+    (each env :func:`build_env`'s chain), or, for ``vec_env: vector``, one
+    :class:`~stlcbf_gym.envs.vector.StationVectorEnv` under :class:`~stlcbf_gym.sb3.SB3VecEnv`
+    and SB3's ``VecMonitor`` (episode returns, lengths and ``mission_satisfied``, as
+    ``Monitor`` logs them). Env ``rank``'s ``k``-th episode has the seed
+    ``training_seed(*config.train_seeds, n_envs, seed_offset, rank, k)`` on every path."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
+    if config.vec_env == "vector":
+        from .envs.vector import StationVectorEnv
+        from .sb3 import SB3VecEnv
+
+        seeds = functools.partial(training_seed, *config.train_seeds, config.n_envs, seed_offset)
+        venv = StationVectorEnv(config.n_envs, scenario, shield=config.mode if config.shield else None,
+                                reward=config.reward, episode_seeds=seeds)
+        return VecMonitor(SB3VecEnv(venv), info_keywords=("mission_satisfied",))
     fns = [env_factory(scenario, shield=config.shield, mode=config.mode, reward=config.reward,
                        train_seeds=tuple(config.train_seeds), rank=i, n_envs=config.n_envs,
                        seed_offset=seed_offset, compact_info=True) for i in range(config.n_envs)]
@@ -505,6 +527,22 @@ def latest_checkpoint(folder: str | Path, root: str | Path | None = None) -> dic
         checkpoint["vecnormalize"] = _file_inside(folder / entry.vecnormalize, root,
                                                   f"field 'vecnormalize' of {pointer}:")
     return checkpoint
+
+
+def new_model(config: TrainConfig, venv):
+    """A fresh run's ``(VecNormalize, PPO)`` on ``venv`` (:func:`make_vec`): the config's
+    normalisation and PPO hyper-parameters, seeded with ``config.seed``."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    n, p = config.normalize, config.ppo
+    vecnorm = VecNormalize(venv, norm_obs=n.obs, norm_reward=n.reward, clip_obs=n.clip_obs, gamma=p.gamma)
+    model = PPO("MlpPolicy", vecnorm, learning_rate=p.learning_rate, n_steps=p.n_steps, batch_size=p.batch_size,
+                n_epochs=p.n_epochs, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip_range,
+                ent_coef=p.ent_coef, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, seed=config.seed,
+                device=p.device, verbose=0,
+                policy_kwargs={"net_arch": list(p.net_arch), "log_std_init": p.log_std_init})
+    return vecnorm, model
 
 
 def load_checkpoint(checkpoint: dict, venv, device: str = "cpu"):
