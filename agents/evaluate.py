@@ -19,7 +19,16 @@ Controllers:
 (``adaptive`` by default, or ``fixed``); ``--no-shield`` applies the actions directly.
 Episodes ``--seed-start`` .. ``--seed-start + --episodes - 1`` run in parallel over
 ``--workers`` processes (default: the available cores); the results do not depend on
-the worker count, and the workers die with this process. The summary and PNGs
+the worker count, and the workers die with this process.
+
+Engines: ``--num-envs 1`` (default) steps one ``ShieldWrapper(StationEnv)`` per episode
+with the scenario's solver (``filter.solver``, OSQP by default). ``--num-envs N > 1``
+steps N episodes at once in each worker on the vector env
+(:class:`~stlcbf_gym.envs.vector.StationVectorEnv`, the exact active-set solver;
+:func:`~stlcbf_gym.evaluation.run_batched`): every episode's metrics equal the single
+path's with ``filter.solver: exact`` (to 1e-9), but the vector shield measures no
+filter time (``filter_time_us`` is None). ``summary.json`` records ``engine``
+(``single`` or ``vector``), ``solver`` (``osqp`` or ``exact``) and ``num_envs``. The summary and PNGs
 (trajectory, speed, and barrier when shielded: of the first episode) go to ``--out``
 (default ``results/<scenario>_<controller>_<mode or noshield>``).
 
@@ -38,7 +47,8 @@ or a worker died; 2 bad input, or the results could not be written to ``--out``;
 130 interrupted (after writing the finished episodes).
 
 ``--compare A.json B.json ...`` prints one row per summary (validated, at most
-``MAX_SUMMARY_BYTES`` each; text escaped; partial runs and failed episodes marked).
+``MAX_SUMMARY_BYTES`` each; text escaped; partial runs and failed episodes marked), with
+its engine and solver ("-" where a summary does not record them).
 
 Warning: a model zip (and the VecNormalize pickle) can run code when loaded: evaluate
 only models you trust (your own runs, the shipped ``models/``).
@@ -52,7 +62,7 @@ import tempfile
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -60,13 +70,17 @@ from tqdm import tqdm
 
 from stlcbf_gym import ScenarioError, ShieldWrapper, StationEnv, load_scenario
 from stlcbf_gym.atomic import OutputError, StagedFolder, check_path
-from stlcbf_gym.evaluation import EpisodeRecord, episode_metrics, format_table_one, run_episode, summarize, write_json
+from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.evaluation import (EpisodeRecord, RandomBatchPolicy, StatelessPolicy, episode_metrics, format_table_one,
+                                   run_batched, run_episode, summarize, write_json, zero_policy)
 from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.plotting import plot_barrier, plot_speed, plot_trajectory
 
 CONTROLLERS = ("nominal", "ppo", "random", "zero")
 OUTPUTS = ("summary.json", "trajectory.png", "speed.png", "barrier.png")
 MAX_EPISODES = 10_000_000
+MAX_NUM_ENVS = 65_536
+BATCHES_PER_ENV = 4  # seeds per vector-env job: up to this many episodes per sub-env, so ends even out
 FIGURE_BYTES = 2**20  # room for the PNGs and the summary's head, bytes
 EPISODE_BYTES = 4096  # room for one episode's entry in summary.json, bytes
 MAX_SUMMARY_BYTES = 64 * 2**20  # the largest summary --compare reads (about 30,000 episodes)
@@ -94,6 +108,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--seed-start", type=int, default=0, help="seed of the first episode (>= 0)")
     parser.add_argument("--workers", type=int, default=None,
                         help="parallel worker processes (>= 1; default: the available cores, at most --episodes)")
+    parser.add_argument("--num-envs", type=int, default=1,
+                        help="episodes stepped at once per worker (>= 1): 1 = one env per episode with the "
+                             "scenario's solver; N > 1 = the vector env with the exact solver")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -110,6 +127,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--seed-start must be >= 0, got {args.seed_start}")
     if args.workers is not None and args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if not 1 <= args.num_envs <= MAX_NUM_ENVS:
+        parser.error(f"--num-envs must lie in [1, {MAX_NUM_ENVS}], got {args.num_envs}")
     if args.controller == "ppo" and args.model is None:
         parser.error("--controller ppo needs --model PATH (a stable-baselines3 PPO zip)")
     if args.controller != "ppo" and (args.model is not None or args.vecnormalize is not None):
@@ -177,14 +196,47 @@ def _make_env(scenario, shield: bool, mode: str | None):
     return ShieldWrapper(env, mode=mode) if shield else env
 
 
+def _exact(scenario):
+    """``scenario`` with the exact active-set solver (the vector env's)."""
+    return scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
+
+
+def _make_vector_env(scenario, n: int, shield: bool, mode: str | None) -> StationVectorEnv:
+    return StationVectorEnv(n, scenario, shield=mode if shield else None)
+
+
 def _init_worker(config: str, controller: str, shield: bool, mode: str | None, model: str | None,
-                 stats: str | None) -> None:
+                 stats: str | None, num_envs: int = 1) -> None:
     import torch
 
     torch.set_num_threads(1)
     scenario = load_scenario(config)
     policy = PPOPolicy(Path(model), Path(stats), scenario) if controller == "ppo" else None
-    _WORKER.update(env=_make_env(scenario, shield, mode), controller=controller, policy=policy)
+    if num_envs > 1:  # episodes the vector env could not run go to the single path with its solver
+        scenario = _exact(scenario)
+    _WORKER.update(env=_make_env(scenario, shield, mode), controller=controller, policy=policy, scenario=scenario,
+                   shield=shield, mode=mode, num_envs=num_envs, venvs={})
+
+
+def _single_policy(seed: int):
+    """The controller's ``obs -> action`` (3,) for the episode of ``seed``."""
+    controller = _WORKER["controller"]
+    if controller == "ppo":
+        return _WORKER["policy"]
+    if controller == "random":
+        rng = np.random.default_rng(seed)
+        return lambda obs: rng.uniform(-1.0, 1.0, size=3).astype(np.float32)
+    return lambda obs: np.zeros(3, dtype=np.float32)  # nominal (u_ref = 0 through the filter) or zero
+
+
+def _batch_policy(venv: StationVectorEnv):
+    """The controller as a :class:`~stlcbf_gym.evaluation.BatchPolicy` over ``venv``'s sub-envs."""
+    controller = _WORKER["controller"]
+    if controller == "ppo":
+        return StatelessPolicy(_WORKER["policy"])
+    if controller == "random":
+        return RandomBatchPolicy(venv.num_envs, venv.n_steps)
+    return zero_policy(venv.num_envs)
 
 
 def _run(job: tuple[int, bool]):
@@ -194,20 +246,41 @@ def _run(job: tuple[int, bool]):
     reports) gives ``metrics = None`` and its error as text, so the others go on.
     """
     seed, keep_record = job
-    env, controller = _WORKER["env"], _WORKER["controller"]
-    if controller == "ppo":
-        policy = _WORKER["policy"]
-    elif controller == "random":
-        rng = np.random.default_rng(seed)
-        policy = lambda obs: rng.uniform(-1.0, 1.0, size=3).astype(np.float32)  # noqa: E731
-    else:  # nominal (u_ref = 0 through the filter) or zero
-        policy = lambda obs: np.zeros(3, dtype=np.float32)  # noqa: E731
+    env = _WORKER["env"]
     try:
-        record = run_episode(env, policy, seed)
+        record = run_episode(env, _single_policy(seed), seed)
         metrics = episode_metrics(record, env.unwrapped)
     except Exception as err:
         return seed, None, None, None, f"{type(err).__name__}: {err}"
     return seed, metrics, record.filter_time, record if keep_record else None, None
+
+
+def _run_one(job: tuple[int, bool]) -> list[tuple]:
+    return [_run(job)]
+
+
+def _run_batch(job: tuple[tuple[int, ...], int | None]) -> list[tuple]:
+    """The seeds of one job on a vector env of up to ``num_envs`` sub-envs; per seed what
+    :func:`_run` gives (the record kept for the seed ``job[1]``). Should the batch raise
+    (a reset with no free spot, ...), its seeds not yet finished run one by one on the
+    single path with the exact solver (the same episodes), which names the failing seed."""
+    seeds, keep = job
+    n = min(_WORKER["num_envs"], len(seeds))
+    venvs = _WORKER["venvs"]
+    if n not in venvs:
+        venvs[n] = _make_vector_env(_WORKER["scenario"], n, _WORKER["shield"], _WORKER["mode"])
+    venv, base = venvs[n], _WORKER["env"].unwrapped
+    out = []
+    try:
+        for seed, record in run_batched(venv, _batch_policy(venv), seeds):
+            base.reset(seed=seed)  # the episode's layout, for the metrics
+            out.append((seed, episode_metrics(record, base), record.filter_time, record if seed == keep else None,
+                        None))
+    except Exception:
+        del venvs[n]  # a fresh one for the next job
+        done = {r[0] for r in out}
+        out += [_run((seed, seed == keep)) for seed in seeds if seed not in done]
+    return out
 
 
 @dataclass
@@ -231,20 +304,32 @@ class Episodes:
     partial: bool = False
 
 
+def _jobs(seeds: list[int], num_envs: int, workers: int) -> list[tuple]:
+    """The seed batches of the vector engine: up to ``BATCHES_PER_ENV * num_envs`` seeds
+    each, at least one per worker; ``(seeds, the seed whose record is kept)``."""
+    size = max(1, min(BATCHES_PER_ENV * num_envs, -(-len(seeds) // workers)))
+    return [(tuple(seeds[i:i + size]), seeds[0]) for i in range(0, len(seeds), size)]
+
+
 def run_episodes(args, seeds: list[int]) -> Episodes:
     """Run the seeds over a process pool (see :class:`Episodes`)."""
     workers = min(args.workers or _cpus(), len(seeds))
     init = (args.config, args.controller, args.shield, args.mode,
-            str(args.model) if args.model else None, str(args.vecnormalize) if args.vecnormalize else None)
+            str(args.model) if args.model else None, str(args.vecnormalize) if args.vecnormalize else None,
+            args.num_envs)
     results: dict[int, tuple] = {}
     run = Episodes()
     bar = tqdm(total=len(seeds), desc=f"{Path(args.config).stem} {args.controller}/"
                f"{args.mode if args.shield else 'noshield'}", unit="episode", disable=args.no_progress)
-    jobs = [(seed, seed == seeds[0]) for seed in seeds]  # the first episode's record is kept
+    if args.num_envs > 1:
+        fn, jobs = _run_batch, _jobs(seeds, args.num_envs, workers)
+    else:
+        fn, jobs = _run_one, [(seed, seed == seeds[0]) for seed in seeds]  # the first episode's record is kept
     try:
-        for seed, *rest in run_unordered(_run, jobs, workers, _init_worker, init):
-            results[seed] = tuple(rest)
-            bar.update()
+        for batch in run_unordered(fn, jobs, workers, _init_worker, init):
+            for seed, *rest in batch:
+                results[seed] = tuple(rest)
+            bar.update(len(batch))
     except KeyboardInterrupt:
         run.interrupted = True
     except BrokenProcessPool as err:  # a worker was killed (the OOM killer, a signal)
@@ -273,7 +358,7 @@ def _cpus() -> int:
 
 # ----------------------------------------------------------------- compare
 COLUMNS = (
-    ("controller", 10), ("shield", 6), ("mode", 8), ("episodes", 8), ("satisfied [95% CI]", 22), ("collision", 9),
+    ("controller", 10), ("shield", 6), ("mode", 8), ("engine", 6), ("solver", 6), ("episodes", 8), ("satisfied [95% CI]", 22), ("collision", 9),
     ("speed viol.", 11), ("mission time", 12), ("interv. frac.", 13), ("jerk m/s3", 10), ("min d people", 12),
     ("min clear.", 10), ("min b", 8), ("first fallback", 14), ("ladder 0/1/2/3", 22), ("failed", 6),
     ("status", 8),
@@ -325,6 +410,8 @@ class SummaryFile(_Read):
     controller: str
     mode: str | None
     shield: bool | None = None
+    engine: Literal["single", "vector"] | None = None  # None: a summary from before engines were recorded
+    solver: Literal["osqp", "exact"] | None = None  # None: unshielded, or not recorded
     episodes: Count
     satisfaction_rate: Rate | None
     satisfaction_ci: tuple[Rate, Rate] | None = None
@@ -408,7 +495,7 @@ def compare(paths: list[Path]) -> int:
         sat = _fmt(r.satisfaction_rate, ".3f") + (f" [{ci[0]:.3f},{ci[1]:.3f}]" if ci else "")
         shield = r.shield if r.shield is not None else r.mode is not None
         cells = [_printable(r.controller, 10), "on" if shield else "off",
-                 _printable(str(r.mode), 8) if shield else "-", str(r.episodes), sat,
+                 _printable(str(r.mode), 8) if shield else "-", r.engine or "-", r.solver or "-", str(r.episodes), sat,
                  _fmt(r.collision_rate, ".3f"), _fmt(r.speed_violation_rate, ".3f"), _fmt(r.mean_total_time),
                  _fmt(r.intervention_fraction), _fmt(r.mean_jerk), _fmt(r.mean_min_distance_to_people),
                  _fmt(r.min_clearance), _fmt(r.min_barrier), _fmt(first.first_fallback_at if first else None), ladder,
@@ -445,6 +532,8 @@ def main(argv=None) -> int:
     if problem is None:
         try:  # built here once, so that a scenario the env refuses is one error, not a broken worker pool
             _make_env(scenario, args.shield, args.mode)
+            if args.num_envs > 1:
+                _make_vector_env(scenario, 1, args.shield, args.mode)
         except Exception as err:
             problem = f"--config {args.config}: cannot build its environment: {type(err).__name__}: {err}"
     if problem is not None:
@@ -470,7 +559,11 @@ def _evaluate(args, scenario, folder: StagedFolder) -> int:
     if not run.metrics and not run.failed:
         print("error: no episode finished; nothing written", file=sys.stderr)
         return 130 if run.interrupted else 1
+    vector = args.num_envs > 1
     extra = {"model": str(args.model) if args.model else None, "seed_start": args.seed_start,
+             "engine": "vector" if vector else "single",
+             "solver": ("exact" if vector else scenario.filter.solver) if args.shield else None,
+             "num_envs": args.num_envs,
              "failed_episodes": run.failed}
     times = np.concatenate(run.filter_times) if run.filter_times else np.zeros(0)
     summary = summarize(run.metrics, scenario.name, args.controller, args.mode if args.shield else None, times,

@@ -35,7 +35,7 @@ Rates get a 95% Wilson score interval (``scipy.stats.binomtest(...).proportion_c
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterator, Protocol
 
 import numpy as np
 from scipy.stats import binomtest
@@ -105,6 +105,206 @@ def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
     return EpisodeRecord(seed, np.array(times), np.array(states), np.array(speed), np.array(vmax), np.array(b),
                          np.array(ladder, dtype=int), np.array(ftime), np.array(interv), info.get("tasks", []), mode,
                          np.array(flags, dtype=bool), np.array(cost, dtype=float))
+
+
+class BatchPolicy(Protocol):
+    """A policy over the N sub-envs of a :class:`~stlcbf_gym.envs.vector.StationVectorEnv`.
+
+    ``reset(index, seeds)`` is called when sub-envs ``index`` (k,) start the episodes of
+    ``seeds`` (k,) (after their reset); ``policy(obs)`` maps observations (N, obs_dim) to
+    actions (N, 3) (normalised world twists).
+    """
+
+    def reset(self, index: np.ndarray, seeds: np.ndarray) -> None: ...
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+class StatelessPolicy:
+    """A :class:`BatchPolicy` of a function ``obs (N, d) -> actions (N, 3)`` that keeps no
+    per-episode state (the zero action, a deterministic PPO model)."""
+
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray]):
+        self.fn = fn
+
+    def reset(self, index: np.ndarray, seeds: np.ndarray) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.fn(obs)
+
+
+def zero_policy(n: int) -> StatelessPolicy:
+    """The zero action for N sub-envs (under the shield: the paper's nominal controller)."""
+    zeros = np.zeros((n, 3), dtype=np.float32)
+    return StatelessPolicy(lambda obs: zeros)
+
+
+class RandomBatchPolicy:
+    """Uniform actions in ``[-1, 1]^3``, each episode's from ``np.random.default_rng(seed)``,
+    the same stream as one ``rng.uniform(-1, 1, size=3)`` a step (evaluate's ``random``).
+
+    Args:
+        n: sub-envs. n_steps: the most steps an episode takes (each episode's actions
+            are drawn at its start: ``n * n_steps * 12`` bytes).
+    """
+
+    def __init__(self, n: int, n_steps: int):
+        self.actions = np.zeros((n, n_steps, 3), dtype=np.float32)
+        self.step = np.zeros(n, dtype=np.int64)
+        self._rows = np.arange(n)
+
+    def reset(self, index: np.ndarray, seeds: np.ndarray) -> None:
+        for i, seed in zip(index.tolist(), seeds.tolist()):
+            self.actions[i] = np.random.default_rng(seed).uniform(-1.0, 1.0, size=self.actions.shape[1:])
+        self.step[index] = 0
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        actions = self.actions[self._rows, np.minimum(self.step, self.actions.shape[1] - 1)]
+        self.step += 1
+        return actions
+
+
+class SubEnvView:
+    """Sub-env ``i`` of a vector env as a single-robot policy reads it (``env.unwrapped``'s
+    ``state`` (3,), ``time`` s, ``world``, ``scenario``), so that the policies of
+    :mod:`stlcbf_gym.policies` run on it unchanged. ``world`` is the sub-env's layout as a
+    :class:`~stlcbf_gym.world.World`, refreshed by :meth:`new_episode`."""
+
+    def __init__(self, venv, i: int):
+        self.venv, self.i, self.scenario = venv, i, venv.scenario
+        self.new_episode()
+
+    def new_episode(self) -> None:
+        self.world = self.venv.world.world(self.i)
+
+    @property
+    def unwrapped(self) -> "SubEnvView":
+        return self
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.venv.state[self.i]
+
+    @property
+    def time(self) -> float:
+        return float(self.venv.step_index[self.i] * self.venv.dt)
+
+
+class PerEnvPolicies:
+    """A :class:`BatchPolicy` made of one single-robot policy per sub-env (the policies of
+    :mod:`stlcbf_gym.policies`), each acting on a :class:`SubEnvView`.
+
+    Args:
+        venv: the vector env. factory: ``factory(view, seed) -> policy`` for the episode
+            of ``seed`` (called at each episode start; then ``policy.reset(seed)``, as
+            the single path does after ``env.reset``).
+    """
+
+    def __init__(self, venv, factory: Callable):
+        self.factory = factory
+        self.views = [SubEnvView(venv, i) for i in range(venv.num_envs)]
+        self.policies: list = [None] * venv.num_envs
+
+    def reset(self, index: np.ndarray, seeds: np.ndarray) -> None:
+        for i, seed in zip(index.tolist(), seeds.tolist()):
+            self.views[i].new_episode()
+            self.policies[i] = self.factory(self.views[i], seed)
+            self.policies[i].reset(seed)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.array([policy(o) for policy, o in zip(self.policies, obs)], dtype=np.float32)
+
+
+class EpisodeRecorder:
+    """Collects the :class:`EpisodeRecord` of each sub-env's episode from the vector env's
+    batched info, with no Python loop over sub-envs per step (buffers (N, n_steps + 1, ...)
+    float64, about ``80 * N * n_steps`` bytes). The vector shield measures no wall-clock
+    time: ``filter_time`` is NaN (``filter_time_us`` then reports None)."""
+
+    def __init__(self, venv):
+        n, k = venv.num_envs, venv.n_steps + 1
+        self.venv, self._rows = venv, np.arange(n)
+        self.mode = venv.shield
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.times, self.states = np.zeros((n, k)), np.zeros((n, k, 3))
+        self.speed, self.v_max, self.b = np.zeros((n, k)), np.full((n, k), np.nan), np.full((n, k), np.nan)
+        self.ladder = np.full((n, k), -1, dtype=np.int64)
+        self.intervention, self.cost = np.zeros((n, k)), np.zeros((n, k))
+        self.intervened = np.zeros((n, k), dtype=bool)
+
+    def start(self, index: np.ndarray) -> None:
+        """Sub-envs ``index`` (k,) start an episode at the vector env's current state."""
+        self.steps[index] = 0
+        self.times[index, 0] = 0.0
+        self.states[index, 0] = self.venv.state[index]
+
+    def step(self, info: dict) -> None:
+        """Record one step of every sub-env from ``info`` (before the autoreset)."""
+        rows, j = self._rows, self.steps
+        self.times[rows, j + 1] = info["time"]
+        self.states[rows, j + 1] = info["state"]
+        self.speed[rows, j], self.cost[rows, j] = info["speed"], info["cost"]
+        sf = info.get("safety_filter")
+        if sf is not None:
+            self.v_max[rows, j], self.b[rows, j], self.ladder[rows, j] = sf["v_max"], sf["b"], sf["ladder"]
+            self.intervention[rows, j], self.intervened[rows, j] = sf["intervention_norm"], sf["intervened"]
+        self.steps += 1
+
+    def finish(self, i: int, seed: int, info: dict) -> EpisodeRecord:
+        """The record of sub-env ``i``'s episode of ``seed``, which ended at this step."""
+        k = int(self.steps[i])
+        return EpisodeRecord(seed, self.times[i, : k + 1].copy(), self.states[i, : k + 1].copy(),
+                             self.speed[i, :k].copy(), self.v_max[i, :k].copy(), self.b[i, :k].copy(),
+                             self.ladder[i, :k].astype(int), np.full(k, np.nan), self.intervention[i, :k].copy(),
+                             info["tasks"][i], self.mode, self.intervened[i, :k].copy(), self.cost[i, :k].copy())
+
+
+def run_batched(venv, policy: BatchPolicy, seeds, recorder=None) -> Iterator:
+    """Run the episodes of ``seeds`` on the sub-envs of ``venv`` (a
+    :class:`~stlcbf_gym.envs.vector.StationVectorEnv`) and yield each one's result as it ends.
+
+    Each sub-env starts on the next seed of the list and, when its episode ends, takes the
+    next one still waiting (through ``venv.episode_seeds``, which this sets); a sub-env
+    with none left runs on idle until the last episode ends. Sub-env ``i`` on seed ``s``
+    is ``StationEnv.reset(seed=s)`` stepped on its own, so the results do not depend on
+    ``N`` or the order of the seeds (to rounding, 1e-9 of the trajectories).
+
+    Args:
+        policy: a :class:`BatchPolicy`. recorder: ``start(index)``, ``step(info)`` and
+            ``finish(i, seed, info) -> result`` (default :class:`EpisodeRecorder`: the
+            results are :class:`EpisodeRecord`).
+    Yields:
+        ``(seed, result)`` in the order the episodes end.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        return
+    n = venv.num_envs
+    recorder = EpisodeRecorder(venv) if recorder is None else recorder
+    waiting = iter(seeds)
+    running = np.full(n, -1, dtype=np.int64)  # the seed each sub-env runs, -1: idle
+
+    def next_seed(i: int, k: int) -> int:
+        running[i] = next(waiting, -1)
+        return int(running[i]) if running[i] >= 0 else seeds[0]  # an idle sub-env reruns a seed unrecorded
+
+    venv.episode_seeds = next_seed
+    all_envs = np.arange(n)
+    obs, _ = venv.reset()
+    recorder.start(all_envs)
+    policy.reset(all_envs, running.copy())
+    while (running >= 0).any():
+        before = running.copy()
+        obs, _, terminated, truncated, info = venv.step(policy(obs))
+        recorder.step(info)
+        ended = np.flatnonzero(terminated | truncated)
+        for i in ended.tolist():
+            if before[i] >= 0:
+                yield int(before[i]), recorder.finish(i, int(before[i]), info)
+        if ended.size:
+            recorder.start(ended)
+            policy.reset(ended, np.where(running[ended] >= 0, running[ended], seeds[0]))
 
 
 def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:

@@ -34,6 +34,8 @@ from .world import BatchWorld
 REFERENCE_FEASIBLE, BRAKE = -1, -2
 STATUS_NAMES = {REFERENCE_FEASIBLE: "reference_feasible", BRAKE: "brake",
                 **dict(enumerate(active_set.STATUS_NAMES))}
+#: Robots per solver call: bounds the solver's temporaries (about 10 kB per robot).
+CHUNK = 16_384
 
 
 class BatchShield:
@@ -106,7 +108,7 @@ class BatchShield:
         changed = ~np.isnan(self._last_v_max) & (v_max != self._last_v_max)
         if changed.any():
             self.barrier.rebuild_adaptive(changed, t, p, v_max)
-        self._last_v_max = v_max
+        self._last_v_max = v_max.copy()  # reset() writes into it; the report keeps v_max
         omega_ref = np.abs(u_ref @ self.robot._g0[2])
         pos, vel, _ = world.obstacles(t)
         every = np.ones(n, dtype=bool)
@@ -195,12 +197,7 @@ class BatchShield:
             A = np.concatenate([np.concatenate([Az, S], axis=2), tail], axis=1)
             lo_full = np.concatenate([lo, np.zeros((len(sub), qp.n_s))], axis=1)
             hi_full = np.concatenate([hi, np.full((len(sub), qp.n_s), NO_BOUND)], axis=1)
-        if qp.n_s:
-            result = active_set.solve_batch(qp.certifier._H, f, A, lo_full, hi_full)
-        elif self.device is None:  # 3 unknowns: the closed forms
-            result = active_set3.solve_batch3(qp.certifier._H, f, A, lo_full, hi_full)
-        else:
-            result = self._solve_on_device(qp.certifier._H, f, A, lo_full, hi_full)
+        result = self._solve(qp, f, A, lo_full, hi_full)
         x = result.x
         ok = result.solved & np.all(np.isfinite(x), axis=1)
         z = np.where(ok[:, None], x[:, :3], 0.0)
@@ -218,6 +215,23 @@ class BatchShield:
         status[sub] = result.status
         iterations[sub] = result.iterations
         return sub[~ok]
+
+    def _solve(self, qp: SlackQP, f, A, lo, hi) -> active_set.ActiveSetResult:
+        """The rung's QPs (k of them), in chunks of at most :data:`CHUNK` robots (the
+        solver's temporaries grow with k): 3 unknowns by the closed forms, on numpy or
+        ``self.device``; slack rungs by the general solver."""
+        H, k = qp.certifier._H, len(f)
+        if qp.n_s:
+            solve = active_set.solve_batch
+        elif self.device is None:
+            solve = active_set3.solve_batch3
+        else:
+            solve = self._solve_on_device
+        if k <= CHUNK:
+            return solve(H, f, A, lo, hi)
+        parts = [solve(H, f[i:i + CHUNK], A[i:i + CHUNK], lo[i:i + CHUNK], hi[i:i + CHUNK]) for i in range(0, k, CHUNK)]
+        return active_set.ActiveSetResult(*(np.concatenate([getattr(r, field.name) for r in parts])
+                                            for field in dataclasses.fields(parts[0])))
 
     def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
         """solve_batch3 on torch tensors on ``self.device``; the result back in numpy."""

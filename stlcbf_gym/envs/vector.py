@@ -16,7 +16,8 @@ that mode. Its generator is not reseeded: its next episode draws on, like
 
 Info: a dict of arrays with a leading N (Gymnasium's convention): the single env's keys
 (``time``, ``cost``, ``collision``, ``speed_violation``, ``speed``, ``v_max_here``,
-``clearance``, ``mission_satisfied``, ``robustness``, ``mission_failed``), and with the
+``clearance``, ``mission_satisfied``, ``robustness``, ``mission_failed``), ``state``
+(N, 3), each pose at the end of the step (before an autoreset), and with the
 shield ``info["safety_filter"]``, the batched filter report (``ladder``,
 ``solver_status``, ``b``, ``v_max``, ``P_c``, ``stl_slack``, ``intervention_norm``,
 ``intervened``, ``u_ref``, ``u_safe``). ``info["tasks"]`` (an object array, masked by
@@ -181,7 +182,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         info = {"time": t.copy(), "cost": cost, "collision": collision, "speed_violation": speed_violation,
                 "speed": speed, "v_max_here": limit, "clearance": clearance,
                 "mission_satisfied": mission.satisfied.copy(), "robustness": mission.robustness.copy(),
-                "mission_failed": failed.copy()}
+                "mission_failed": failed.copy(), "state": self.state.copy()}
         if report is not None:
             info["safety_filter"] = report
         obs = self._observe()
