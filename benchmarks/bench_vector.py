@@ -1,0 +1,177 @@
+"""Benchmark the batched engine against the single-robot path (prints figures; not a test).
+
+Everything is measured side by side in one run, on the randomised station
+(``configs/train_station_random.yaml``) with uniformly random actions, as steps per
+second of the whole env step (median over ``--repeats`` timed blocks, after a warm-up):
+
+* ``single_osqp_steps_per_s``: ``ShieldWrapper(StationEnv)``, OSQP with the exact certifier
+  (today's single path); ``single_exact_steps_per_s``: the same with ``filter.solver: exact``;
+* ``batch_steps_per_s[N][backend]``: ``StationVectorEnv(N, shield="adaptive")`` with the QPs on
+  numpy, torch CPU and CUDA (where present); ``unshielded_batch_steps_per_s[N]``;
+* ``shielded_batch_over_single_osqp`` and ``shielded_over_unshielded`` at N = 1024 (numpy);
+* ``fallback_cost_1pct``: the shield's time per call at N = 1024 with 1 % of the robots
+  put at an obstacle's centre (every rung fails up to the emergency one) over the same
+  batch without them;
+* ``bytes_per_robot``: the peak memory traced (``tracemalloc``) over building, resetting and
+  stepping a shielded vector env of N = 8192, per robot; ``robots_in_4GB`` follows;
+* ``ppo_fps_vector`` and ``ppo_fps_subproc`` (``--ppo-steps`` > 0): SB3 PPO's env steps/s under the
+  shield with the same rollout size, on the vector env and on today's SubprocVecEnv path.
+
+The last line is one JSON object with these keys.
+
+    python benchmarks/bench_vector.py [--repeats 5] [--sizes 1 64 1024 8192] [--ppo-steps 20000]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
+from stlcbf_gym.envs.vector import StationVectorEnv
+
+CONFIG = CONFIG_DIR / "train_station_random.yaml"
+
+
+def scenario(solver: str) -> dict:
+    data = yaml.safe_load(CONFIG.read_text())
+    data.setdefault("filter", {})["solver"] = solver
+    return data
+
+
+def single_rate(solver: str, steps: int, repeats: int) -> float:
+    """Shielded single-env steps/s (median of ``repeats`` blocks of ``steps``)."""
+    env = ShieldWrapper(StationEnv(scenario(solver)), timing=False)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    rates = []
+    for block in range(repeats + 1):
+        tic = time.perf_counter()
+        for _ in range(steps):
+            _, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, 3))
+            if terminated or truncated:
+                env.reset()
+        if block:  # the first block warms up
+            rates.append(steps / (time.perf_counter() - tic))
+    return float(np.median(rates))
+
+
+def batch_rate(n: int, shield: str | None, device: str | None, steps: int, repeats: int) -> float:
+    """Vector-env steps/s (robot steps: N per call), median of ``repeats`` blocks."""
+    venv = StationVectorEnv(n, CONFIG, shield=shield, device=device)
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1.0, 1.0, (steps, n, 3))
+    rates = []
+    for block in range(repeats + 1):
+        tic = time.perf_counter()
+        for k in range(steps):
+            venv.step(actions[k])
+        if block:
+            rates.append(n * steps / (time.perf_counter() - tic))
+    return float(np.median(rates))
+
+
+def fallback_cost(n: int, repeats: int) -> dict:
+    """The shield's call time with 1 % of the robots on every rung against none."""
+    venv = StationVectorEnv(n, CONFIG, shield="adaptive")
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        venv.step(rng.uniform(-1.0, 1.0, (n, 3)))
+    shield, state, t = venv.filter, venv.state.copy(), venv.time
+    u_ref = rng.uniform(-1.0, 1.0, (n, 3)) * venv.robot.u_max
+    activated = np.zeros_like(venv._activated)
+    falling = state.copy()
+    some = rng.choice(n, max(1, n // 100), replace=False)
+    falling[some, :2] = venv.world.obstacles(t)[0][some, 0]  # at the centre of their first obstacle
+    times, rungs = {}, {}
+    for name, s in (("none", state), ("1pct", falling)):
+        samples = []
+        for _ in range(repeats + 1):
+            tic = time.perf_counter()
+            _, report = shield(s, t, u_ref, activated)
+            samples.append(time.perf_counter() - tic)
+        times[name] = float(np.median(samples[1:]))
+        rungs[name] = np.bincount(report["ladder"], minlength=4).tolist()
+    return {"ratio": times["1pct"] / times["none"], "ms_none": times["none"] * 1e3, "ms_1pct": times["1pct"] * 1e3,
+            "rungs_1pct": rungs["1pct"]}
+
+
+def bytes_per_robot(n: int) -> float:
+    tracemalloc.start()
+    venv = StationVectorEnv(n, CONFIG, shield="adaptive")
+    venv.reset(seed=0)
+    venv.step(np.zeros((n, 3)))
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    del venv
+    return peak / n
+
+
+def devices() -> list[tuple[str, str | None]]:
+    out = [("numpy", None), ("torch_cpu", "cpu")]
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            out.append(("cuda", "cuda"))
+    except ImportError:
+        pass
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
+    parser.add_argument("--ppo-steps", type=int, default=0, help="env steps per PPO measurement (0: skip)")
+    args = parser.parse_args()
+
+    result: dict = {"machine": f"{platform.processor() or platform.machine()}, {platform.python_version()}"}
+    result["single_osqp_steps_per_s"] = single_rate("osqp", 500, args.repeats)
+    result["single_exact_steps_per_s"] = single_rate("exact", 500, args.repeats)
+    result["batch_steps_per_s"], result["unshielded_batch_steps_per_s"] = {}, {}
+    for n in args.sizes:
+        steps = max(5, min(200, 20_000 // n))
+        result["batch_steps_per_s"][n] = {name: batch_rate(n, "adaptive", dev, steps, args.repeats)
+                                          for name, dev in devices()}
+        result["unshielded_batch_steps_per_s"][n] = batch_rate(n, None, None, steps, args.repeats)
+        print(f"N = {n}: {result['batch_steps_per_s'][n]}, unshielded {result['unshielded_batch_steps_per_s'][n]:.0f}",
+              file=sys.stderr)
+    if 1024 in result["batch_steps_per_s"]:
+        shielded = result["batch_steps_per_s"][1024]["numpy"]
+        result["shielded_batch_over_single_osqp"] = shielded / result["single_osqp_steps_per_s"]
+        result["shielded_over_unshielded"] = shielded / result["unshielded_batch_steps_per_s"][1024]
+        result["fallback_cost_1pct"] = fallback_cost(1024, args.repeats)
+    result["bytes_per_robot"] = bytes_per_robot(8192)
+    result["robots_in_4GB"] = int(4e9 / result["bytes_per_robot"])
+    if args.ppo_steps:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from ppo_fps import measure
+
+        result["ppo_fps_vector"] = measure("vector", args.ppo_steps)
+        result["ppo_fps_subproc"] = measure("subproc", args.ppo_steps)
+
+    print(f"{'path':<28}{'N':>7}{'numpy':>12}{'torch_cpu':>12}{'cuda':>12}{'unshielded':>12}   (steps/s)")
+    print(f"{'single, OSQP + certifier':<28}{1:>7}{result['single_osqp_steps_per_s']:>12,.0f}")
+    print(f"{'single, exact':<28}{1:>7}{result['single_exact_steps_per_s']:>12,.0f}")
+    for n, rates in result["batch_steps_per_s"].items():
+        cells = "".join(f"{rates[k]:>12,.0f}" if k in rates else f"{'-':>12}" for k in ("numpy", "torch_cpu", "cuda"))
+        print(f"{'vector env, shielded':<28}{n:>7}{cells}{result['unshielded_batch_steps_per_s'][n]:>12,.0f}")
+    for key in ("shielded_batch_over_single_osqp", "shielded_over_unshielded", "fallback_cost_1pct",
+                "bytes_per_robot", "robots_in_4GB", "ppo_fps_vector", "ppo_fps_subproc"):
+        if key in result:
+            print(f"{key}: {result[key]}")
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
