@@ -358,10 +358,10 @@ def _cpus() -> int:
 
 # ----------------------------------------------------------------- compare
 COLUMNS = (
-    ("controller", 10), ("shield", 6), ("mode", 8), ("engine", 6), ("solver", 6), ("episodes", 8), ("satisfied [95% CI]", 22), ("collision", 9),
+    ("controller", 10), ("shield", 6), ("mode", 8), ("episodes", 8), ("satisfied [95% CI]", 22), ("collision", 9),
     ("speed viol.", 11), ("mission time", 12), ("interv. frac.", 13), ("jerk m/s3", 10), ("min d people", 12),
     ("min clear.", 10), ("min b", 8), ("first fallback", 14), ("ladder 0/1/2/3", 22), ("failed", 6),
-    ("status", 8),
+    ("status", 8), ("engine", 6), ("solver", 6),
 )
 SCENARIO_WIDTH = 22
 
@@ -495,11 +495,11 @@ def compare(paths: list[Path]) -> int:
         sat = _fmt(r.satisfaction_rate, ".3f") + (f" [{ci[0]:.3f},{ci[1]:.3f}]" if ci else "")
         shield = r.shield if r.shield is not None else r.mode is not None
         cells = [_printable(r.controller, 10), "on" if shield else "off",
-                 _printable(str(r.mode), 8) if shield else "-", r.engine or "-", r.solver or "-", str(r.episodes), sat,
+                 _printable(str(r.mode), 8) if shield else "-", str(r.episodes), sat,
                  _fmt(r.collision_rate, ".3f"), _fmt(r.speed_violation_rate, ".3f"), _fmt(r.mean_total_time),
                  _fmt(r.intervention_fraction), _fmt(r.mean_jerk), _fmt(r.mean_min_distance_to_people),
                  _fmt(r.min_clearance), _fmt(r.min_barrier), _fmt(first.first_fallback_at if first else None), ladder,
-                 str(len(r.failed_episodes)), "partial" if r.partial else "complete"]
+                 str(len(r.failed_episodes)), "partial" if r.partial else "complete", r.engine or "-", r.solver or "-"]
         print(f"{_printable(r.scenario, SCENARIO_WIDTH):{SCENARIO_WIDTH}s} "
               + " ".join(f"{c:>{w}s}" for c, (_, w) in zip(cells, COLUMNS)) + f"  {missed}")
     return 0

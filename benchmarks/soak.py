@@ -32,6 +32,12 @@ it whatever the filter does (see ``--fast-people``).
     python benchmarks/soak.py --episodes 10000 --workers 2 [--dt 0.01] [--horizon-scale 1]
         [--policies random,chase_person,ram,flip,extremes] [--mode adaptive]
         [--seed-start 1000000] [--fast-people] [--progress] [--journal results/soak/journal.jsonl]
+        [--num-envs 1] [--solver osqp|exact]
+
+``--num-envs N > 1`` steps up to N episodes at once in each worker on the vector env
+(:func:`run_episodes_vector`, the exact solver): each episode's record equals the single
+path's with ``--solver exact`` (counts exactly, minima and ratios to 1e-9). The vector
+shield reports a solver fault only as the brake, the exact solver's one fault.
 
 With ``--journal`` every finished episode is recorded at once (:class:`Journal`), and the
 same command run again resumes where an interrupt (Ctrl-C, a lost session) left off; the
@@ -65,11 +71,16 @@ from tqdm import tqdm
 from stlcbf_gym import CONFIG_DIR, Scenario, ScenarioError, ShieldWrapper, StationEnv
 from stlcbf_gym.atomic import lock_exclusive
 from stlcbf_gym.config_files import format_validation_errors
+from stlcbf_gym.core.shield import BRAKE
+from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.evaluation import PerEnvPolicies, run_batched
 from stlcbf_gym.parallel import run_unordered
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, make_policy
 
 DEFAULT_POLICIES = ("random",) + tuple(ADVERSARIAL)
 DEFAULT_SEED_START = 1_000_000
+BATCHES_PER_ENV = 4  # episodes per sub-env in a vector chunk, so that their ends even out
+MAX_NUM_ENVS = 65_536
 FAULT_MARKERS = ("rejected", "solver error", "invalid data", "braking")
 
 #: Random placement of the soak's station: centres 2 m or more inside the walls, people
@@ -84,7 +95,7 @@ FAST_PLACEMENT = {"region": {"x": [2.0, 32.0], "y": [2.0, 16.0]}, "n_static": 3,
 
 
 def randomised_station(dt: float | None = None, horizon_scale: float = 1.0, fast_people: bool = False,
-                       start_perturbation: float = 0.3) -> Scenario:
+                       start_perturbation: float = 0.3, solver: str = "osqp") -> Scenario:
     """The train station with seeded random obstacles and start (a new draw every reset).
 
     Args:
@@ -94,12 +105,14 @@ def randomised_station(dt: float | None = None, horizon_scale: float = 1.0, fast
             places, for short CI runs).
         fast_people: use the package's default placement bounds (people up to 1.86 m/s).
         start_perturbation: half-width of the start box, m.
+        solver: the filter's QP solver, ``"osqp"`` or ``"exact"`` (the vector env's).
     """
     data = yaml.safe_load((CONFIG_DIR / "train_station.yaml").read_text())
     data["name"] = "train_station_random"
     if dt is not None:
         data["dt"] = float(dt)
     data["robot"]["start_perturbation"] = start_perturbation
+    data.setdefault("filter", {})["solver"] = solver
     data["obstacles"] = {"placement": "random",
                          "random": copy.deepcopy(FAST_PLACEMENT if fast_people else RANDOM_PLACEMENT)}
     if horizon_scale != 1.0:
@@ -111,62 +124,156 @@ def randomised_station(dt: float | None = None, horizon_scale: float = 1.0, fast
     return Scenario.from_dict(data, source="randomised_station")
 
 
+class Counts:
+    """The soak's counts (module docstring) of N episodes at once, a step at a time over
+    arrays (N,): the single path is N = 1, the vector env's sub-envs N > 1.
+
+    Args:
+        n: episodes in flight. scenario: their scenario (the walls, the robot's radius).
+    """
+
+    def __init__(self, n: int, scenario: Scenario):
+        m = scenario.map
+        self.walls, self.body_radius = (m.x.low, m.x.high, m.y.low, m.y.high), scenario.robot.body_radius
+        self._rows = np.arange(n)
+        self.steps, self.collisions, self.speed_violations = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        self.uncovered, self.negative, self.faults = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        self.ladder = np.zeros((n, 4), dtype=np.int64)
+        self.min_clearance, self.min_wall_clearance, self.min_b = (np.full(n, math.inf) for _ in range(3))
+        self.max_speed_ratio = np.zeros(n)
+        self.covered = np.zeros(n, dtype=bool)  # a rung 2/3 step since b was last >= 0
+
+    def start(self, index: np.ndarray) -> None:
+        """Episodes start on rows ``index`` (k,): their counts are cleared."""
+        for counts in (self.steps, self.collisions, self.speed_violations, self.uncovered, self.negative, self.faults,
+                       self.ladder):
+            counts[index] = 0
+        for low in (self.min_clearance, self.min_wall_clearance, self.min_b):
+            low[index] = math.inf
+        self.max_speed_ratio[index] = 0.0
+        self.covered[index] = False
+
+    def step(self, ladder, b, collision, speed_violation, clearance, xy, v_max_here, speed, fault) -> None:
+        """One step of every row: the rung (N,) int, the filter's ``b`` (N,) m, the plant's
+        collision and speed-violation flags (N,), clearance (N,) m, the pose's position
+        (N, 2) m at the step's end, the limit where the robot is (N,) m/s, its speed (N,)
+        m/s, and whether the accepted rung reports a solver fault (N,) bool."""
+        self.steps += 1
+        self.ladder[self._rows, ladder] += 1
+        self.collisions += collision
+        self.speed_violations += speed_violation
+        np.minimum(self.min_clearance, clearance, out=self.min_clearance)
+        (x_low, x_high, y_low, y_high), L = self.walls, self.body_radius
+        x, y = xy[:, 0], xy[:, 1]
+        for gap in (x - x_low - L, x_high - x - L, y - y_low - L, y_high - y - L):
+            np.minimum(self.min_wall_clearance, gap, out=self.min_wall_clearance)
+        ratio = np.divide(speed, v_max_here, out=np.zeros(len(speed)), where=v_max_here > 0)
+        np.maximum(self.max_speed_ratio, ratio, out=self.max_speed_ratio)
+        self.faults += fault
+        self.covered |= ladder >= 2
+        finite = np.isfinite(b)
+        np.minimum(self.min_b, np.where(finite, b, math.inf), out=self.min_b)
+        negative = finite & (b < 0.0)
+        self.negative += negative
+        self.uncovered += negative & ~self.covered
+        self.covered &= ~(finite & (b >= 0.0) & (ladder < 2))
+
+    def result(self, i: int, policy: str, seed: int, satisfied: bool, exception: str | None) -> dict:
+        """Row ``i``'s episode as a journal record (JSON-ready)."""
+        return {"policy": policy, "seed": seed, "steps": int(self.steps[i]), "collisions": int(self.collisions[i]),
+                "speed_violations": int(self.speed_violations[i]),
+                "uncovered_negative_b_steps": int(self.uncovered[i]), "negative_b_steps": int(self.negative[i]),
+                "ladder_counts": self.ladder[i].tolist(), "solver_faults": int(self.faults[i]),
+                "min_clearance": float(self.min_clearance[i]), "min_wall_clearance": float(self.min_wall_clearance[i]),
+                "min_b": float(self.min_b[i]), "max_speed_ratio": float(self.max_speed_ratio[i]),
+                "satisfied": bool(satisfied), "exception": exception}
+
+
 def run_episode(scenario: Scenario, policy_name: str, seed: int, mode: str = "adaptive",
                 record: bool = False) -> dict:
-    """One shielded episode; returns its counts (and the per-step trace if ``record``)."""
+    """One shielded episode (the scenario's solver); returns its counts (and the per-step trace if ``record``)."""
     env = ShieldWrapper(StationEnv(scenario), mode=mode, timing=False)
     policy = make_policy(policy_name, env, seed)
     obs, _ = env.reset(seed=seed)
     policy.reset(seed)
-    out = {"policy": policy_name, "seed": seed, "steps": 0, "collisions": 0, "speed_violations": 0,
-           "uncovered_negative_b_steps": 0, "negative_b_steps": 0, "ladder_counts": [0, 0, 0, 0],
-           "solver_faults": 0, "min_clearance": math.inf, "min_wall_clearance": math.inf, "min_b": math.inf,
-           "max_speed_ratio": 0.0,
-           "satisfied": False, "exception": None}
+    counts = Counts(1, scenario)
+    satisfied, exception = False, None
     trace = []
-    covered = False
-    m, L = scenario.map, scenario.robot.body_radius
     try:
         while True:
             obs, _, terminated, truncated, info = env.step(policy(obs))
             sf = info["safety_filter"]
             rung, b = int(sf["ladder"]), float(sf["b"])
-            out["steps"] += 1
-            out["ladder_counts"][rung] += 1
-            out["collisions"] += bool(info["collision"])
-            out["speed_violations"] += bool(info["speed_violation"])
-            out["min_clearance"] = min(out["min_clearance"], float(info["clearance"]))
-            x, y = env.unwrapped.state[:2]
-            out["min_wall_clearance"] = min(out["min_wall_clearance"],
-                                            x - m.x.low - L, m.x.high - x - L, y - m.y.low - L, m.y.high - y - L)
-            if info["v_max_here"] > 0:
-                out["max_speed_ratio"] = max(out["max_speed_ratio"], info["speed"] / info["v_max_here"])
-            if any(m in sf["solver_status"] for m in FAULT_MARKERS):
-                out["solver_faults"] += 1
-            if rung >= 2:
-                covered = True
-            if np.isfinite(b):
-                out["min_b"] = min(out["min_b"], b)
-                if b < 0.0:
-                    out["negative_b_steps"] += 1
-                    out["uncovered_negative_b_steps"] += not covered
-                elif rung < 2:
-                    covered = False
+            counts.step(np.array([rung]), np.array([b]), np.array([bool(info["collision"])]),
+                        np.array([bool(info["speed_violation"])]), np.array([float(info["clearance"])]),
+                        env.unwrapped.state[None, :2], np.array([float(info["v_max_here"])]),
+                        np.array([float(info["speed"])]),
+                        np.array([any(m in sf["solver_status"] for m in FAULT_MARKERS)]))
             if record:
                 trace.append((env.unwrapped.time, *env.unwrapped.state, rung, b, float(info["clearance"])))
             if terminated or truncated:
-                out["satisfied"] = bool(info["mission_satisfied"])
+                satisfied = bool(info["mission_satisfied"])
                 break
     except Exception as err:  # counted, never hidden
-        out["exception"] = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=4)}"
+        exception = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=4)}"
+    out = counts.result(0, policy_name, seed, satisfied, exception)
     if record:
         out["trace"] = trace
     return out
 
 
+class _VectorCounts:
+    """:func:`~stlcbf_gym.evaluation.run_batched`'s recorder of soak counts: the vector
+    env's batched info into :class:`Counts`. A solver fault there is the brake (the exact
+    solver's only fault: a rung that no solve satisfies, the emergency rung included)."""
+
+    def __init__(self, venv, policy_of: dict[int, str]):
+        self.counts, self.policy_of = Counts(venv.num_envs, venv.scenario), policy_of
+
+    def start(self, index: np.ndarray) -> None:
+        self.counts.start(index)
+
+    def step(self, info: dict) -> None:
+        sf = info["safety_filter"]
+        self.counts.step(sf["ladder"].astype(np.int64), sf["b"], info["collision"], info["speed_violation"],
+                         info["clearance"], info["state"][:, :2], info["v_max_here"], info["speed"],
+                         sf["solver_status"] == BRAKE)
+
+    def finish(self, i: int, seed: int, info: dict) -> dict:
+        return self.counts.result(i, self.policy_of[seed], seed, bool(info["mission_satisfied"][i]), None)
+
+
+def run_episodes_vector(scenario: Scenario, jobs: list[tuple[str, int]], mode: str = "adaptive",
+                        num_envs: int = 64):
+    """The episodes ``jobs`` ((policy, seed) each) on a vector env of up to ``num_envs``
+    sub-envs, each policy acting on its sub-env (:class:`~stlcbf_gym.evaluation.PerEnvPolicies`);
+    yields each episode's counts as it ends, the same as :func:`run_episode` with the
+    exact solver gives (floats to 1e-9). Should the batch raise, the episodes not yet
+    finished run one by one through :func:`run_episode` (exact solver), which records the error."""
+    policy_of = dict((seed, name) for name, seed in jobs)
+    venv = StationVectorEnv(min(num_envs, len(jobs)), scenario, shield=mode)
+    policies = PerEnvPolicies(venv, lambda view, seed: make_policy(policy_of[seed], view, seed))
+    done = set()
+    try:
+        for seed, episode in run_batched(venv, policies, [seed for _, seed in jobs], _VectorCounts(venv, policy_of)):
+            done.add(seed)
+            yield episode
+    except Exception:
+        exact = _exact(scenario)
+        for name, seed in jobs:
+            if seed not in done:
+                yield run_episode(exact, name, seed, mode)
+
+
+def _exact(scenario: Scenario) -> Scenario:
+    return scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
+
+
 def _run_chunk(args) -> list[dict]:
-    dt, horizon_scale, fast_people, mode, jobs = args
-    scenario = randomised_station(dt, horizon_scale, fast_people)
+    dt, horizon_scale, fast_people, mode, solver, num_envs, jobs = args
+    scenario = randomised_station(dt, horizon_scale, fast_people, solver=solver)
+    if num_envs > 1:
+        return list(run_episodes_vector(scenario, jobs, mode, num_envs))
     return [run_episode(scenario, name, seed, mode) for name, seed in jobs]
 
 
@@ -223,8 +330,9 @@ def aggregate(results: list[dict], wall_s: float) -> dict:
 
 def code_fingerprint() -> str:
     """sha256 (hex, 16 chars) of the code a soak episode runs: the package's sources, its
-    configs, this script's episode code (:func:`randomised_station`, :func:`run_episode`,
-    the placements) and the numpy/osqp/scipy versions. A journal written by other code is
+    configs, this script's episode code (:func:`randomised_station`, :class:`Counts`,
+    :func:`run_episode`, :func:`run_episodes_vector`, the placements) and the
+    numpy/osqp/scipy versions. A journal written by other code is
     never resumed; edits elsewhere (README, tests, this script's CLI) do not count. Every
     module counts, even those an episode does not import (``rl.py``): conservative on
     purpose, as a soak's figures must describe the code that produced them."""
@@ -236,7 +344,8 @@ def code_fingerprint() -> str:
     digest = hashlib.sha256()
     for path in sorted([*package.rglob("*.py"), *CONFIG_DIR.glob("*.yaml")]):
         digest.update(str(path.relative_to(package.parent)).encode() + b"\0" + path.read_bytes())
-    for part in (inspect.getsource(randomised_station), inspect.getsource(run_episode),
+    episode_code = (randomised_station, Counts, run_episode, _VectorCounts, run_episodes_vector, _exact)
+    for part in (*map(inspect.getsource, episode_code),
                  json.dumps([RANDOM_PLACEMENT, FAST_PLACEMENT, FAULT_MARKERS], sort_keys=True)):
         digest.update(part.encode())
     for dist in ("numpy", "osqp", "scipy"):
@@ -436,8 +545,16 @@ class Journal:
 def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale: float = 1.0,
          policies=DEFAULT_POLICIES, mode: str = "adaptive", seed_start: int = DEFAULT_SEED_START,
          fast_people: bool = False, progress: bool = False, journal: str | Path | None = None,
-         report_only: bool = False) -> dict:
+         report_only: bool = False, num_envs: int = 1, solver: str | None = None) -> dict:
     """Run the soak and return :func:`aggregate`'s dict (``wall_s`` included).
+
+    ``num_envs`` 1 runs each episode on its own env with ``solver`` (default ``"osqp"``);
+    ``num_envs`` > 1 runs up to that many at once in each worker on the vector env, whose
+    solver is the exact one (``solver`` must then be None or ``"exact"``). A journal
+    records the engine (``single``/``vector``) and the solver in its settings: the two
+    engines agree to rounding (1e-9), not bit for bit, so a journal is resumed and
+    replayed by the engine that wrote it (with any ``num_envs``: each episode is seeded
+    and stepped on its own).
 
     With ``journal``, finished episodes are recorded as they end and a re-run with the same
     arguments skips them (:class:`Journal`); ``wall_s`` then sums every run's wall time.
@@ -446,18 +563,21 @@ def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale
     """
     if report_only and journal is None:
         raise ValueError("report_only needs a journal")
+    engine = engine_of(num_envs)
+    solver = solver_of(num_envs, solver)
     policies = tuple(policies)
     jobs = [(policies[i % len(policies)], seed_start + i) for i in range(episodes)]
     record = None
     if journal is not None:
         settings = {"dt": dt, "horizon_scale": horizon_scale, "policies": list(policies), "mode": mode,
-                    "seed_start": seed_start, "fast_people": fast_people}
+                    "seed_start": seed_start, "fast_people": fast_people, "engine": engine, "solver": solver}
         record = Journal(journal, settings, read_only=report_only)
     wanted = {seed for _, seed in jobs}
     results = [] if record is None else [e for s, e in record.done.items() if s in wanted]
     todo = [] if report_only else [job for job in jobs if record is None or job[1] not in record.done]
-    chunk = 5
-    chunks = [(dt, horizon_scale, fast_people, mode, todo[i:i + chunk]) for i in range(0, len(todo), chunk)]
+    chunk = 5 if num_envs == 1 else max(1, min(BATCHES_PER_ENV * num_envs, -(-len(todo) // workers)))
+    chunks = [(dt, horizon_scale, fast_people, mode, solver, num_envs, todo[i:i + chunk])
+              for i in range(0, len(todo), chunk)]
     tic = time.perf_counter()
     partial = False
     bar = tqdm(total=episodes, initial=len(results), desc="soak", unit="episode", disable=not progress)
@@ -484,24 +604,44 @@ def soak(episodes: int, workers: int = 1, dt: float | None = None, horizon_scale
 
 
 def replay(results: list[dict], count: int, dt: float | None = None, horizon_scale: float = 1.0,
-           fast_people: bool = False, mode: str = "adaptive") -> list[int]:
-    """Re-run ``count`` recorded episodes with this code; return the seeds whose counts
-    differ from the record in any way (floats compared exactly). The episodes are spread
+           fast_people: bool = False, mode: str = "adaptive", num_envs: int = 1,
+           solver: str | None = None) -> list[int]:
+    """Re-run ``count`` recorded episodes with this code, on the engine and solver that
+    ``num_envs`` and ``solver`` give (:func:`soak`); return the seeds whose counts differ
+    from the record in any way (floats compared exactly). The episodes are spread
     evenly over each policy's seeds, the policies in turn (a plain stride over the seeds
     would pick one policy only: they alternate with the seed)."""
     if count < 1 or not results:
         return []
-    scenario = randomised_station(dt, horizon_scale, fast_people)
+    scenario = randomised_station(dt, horizon_scale, fast_people, solver=solver_of(num_envs, solver))
     groups = [[r for r in results if r["policy"] == name] for name in dict.fromkeys(r["policy"] for r in results)]
     share = -(-count // len(groups))  # per policy, rounded up
     spread = [group[:: max(1, len(group) // share)][:share] for group in groups]
     picked = [r for turn in zip_longest(*spread) for r in turn if r is not None][:count]
-    differ = []
-    for old in picked:
-        new = run_episode(scenario, old["policy"], old["seed"], mode)
-        if any(old[key] != new[key] for key in new):
-            differ.append(old["seed"])
-    return differ
+    jobs = [(old["policy"], old["seed"]) for old in picked]
+    rerun = run_episodes_vector(scenario, jobs, mode, num_envs) if num_envs > 1 else \
+        (run_episode(scenario, name, seed, mode) for name, seed in jobs)
+    new_of = {new["seed"]: new for new in rerun}
+    return [old["seed"] for old in picked if any(old[key] != value for key, value in new_of[old["seed"]].items())]
+
+
+def engine_of(num_envs: int) -> str:
+    """``"single"`` (one env per episode) for ``num_envs`` 1, else ``"vector"``."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    return "single" if num_envs == 1 else "vector"
+
+
+def solver_of(num_envs: int, solver: str | None) -> str:
+    """The filter's solver: ``solver`` (default ``"osqp"``) on the single engine; the vector
+    env's exact solver otherwise (ValueError for ``"osqp"`` there)."""
+    if solver not in (None, "osqp", "exact"):
+        raise ValueError(f"solver must be 'osqp' or 'exact', got {solver!r}")
+    if engine_of(num_envs) == "vector":
+        if solver == "osqp":
+            raise ValueError(f"num_envs = {num_envs} runs the vector env, whose solver is 'exact', not 'osqp'")
+        return "exact"
+    return solver or "osqp"
 
 
 def plot_soak(results: list[dict], path: str | Path) -> None:
@@ -559,6 +699,11 @@ def main(argv=None) -> int:
                         help="seed of episode 0 (default 1000000, disjoint from the tests' seeds)")
     parser.add_argument("--fast-people", action="store_true",
                         help="people up to 1.86 m/s (faster than the robot may move near them)")
+    parser.add_argument("--num-envs", type=int, default=1,
+                        help="episodes stepped at once per worker (>= 1): 1 = one env per episode; N > 1 = the "
+                             "vector env (exact solver)")
+    parser.add_argument("--solver", choices=("osqp", "exact"), default=None,
+                        help="the filter's QP solver (default: osqp with --num-envs 1; --num-envs N > 1 is exact)")
     parser.add_argument("--progress", action="store_true", help="a progress bar on stderr")
     parser.add_argument("--journal", type=Path, default=None,
                         help="record each finished episode in this JSON-lines file and skip, on a re-run with the "
@@ -576,6 +721,11 @@ def main(argv=None) -> int:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if not 1 <= args.num_envs <= MAX_NUM_ENVS:
+        parser.error(f"--num-envs must lie in [1, {MAX_NUM_ENVS}], got {args.num_envs}")
+    if args.num_envs > 1 and args.solver == "osqp":
+        parser.error(f"--num-envs {args.num_envs} runs the vector env, whose solver is exact: --solver osqp needs "
+                     f"--num-envs 1")
     if args.seed_start < 0:
         parser.error(f"--seed-start must be >= 0, got {args.seed_start}")
     if args.dt is not None and not args.dt > 0:
@@ -596,13 +746,14 @@ def main(argv=None) -> int:
         parser.error(f"--replay must be >= 0, got {args.replay}")
     try:
         result = soak(args.episodes, args.workers, args.dt, args.horizon_scale, args.policies, args.mode,
-                      args.seed_start, args.fast_people, args.progress, args.journal, args.report)
+                      args.seed_start, args.fast_people, args.progress, args.journal, args.report, args.num_envs,
+                      args.solver)
         if args.report and result["journal_code"] != (code := code_fingerprint()):
             print(f"note: the journal was written by code {result['journal_code']}; this code is {code}",
                   file=sys.stderr)
         if args.replay and result["episode_results"]:
             differ = replay(result["episode_results"], args.replay, args.dt, args.horizon_scale, args.fast_people,
-                            args.mode)
+                            args.mode, args.num_envs, args.solver)
             replayed = min(args.replay, len(result["episode_results"]))
             print(f"replay: {replayed - len(differ)} of {replayed} episodes identical with this code"
                   + (f"; differ: seeds {differ}" if differ else ""))
@@ -611,7 +762,8 @@ def main(argv=None) -> int:
         return 2
     print(f"soak: {result['episodes']} episodes ({result['steps']} steps), dt "
           f"{args.dt if args.dt is not None else 0.01} s, mission x{args.horizon_scale}, mode {args.mode}, "
-          f"{args.workers} workers, {result['wall_s']:.1f} s")
+          f"{engine_of(args.num_envs)} engine ({args.num_envs} env(s) per worker, solver "
+          f"{solver_of(args.num_envs, args.solver)}), {args.workers} workers, {result['wall_s']:.1f} s")
     print(f"collisions {result['collisions']}, speed violations {result['speed_violations']}, "
           f"uncovered b < 0 steps {result['uncovered_negative_b_steps']} (all b < 0 steps {result['negative_b_steps']}), "
           f"exceptions {result['exceptions']}, solver faults {result['solver_faults']}")

@@ -92,7 +92,7 @@ def test_soak_journal_that_cannot_be_used(tmp_path, capsys, kind):
         expected = "not a regular file"
     else:
         settings = {"dt": 0.2, "horizon_scale": 0.3, "policies": list(soak.DEFAULT_POLICIES), "mode": "adaptive",
-                    "seed_start": 1_000_000, "fast_people": False}
+                    "seed_start": 1_000_000, "fast_people": False, "engine": "single", "solver": "osqp"}
         header = {"soak_journal": 1, "settings": settings, "code": soak.code_fingerprint()}
         journal.write_text(json.dumps(header) + "\n{not json\n")
         expected = "line 2 is not an episode record"

@@ -147,6 +147,15 @@ def test_failed_resets_in_a_batch_are_recorded_and_the_others_go_on(tmp_path, ca
     assert summary["seeds"] == [s for s in range(8) if s not in fails]
 
 
+def columns(line: str) -> dict:
+    """The cells of one --compare line by column name (fixed widths, one space apart)."""
+    cells, start = {}, evaluate.SCENARIO_WIDTH + 1
+    for name, width in evaluate.COLUMNS:
+        cells[name] = line[start:start + width].strip()
+        start += width + 1
+    return cells
+
+
 def test_compare_shows_engine_and_solver(tmp_path, capsys):
     summary = evaluate_run(tmp_path, "train_station.yaml", "nominal", True, num_envs=2, episodes=2)
     path = tmp_path / "vector.json"
@@ -155,13 +164,10 @@ def test_compare_shows_engine_and_solver(tmp_path, capsys):
     old.write_text(json.dumps({k: v for k, v in summary.items() if k not in ("engine", "solver")}))
     capsys.readouterr()
     assert evaluate.main(["--compare", str(path), str(old)]) == 0
-    lines = capsys.readouterr().out.splitlines()
-    header = lines[0].split()
-    assert "engine" in header and "solver" in header
-    cells = lines[1].split()
-    assert cells[header.index("engine")] == "vector" and cells[header.index("solver")] == "exact"
-    old_cells = lines[2].split()
-    assert old_cells[header.index("engine")] == "-" and old_cells[header.index("solver")] == "-"
+    header, new_row, old_row = (columns(line) for line in capsys.readouterr().out.splitlines()[:3])
+    assert (header["engine"], header["solver"]) == ("engine", "solver")
+    assert (new_row["engine"], new_row["solver"]) == ("vector", "exact")
+    assert (old_row["engine"], old_row["solver"]) == ("-", "-")
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(dict(summary, engine="warp")))
     assert evaluate.main(["--compare", str(bad)]) == 2
