@@ -27,7 +27,9 @@ steps N episodes at once in each worker on the vector env
 (:class:`~stlcbf_gym.envs.vector.StationVectorEnv`, the exact active-set solver;
 :func:`~stlcbf_gym.evaluation.run_batched`): every episode's metrics equal the single
 path's with ``filter.solver: exact`` (to 1e-9), but the vector shield measures no
-filter time (``filter_time_us`` is None). ``summary.json`` records ``engine``
+filter time (``filter_time_us`` is None). PPO acts on the whole batch at once: its float32
+actions agree with one-at-a-time ones to rounding (about 1e-7), not bit for bit, so
+PPO episodes on the two engines agree closely, not to 1e-9. ``summary.json`` records ``engine``
 (``single`` or ``vector``), ``solver`` (``osqp`` or ``exact``) and ``num_envs``. The summary and PNGs
 (trajectory, speed, and barrier when shielded: of the first episode) go to ``--out``
 (default ``results/<scenario>_<controller>_<mode or noshield>``).
