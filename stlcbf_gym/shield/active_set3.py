@@ -293,8 +293,8 @@ def _basis(xp, normals, k, e_x):
     b2 = xp.where(low, t2, xp.where((k == 2)[None], _cross(n0, n1), n2))
     cofactors = _cross(xp.stack([b1, b2, b0], axis=1), xp.stack([b2, b0, b1], axis=1))  # B_{i+1} x B_{i+2}
     det = xp.sum(b0 * cofactors[:, 0], axis=0)
-    # det = 0 only in lanes whose basis is degenerate and unused (they warned in training)
-    return xp.stack([b0, b1, b2], axis=1), cofactors / xp.where(det == 0.0, 1.0, det)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate lane's NaNs stay NaN, silently
+        return xp.stack([b0, b1, b2], axis=1), cofactors / det
 
 
 def _inverse_cholesky(xp, H):
