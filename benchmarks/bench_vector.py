@@ -1,8 +1,10 @@
 """Benchmark the batched engine against the single-robot path (prints figures; not a test).
 
-Everything is measured side by side in one run, on the randomised station
-(``configs/train_station_random.yaml``) with uniformly random actions, as steps per
-second of the whole env step (median over ``--repeats`` timed blocks, after a warm-up):
+Everything is measured side by side in one run, as steps per second of the whole env
+step (median over ``--repeats`` timed blocks, after a warm-up), on one of two workloads:
+``--workload random`` (default), the randomised station (``configs/train_station_random.yaml``)
+with uniformly random actions, or ``--workload nominal``, the paper's train station
+(``configs/train_station.yaml``) with the zero action (the minimum-norm controller):
 
 * ``single_osqp_steps_per_s``: ``ShieldWrapper(StationEnv)``, OSQP with the exact certifier
   (today's single path); ``single_exact_steps_per_s``: the same with ``filter.solver: exact``;
@@ -37,7 +39,9 @@ import yaml
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
 from stlcbf_gym.envs.vector import StationVectorEnv
 
-CONFIG = CONFIG_DIR / "train_station_random.yaml"
+WORKLOADS = {"random": CONFIG_DIR / "train_station_random.yaml", "nominal": CONFIG_DIR / "train_station.yaml"}
+CONFIG = WORKLOADS["random"]
+ACTION_SCALE = 1.0  # 0 for the nominal workload: zero actions
 
 
 def scenario(solver: str) -> dict:
@@ -55,7 +59,7 @@ def single_rate(solver: str, steps: int, repeats: int) -> float:
     for block in range(repeats + 1):
         tic = time.perf_counter()
         for _ in range(steps):
-            _, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, 3))
+            _, _, terminated, truncated, _ = env.step(ACTION_SCALE * rng.uniform(-1.0, 1.0, 3))
             if terminated or truncated:
                 env.reset()
         if block:  # the first block warms up
@@ -68,7 +72,7 @@ def batch_rate(n: int, shield: str | None, device: str | None, steps: int, repea
     venv = StationVectorEnv(n, CONFIG, shield=shield, device=device)
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1.0, 1.0, (steps, n, 3))
+    actions = ACTION_SCALE * rng.uniform(-1.0, 1.0, (steps, n, 3))
     rates = []
     for block in range(repeats + 1):
         tic = time.perf_counter()
@@ -133,9 +137,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
     parser.add_argument("--ppo-steps", type=int, default=0, help="env steps per PPO measurement (0: skip)")
+    parser.add_argument("--workload", choices=sorted(WORKLOADS), default="random")
     args = parser.parse_args()
+    global CONFIG, ACTION_SCALE
+    CONFIG, ACTION_SCALE = WORKLOADS[args.workload], 1.0 if args.workload == "random" else 0.0
 
-    result: dict = {"machine": f"{platform.processor() or platform.machine()}, {platform.python_version()}"}
+    result: dict = {"machine": f"{platform.processor() or platform.machine()}, {platform.python_version()}",
+                    "workload": args.workload}
     result["single_osqp_steps_per_s"] = single_rate("osqp", 500, args.repeats)
     result["single_exact_steps_per_s"] = single_rate("exact", 500, args.repeats)
     result["batch_steps_per_s"], result["unshielded_batch_steps_per_s"] = {}, {}
