@@ -158,3 +158,12 @@ def test_the_shield_on_torch_follows_the_numpy_shield(device):
         paths.append((np.array(states), np.array(rungs)))
     np.testing.assert_allclose(paths[1][0], paths[0][0], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(paths[1][1], paths[0][1])
+
+
+def test_render_draws_the_chosen_sub_env():
+    venv = StationVectorEnv(3, CONFIG_DIR / "example1.yaml", render_mode="rgb_array", render_index=2)
+    venv.reset(seed=0)
+    venv.step(np.zeros((3, 3)))
+    frame = venv.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
+    venv.close()

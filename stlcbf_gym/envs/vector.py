@@ -27,6 +27,7 @@ shield ``info["safety_filter"]``, the batched filter report (``ladder``,
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
@@ -267,8 +268,10 @@ class StationVectorEnv(gym.vector.VectorEnv):
         if getattr(self, "_renderer", None) is None:
             self._renderer = StationRenderer(self.scenario, human=False)
         i = self.render_index
+        current = int(self.mission.current[i])
+        status = SimpleNamespace(current=self.mission.tasks[current] if current >= 0 else None)
         return self._renderer.draw(self.world.world(i), float(self.time[i]), self.state[i],
-                                   self.state[i : i + 1, :2], self.mission.view(i))
+                                   self.state[i : i + 1, :2], status)
 
     def close(self, **kwargs):
         if getattr(self, "_renderer", None) is not None:
