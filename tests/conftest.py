@@ -51,3 +51,12 @@ def rot(theta):
     """Planar rotation acting on (v_x, v_y), omega untouched (3x3)."""
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def solve_with_a_bad_argument(solve, change: dict) -> None:
+    """Call a batched QP solver (``solve(H, f, A, lo, hi, tol=, max_iter=)``) on a small
+    valid problem (N = 2, m = 5, n = 3) with the arguments in ``change`` replaced."""
+    args = dict(H=np.eye(3), f=np.zeros((2, 3)), A=np.zeros((2, 5, 3)), lo=np.zeros((2, 5)), hi=np.ones((2, 5)))
+    args.update(change)
+    kwargs = {k: args.pop(k) for k in ("tol", "max_iter") if k in args}
+    solve(args["H"], args["f"], args["A"], args["lo"], args["hi"], **kwargs)

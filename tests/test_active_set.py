@@ -3,6 +3,7 @@ in Fortran), hand-built geometry and the KKT conditions."""
 import numpy as np
 import pytest
 import quadprog
+from conftest import solve_with_a_bad_argument
 
 from stlcbf_gym.shield.active_set import (
     INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, solve, solve_batch,
@@ -337,8 +338,5 @@ def test_iteration_limit_is_reported():
     (dict(max_iter=0), "max_iter must be an integer >= 1"),
 ])
 def test_bad_input_is_named(change, message):
-    args = dict(H=np.eye(3), f=np.zeros((2, 3)), A=np.zeros((2, 5, 3)), lo=np.zeros((2, 5)), hi=np.ones((2, 5)))
-    args.update(change)
-    kwargs = {k: args.pop(k) for k in ("tol", "max_iter") if k in args}
     with pytest.raises(ValueError, match=message):
-        solve_batch(args["H"], args["f"], args["A"], args["lo"], args["hi"], **kwargs)
+        solve_with_a_bad_argument(solve_batch, change)

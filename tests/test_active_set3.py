@@ -8,6 +8,7 @@ from test_active_set import assert_kkt, contradictory_batch, random_batch, refer
 
 from stlcbf_gym.shield.active_set import INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, solve_batch
 from stlcbf_gym.shield.active_set3 import solve_batch3
+from conftest import solve_with_a_bad_argument
 
 OBJECTIVE = 1e-9  # relative agreement of objectives, max(1, |objective|)
 
@@ -287,8 +288,5 @@ def test_cuda_gives_the_numpy_answers():
     (dict(max_iter=0), "max_iter must be an integer >= 1"),
 ])
 def test_bad_input_is_named(change, message):
-    args = dict(H=np.eye(3), f=np.zeros((2, 3)), A=np.zeros((2, 5, 3)), lo=np.zeros((2, 5)), hi=np.ones((2, 5)))
-    args.update(change)
-    kwargs = {k: args.pop(k) for k in ("tol", "max_iter") if k in args}
     with pytest.raises(ValueError, match=message):
-        solve_batch3(args["H"], args["f"], args["A"], args["lo"], args["hi"], **kwargs)
+        solve_with_a_bad_argument(solve_batch3, change)
