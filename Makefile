@@ -1,13 +1,14 @@
 # Two entry points for a new user; each creates the virtual environment on first use.
 #   make reproduce   the paper's train-station result (nominal controller), fixed vs adaptive, Examples 1-2
 #   make test        the test suite
-# and, for the RL and reliability sections of the README: make rl-table, make soak, make bench
+# and, for the RL, reliability and speed sections of the README: make rl-table, make soak, make bench,
+# make bench-vector
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 RESULTS ?= results
 
-.PHONY: reproduce test bench rl-table soak clean
+.PHONY: reproduce test bench bench-vector rl-table soak clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +33,10 @@ test: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_shield.py
+
+bench-vector: $(VENV)/.installed
+	$(PY) benchmarks/bench_vector.py --workload nominal
+	$(PY) benchmarks/bench_vector.py --workload random --ppo-steps 20480
 
 # The README's RL table: 200 held-out episodes per row on the randomised station (about 10 min on 2 cores).
 EVAL := $(PY) agents/evaluate.py --config configs/train_station_random.yaml --episodes 200 --seed-start 100000 --overwrite --no-progress
