@@ -195,7 +195,7 @@ _WORKER: dict = {}
 
 def _make_env(scenario, shield: bool, mode: str | None):
     env = StationEnv(scenario)
-    return ShieldWrapper(env, mode=mode) if shield else env
+    return ShieldWrapper(env, mode=mode, timing=True) if shield else env  # the summary reports filter times
 
 
 def _exact(scenario):

@@ -31,7 +31,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     scenario = load_scenario(args.config)
-    env = ShieldWrapper(StationEnv(scenario), mode=args.mode)
+    env = ShieldWrapper(StationEnv(scenario), mode=args.mode, timing=True)
     action = np.zeros(3, dtype=np.float32)
     steps, filters, solves, episodes = [], [], [], []
     for repeat in range(args.repeats + 1):  # the first episode warms up and is not counted

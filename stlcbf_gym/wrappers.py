@@ -36,7 +36,7 @@ def check_action_path(env: gym.Env) -> None:
         raise TypeError(f"ShieldWrapper needs a StationEnv underneath, got {type(layer).__name__}")
 
 
-class ShieldWrapper(gym.Wrapper):
+class ShieldWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Filter every action through :class:`~stlcbf_gym.shield.SafetyFilter`.
 
     The policy's action (normalised world twist, see :class:`~stlcbf_gym.envs.StationEnv`)
@@ -53,13 +53,14 @@ class ShieldWrapper(gym.Wrapper):
     Args:
         env: a :class:`~stlcbf_gym.envs.StationEnv`, possibly under observation or reward wrappers.
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018).
-        timing: put wall-clock solve times in the info (``False``: zeros, for bit-exact
-            reproducible info).
+        timing: put wall-clock solve times in the info; off by default, so that the info
+            is deterministic (zeros in its place; Gymnasium's checker compares two infos).
     """
 
-    def __init__(self, env: gym.Env, mode: str = "adaptive", timing: bool = True):
+    def __init__(self, env: gym.Env, mode: str = "adaptive", timing: bool = False):
         check_action_path(env)
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, mode=mode, timing=timing)  # env.spec can rebuild it
+        gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         self.filter = SafetyFilter.from_scenario(base.scenario, mode=mode, world=base.world, timing=timing)
         base.attach_shield(self)

@@ -25,6 +25,18 @@ def test_env_checkers(shielded):
     sb3_check_env(env, warn=True)
 
 
+@pytest.mark.parametrize("env_id", sorted(stlcbf_gym.ENV_IDS))
+@pytest.mark.parametrize("shielded", [False, True])
+def test_checkers_pass_on_every_id_with_default_arguments(env_id, shielded):
+    """Gymnasium's and SB3's checkers on gym.make(id), bare and under ShieldWrapper with its
+    defaults: the default info is deterministic (no wall-clock times)."""
+    env = gym.make(env_id)
+    if shielded:
+        env = ShieldWrapper(env)
+    gym_check_env(env)
+    sb3_check_env(env, warn=True)
+
+
 def test_make_with_config_keyword():
     env = gym.make("stlcbf_gym/TrainStation-v0", config=str(CONFIG_DIR / "example1.yaml"))
     assert env.unwrapped.scenario.name == "example1"

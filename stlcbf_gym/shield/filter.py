@@ -96,13 +96,13 @@ class SafetyFilter:
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018: t* = b, no rebuilds).
         Q: cost weight, (3, 3) symmetric positive definite; identity by default.
         timing: report wall-clock times in ``info`` (``solve_time_s``,
-            ``osqp_solve_time_s``); ``False`` reports 0.0 so that the info is bit-for-bit
+            ``osqp_solve_time_s``); off by default (0.0), so that the info is bit-for-bit
             reproducible (Gymnasium's determinism check compares it).
     """
 
     def __init__(self, robot: OmniRobot, formula: Formula | str, places: dict, world: World,
                  map_bounds: tuple[float, float, float, float], dt: float, params: FilterSpec | None = None,
-                 mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = True):
+                 mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = False):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dt = finite_float(dt, "dt", "> 0 s", positive=True)
@@ -137,7 +137,7 @@ class SafetyFilter:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, mode: str = "adaptive", world: World | None = None,
-                      timing: bool = True) -> "SafetyFilter":
+                      timing: bool = False) -> "SafetyFilter":
         """Build the filter of a scenario; ``world`` defaults to its fixed placement."""
         r = scenario.robot
         m = scenario.map
