@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import matplotlib.patches as mpatches
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -126,7 +127,11 @@ class StationRenderer:
         size = (8, 8 * (m.y.high - m.y.low + 1) / (m.x.high - m.x.low + 1) + 0.6)
         if human:
             import matplotlib.pyplot as plt
+            from matplotlib.backends import BackendFilter, backend_registry
 
+            if plt.get_backend().lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE):
+                gym.logger.warn(f"render_mode='human' shows nothing here: matplotlib's backend is "
+                                f"{plt.get_backend()!r} (no display); use render_mode='rgb_array' to get frames")
             self._plt = plt
             self.fig = plt.figure(figsize=size)
         else:
@@ -148,7 +153,7 @@ class StationRenderer:
         ax.set_title(f"t = {t:5.2f} s   {status}", fontsize=9)
         fig.canvas.draw()
         if self.human:
-            self._plt.pause(1.0 / 20)
+            self._plt.pause(self.scenario.dt)  # real time
             return None
         return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 

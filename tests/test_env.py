@@ -164,3 +164,25 @@ def test_truncated_at_horizon():
         if terminated or truncated:
             break
     assert steps == 200 and terminated and info["mission_satisfied"]
+
+
+def test_render_fps_matches_dt_so_that_video_time_is_simulated_time():
+    for name in ("train_station.yaml", "train_station_random.yaml"):
+        env = StationEnv(CONFIG_DIR / name, render_mode="rgb_array")
+        assert env.metadata["render_fps"] == pytest.approx(1.0 / env.dt)
+    assert StationEnv.metadata["render_fps"] == 20  # the class default is left alone
+
+
+def _non_interactive_backend() -> bool:
+    import matplotlib.pyplot as plt
+    from matplotlib.backends import BackendFilter, backend_registry
+    return plt.get_backend().lower() in backend_registry.list_builtin(BackendFilter.NON_INTERACTIVE)
+
+
+@pytest.mark.skipif(not _non_interactive_backend(), reason="a display is available here")
+def test_human_rendering_without_a_display_warns():
+    env = StationEnv(CONFIG_DIR / "example1.yaml", render_mode="human")
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode='human' shows nothing here"):
+        env.render()
+    env.close()

@@ -89,6 +89,8 @@ class StationEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
         sc = self.scenario
+        # one frame per step: a video at render_fps plays in simulated time (dt = 0.01 s: 100 fps)
+        self.metadata = {**self.metadata, "render_fps": 1.0 / sc.dt}
         r = sc.robot
         self.robot = OmniRobot(r.wheel_radius, r.body_radius, r.u_max)
         self.twist_scale = np.array(r.twist_scale, dtype=float)
