@@ -79,6 +79,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"render_index must lie in [0, num_envs = {num_envs}), got {render_index!r}")
         self.template = StationEnv(config, render_mode=render_mode)
         sc = self.scenario = self.template.scenario
+        self.metadata = {**self.metadata, "render_fps": self.template.metadata["render_fps"]}
         self.num_envs, self.shield, self.render_mode, self.render_index = int(num_envs), shield, render_mode, render_index
         n = self.num_envs
         self.single_action_space = self.template.action_space
