@@ -97,8 +97,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="nominal = the paper's minimum-norm controller (u_ref = 0 through the filter); "
                              "ppo = --model; random; zero")
     parser.add_argument("--model", type=Path, help="PPO model zip (with --controller ppo)")
-    parser.add_argument("--vecnormalize", type=Path,
-                        help="VecNormalize statistics of --model (default: <model stem>_vecnormalize.pkl beside it)")
+    stats = parser.add_mutually_exclusive_group()
+    stats.add_argument("--vecnormalize", type=_nonempty_path,
+                       help="VecNormalize statistics of --model (default: <model stem>_vecnormalize.pkl beside it)")
+    stats.add_argument("--no-vecnormalize", action="store_true",
+                       help="the model was trained without VecNormalize: feed it the raw observations")
     shield = parser.add_mutually_exclusive_group()
     shield.add_argument("--shield", dest="shield", action="store_true", default=True,
                         help="filter the actions through the safety filter (default)")
@@ -133,8 +136,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--num-envs must lie in [1, {MAX_NUM_ENVS}], got {args.num_envs}")
     if args.controller == "ppo" and args.model is None:
         parser.error("--controller ppo needs --model PATH (a stable-baselines3 PPO zip)")
-    if args.controller != "ppo" and (args.model is not None or args.vecnormalize is not None):
-        parser.error(f"--model/--vecnormalize are for --controller ppo, not {args.controller!r}")
+    if args.controller != "ppo" and (args.model is not None or args.vecnormalize is not None or args.no_vecnormalize):
+        parser.error(f"--model/--vecnormalize/--no-vecnormalize are for --controller ppo, not {args.controller!r}")
     if args.controller == "nominal" and not args.shield:
         parser.error("--controller nominal is the safety filter itself (u_ref = 0): it cannot run with --no-shield; "
                      "use --controller zero for a standing robot")
@@ -150,8 +153,9 @@ class PPOPolicy:
     """Deterministic actions of an SB3 PPO model on observations normalised with its VecNormalize statistics.
 
     Args:
-        model_path: the PPO zip. stats_path: its VecNormalize pickle. scenario: the
-            scenario evaluated (the observation shapes must match).
+        model_path: the PPO zip. stats_path: its VecNormalize pickle, or None for a model
+            trained without one (raw observations). scenario: the scenario evaluated (the
+            observation shapes must match).
     """
 
     def __init__(self, model_path: Path, stats_path: Path, scenario):
@@ -163,12 +167,22 @@ class PPOPolicy:
         if self.model.observation_space.shape != space.shape:
             raise ValueError(f"the model expects observations of shape {self.model.observation_space.shape}, "
                              f"scenario {scenario.name!r} gives {space.shape}")
-        self.norm = VecNormalize.load(str(stats_path), DummyVecEnv([lambda: StationEnv(scenario)]))
-        self.norm.training, self.norm.norm_reward = False, False
+        self.norm = None
+        if stats_path is not None:
+            self.norm = VecNormalize.load(str(stats_path), DummyVecEnv([lambda: StationEnv(scenario)]))
+            self.norm.training, self.norm.norm_reward = False, False
 
     def __call__(self, obs):
-        action, _ = self.model.predict(self.norm.normalize_obs(obs), deterministic=True)
+        action, _ = self.model.predict(obs if self.norm is None else self.norm.normalize_obs(obs), deterministic=True)
         return action
+
+
+def _nonempty_path(text: str) -> Path:
+    """argparse type: a path, not an empty string (which Path reads as the current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("must be a file path, got an empty string (for a model trained without "
+                                         "VecNormalize pass --no-vecnormalize)")
+    return Path(text)
 
 
 def check_model(args) -> str | None:
@@ -179,11 +193,14 @@ def check_model(args) -> str | None:
 
     if not args.model.is_file():
         return f"--model {args.model} does not exist"
+    if args.no_vecnormalize:
+        return None
     if args.vecnormalize is None:
         args.vecnormalize = vecnormalize_path(args.model)
         if not args.vecnormalize.is_file():
             return (f"--model {args.model}: its VecNormalize statistics {args.vecnormalize} are missing (train_ppo.py "
-                    f"saves them beside the model); pass --vecnormalize PATH")
+                    f"saves them beside the model); pass --vecnormalize PATH, or --no-vecnormalize for a model "
+                    f"trained without them")
     elif not args.vecnormalize.is_file():
         return f"--vecnormalize {args.vecnormalize} does not exist"
     return None
@@ -213,7 +230,7 @@ def _init_worker(config: str, controller: str, shield: bool, mode: str | None, m
 
     torch.set_num_threads(1)
     scenario = load_scenario(config)
-    policy = PPOPolicy(Path(model), Path(stats), scenario) if controller == "ppo" else None
+    policy = PPOPolicy(Path(model), Path(stats) if stats else None, scenario) if controller == "ppo" else None
     if num_envs > 1:  # episodes the vector env could not run go to the single path with its solver
         scenario = _exact(scenario)
     _WORKER.update(env=_make_env(scenario, shield, mode), controller=controller, policy=policy, scenario=scenario,
