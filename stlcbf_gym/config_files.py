@@ -167,17 +167,26 @@ def _yaml_bool_hint(error: dict) -> str:
     return ""
 
 
+def field_path(loc) -> str:
+    """A field's path as the messages spell it: names joined by dots, list indices in
+    brackets (``zones.regions[0].limit``)."""
+    path = ""
+    for part in loc:
+        path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
+    return path
+
+
 def format_validation_errors(err: ValidationError) -> str:
     """One line per pydantic error: the field, the value given (shortened) and what is allowed."""
     lines = []
     errors = err.errors()
     for e in errors[:MAX_ERRORS]:
-        field = ".".join(str(part) for part in e["loc"])
+        field = field_path(e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
         if field and e["type"] == "missing":
             lines.append(f"  field '{field}' is required but missing")
         elif e["loc"][-1:] == ("[key]",):  # a bad mapping key: pydantic's loc holds it mangled
-            parent = ".".join(str(part) for part in e["loc"][:-2])
+            parent = field_path(e["loc"][:-2])
             lines.append(f"  field '{parent}' has key {_REPR.repr(e['input'])}: {msg}{_yaml_bool_hint(e)}")
         elif field:
             lines.append(f"  field '{field}' = {_REPR.repr(e['input'])}: {msg}")

@@ -60,7 +60,7 @@ def test_wrong_types(path, value, allowed):
 ])
 def test_zero_or_negative(path, value):
     msg = broken(lambda d: set_path(d, path, value))
-    field = ".".join(str(k) for k in path)
+    field = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path).lstrip(".")  # static[0].radius
     assert f"field '{field}' = {value!r}" in msg and "greater than 0" in msg
 
 

@@ -60,7 +60,7 @@ def test_closed_polygon_ring_is_opened():
 ])
 def test_degenerate_polygons(polygon, problem):
     msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("polygon", polygon))
-    assert "field 'zones.regions.0'" in msg and "field 'polygon'" in msg and problem in msg
+    assert "field 'zones.regions[0]'" in msg and "field 'polygon'" in msg and problem in msg
 
 
 # ------------------------------------------------------------------ files

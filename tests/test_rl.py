@@ -312,7 +312,7 @@ def _eval(tmp_path, *argv):
 
 @pytest.mark.parametrize("argv, match", [
     (["--controller", "ppo"], "--controller ppo needs --model"),
-    (["--controller", "random", "--model", "x.zip"], "--model/--vecnormalize are for --controller ppo"),
+    (["--controller", "random", "--model", "x.zip"], "--model/--vecnormalize/--no-vecnormalize are for --controller ppo"),
     (["--controller", "nominal", "--no-shield"], "cannot run with --no-shield"),
     (["--controller", "zero", "--no-shield", "--mode", "fixed"], "no meaning with --no-shield"),
     (["--episodes", "0"], "--episodes must be >= 1, got 0"),

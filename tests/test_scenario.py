@@ -30,7 +30,7 @@ def test_negative_speed_limit():
 
 def test_negative_region_limit():
     msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("limit", -3.0))
-    assert "zones.regions.0.limit" in msg
+    assert "zones.regions[0].limit" in msg
 
 
 def test_negative_threshold_is_parse_error():
@@ -73,7 +73,7 @@ def test_percentages_out_of_range(field, value):
 
 def test_polygon_with_two_points():
     msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("polygon", [[0.0, 0.0], [1.0, 1.0]]))
-    assert "zones.regions.0.polygon" in msg
+    assert "zones.regions[0].polygon" in msg
 
 
 def test_start_place_unknown():

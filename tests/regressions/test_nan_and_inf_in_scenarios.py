@@ -26,4 +26,5 @@ def test_nan_and_inf_are_refused_by_name(path, value):
     with pytest.raises(sg.ScenarioError) as err:
         sg.Scenario.from_dict(data)
     msg = str(err.value)
-    assert f"field '{'.'.join(str(k) for k in path)}" in msg and "finite number" in msg
+    field = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path).lstrip(".")  # static[0].center
+    assert f"field '{field}" in msg and "finite number" in msg
