@@ -598,7 +598,7 @@ def _evaluate(args, scenario, folder: StagedFolder) -> int:
         return _save_elsewhere(summary, out, err)
 
     if run.first is not None:
-        print(f"\nTable I ({tag}, seed {run.first.seed})")
+        print(f"\nTable I ({tag}): the first episode, seed {run.first.seed}")
         print(format_table_one(summary["per_episode"][0], scenario.horizon))
     _print_summary(summary)
     print(f"wrote {', '.join(str(out / name) for name in written)}")
@@ -657,7 +657,7 @@ def _print_summary(summary: dict) -> None:
         return
     first = summary["per_episode"][0]
     ci = summary["satisfaction_ci"]
-    print(f"\nepisodes {summary['episodes']}: satisfaction {summary['satisfaction_rate']:.3f} "
+    print(f"\nall {summary['episodes']} episode(s): satisfaction {summary['satisfaction_rate']:.3f} "
           f"(95% CI {ci[0]:.3f}-{ci[1]:.3f}), collisions {summary['collision_rate']:.3f}, "
           f"speed violations {summary['speed_violation_rate']:.3f}")
     print(f"mean mission time {_fmt(summary['mean_total_time'])} s over {summary['mission_time_episodes']} "
