@@ -424,3 +424,25 @@ def test_str_examples():
         "(dist(a) <= 1 & dist(b) <= 1) U[0,2.5] !(dist(c) <= 1)"
     )
     assert str(Eventually(0, 1, Always(0, 1e-7, TrueFormula()))) == "F[0,1] G[0,1e-07] true"
+
+
+@pytest.mark.parametrize("text, meant", [
+    ("F[0,1] dist(a) <= 1 & dist(b) <= 2", "F[0,1](dist(a) <= 1 & dist(b) <= 2)"),
+    ("dist(a) <= 1 U[0,5] dist(b) <= 1 & F[5,9] dist(c) <= 1",
+     "(dist(a) <= 1 U[0,5] dist(b) <= 1) & F[5,9](dist(c) <= 1)"),
+    ("G[0,9] dist(x) >= 1 & dist(y) >= 1 & F[0,4] dist(a) <= 1", "G[0,9](dist(x) >= 1 & dist(y) >= 1) & F[0,4](dist(a) <= 1)"),
+])
+def test_outside_the_fragment_the_error_suggests_the_parentheses(text, meant):
+    with pytest.raises(STLParseError) as err:
+        parse(text)
+    assert f"did you mean {meant}?" in str(err.value)
+    assert parse(meant) is not None  # the suggestion is in the fragment
+
+
+@pytest.mark.parametrize("text", ["F[0,5] G[0,2] dist(a) <= 1", "dist(a) <= 1", "dist(x) >= 1 & F[0,4] dist(a) <= 1"])
+def test_no_suggestion_where_no_reading_fits(text):
+    with pytest.raises(STLParseError) as err:
+        parse(text)
+    message = str(err.value)
+    assert "did you mean" not in message and "conjunction of F, G and U tasks" in message
+    assert "fragment=False" not in message  # no scenario file can set it

@@ -338,6 +338,42 @@ def check_fragment(formula: Formula) -> None:
             raise STLFragmentError(task, _top_level_reason(task))
 
 
+def suggest_fragment(formula: Formula) -> Formula | None:
+    """A formula in the fragment that the text most likely meant, or None.
+
+    Two readings of the precedence trip users up: ``U`` binds weaker than ``&``, so
+    ``a U[..] b & F[..] c`` is ``a U[..] (b & F[..] c)`` (meant: ``(a U[..] b) & F[..] c``);
+    and a temporal operator takes only the next operand, so ``F[..] a & b`` is
+    ``(F[..] a) & b`` (meant: ``F[..](a & b)``). Both are rewritten; the result is
+    returned only if it lies in the fragment."""
+    def split_until(node: Formula) -> tuple[Formula, ...]:
+        if isinstance(node, Until) and isinstance(node.right, And):
+            state = [c for c in node.right.children if not _temporal(c)]
+            rest = [c for c in node.right.children if _temporal(c)]
+            if state and rest:
+                right = state[0] if len(state) == 1 else And(tuple(state))
+                return (Until(node.a, node.b, node.left, right), *(c for r in rest for c in split_until(r)))
+        return (node,)
+
+    children = [c for child in (formula.children if isinstance(formula, And) else (formula,))
+                for c in split_until(child)]
+    merged: list[Formula] = []
+    for child in children:
+        if _temporal(child):
+            merged.append(child)
+        elif merged and isinstance(merged[-1], (Eventually, Always)):  # F[..] a & b: meant F[..](a & b)
+            last = merged[-1]
+            merged[-1] = type(last)(last.a, last.b, And((last.child, child)))
+        else:
+            return None  # a state formula that belongs to no task: no guess
+    fixed = merged[0] if len(merged) == 1 else And(tuple(merged))
+    return fixed if fixed != formula and in_fragment(fixed) else None
+
+
+def _temporal(node: Formula) -> bool:
+    return isinstance(node, (Eventually, Always, Until))
+
+
 def in_fragment(formula: Formula) -> bool:
     """True if ``formula`` is in the paper's fragment (see module docstring)."""
     try:

@@ -42,6 +42,7 @@ from .formula import (
     Until,
     check_fragment,
     format_number,
+    suggest_fragment,
 )
 
 _TOKEN_RE = re.compile(
@@ -273,10 +274,13 @@ def parse(text: str, fragment: bool = True) -> Formula:
         try:
             check_fragment(node)
         except STLFragmentError as err:
+            fix = suggest_fragment(node)
+            hint = (f"did you mean {fix}? (U binds weaker than &; F, G take the next operand only)" if fix is not None
+                    else "the shield enforces a conjunction of F, G and U tasks over distance predicates")
             raise STLParseError(
                 text,
                 parser.positions[id(err.node)],
                 "a formula in the STL fragment",
-                f"{err.reason}; outside the STL fragment (use fragment=False for full STL)",
+                f"{err.reason}; outside the STL fragment: {hint}",
             ) from err
     return node
