@@ -311,3 +311,20 @@ def test_derived_operator_identities(child, ab, trajectory):
     # F = true U phi and G phi = !F !phi (paper Sec. II-A)
     np.testing.assert_array_equal(sig(Eventually(a, b, child)), sig(Until(a, b, TrueFormula(), child)))
     np.testing.assert_array_equal(sig(Always(a, b, child)), sig(Not(Eventually(a, b, Not(child)))))
+
+
+def test_disjunction_and_implication_follow_the_definition():
+    """rho(a | b) = max(rho a, rho b) and rho(a -> b) = max(-rho a, rho b), at every sample,
+    against the predicates' own signals."""
+    places = {"a": np.array([0.0, 0.0]), "b": np.array([3.0, 0.0])}
+    times = np.arange(0.0, 2.0, 0.1)
+    positions = np.column_stack([1.5 * times, np.zeros_like(times)])
+    a = 1.0 - np.hypot(positions[:, 0] - 0.0, positions[:, 1])  # dist(a) <= 1
+    b = 0.5 - np.hypot(positions[:, 0] - 3.0, positions[:, 1])  # dist(b) <= 0.5
+    either = robustness_signal(parse("dist(a) <= 1 | dist(b) <= 0.5", fragment=False), times, positions, places)
+    implied = robustness_signal(parse("dist(a) <= 1 -> dist(b) <= 0.5", fragment=False), times, positions, places)
+    np.testing.assert_allclose(either, np.maximum(a, b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(implied, np.maximum(-a, b), rtol=0, atol=1e-12)
+    # F over a disjunction: the best sample of either
+    f = robustness(parse("F[0,1.9](dist(a) <= 1 | dist(b) <= 0.5)", fragment=False), times, positions, places)
+    assert f == pytest.approx(np.max(np.maximum(a, b)), abs=1e-12)

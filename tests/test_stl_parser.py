@@ -1,6 +1,7 @@
 """Tests of the STL formula tree, fragment check and parser."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from stlcbf_gym.stl import (
     And,
     Eventually,
     Not,
+    Or,
     Predicate,
     STLFragmentError,
     STLParseError,
@@ -237,7 +239,7 @@ def test_error_message_layout():
     err = expect_error("F[0,10](dist(home) <= 0.2))", 26, "end of input")
     lines = str(err).split("\n")
     assert lines[0] == (
-        "position 26: expected '&', 'and', 'U[a,b]' or end of input but found ')' "
+        "position 26: expected '&', '|', '->', 'U[a,b]' or end of input but found ')' "
         "(unbalanced parenthesis: no matching '(')"
     )
     assert lines[1] == "  F[0,10](dist(home) <= 0.2))"
@@ -266,9 +268,7 @@ def test_unbalanced_extra_close_paren():
     "text,position,expected,message",
     [
         ("X[0,1](dist(a) <= 1)", 0, "a formula", "unknown temporal operator 'X'"),
-        ("dist(a) <= 1 | dist(b) <= 1", 13, "end of input", "found '|'"),
-        ("F[0,1](dist(a) <= 1) => F[0,1](dist(b) <= 1)", 21, "end of input", "found '=>'"),
-        ("F[0,1](dist(a) <= 1) or true", 21, "end of input", "disjunction"),
+        ("F[0,1](dist(a) <= 1) => F[0,1](dist(b) <= 1)", 21, "end of input", "write implication as '->'"),
         ("F[0,1](dist(a) == 1)", 15, "comparison", "found '=='"),
         ("F[0,1](dist(a) <= 1) && G[0,1] true", 22, "a formula", "found '&'"),
         ("F(dist(a) <= 1)", 0, "a formula", "needs an interval"),
@@ -446,3 +446,24 @@ def test_no_suggestion_where_no_reading_fits(text):
     message = str(err.value)
     assert "did you mean" not in message and "conjunction of F, G and U tasks" in message
     assert "fragment=False" not in message  # no scenario file can set it
+
+
+def test_disjunction_and_implication_are_full_stl():
+    """'|' (or 'or') and '->' parse with fragment=False: '&' binds tighter than '|', '|'
+    than '->' (right-associative), and a -> b is !a | b."""
+    a, b, c = (Predicate(q, "<=", 1.0) for q in "abc")
+    assert parse("dist(a) <= 1 | dist(b) <= 1 & dist(c) <= 1", fragment=False) == Or((a, And((b, c))))
+    assert parse("dist(a) <= 1 or dist(b) <= 1", fragment=False) == Or((a, b))
+    assert parse("dist(a) <= 1 -> dist(b) <= 1 -> dist(c) <= 1", fragment=False) == Or((Not(a), Or((Not(b), c))))
+    text = "F[0,5](dist(a) <= 1) | G[0,2](dist(b) <= 1)"
+    assert parse(str(parse(text, fragment=False)), fragment=False) == parse(text, fragment=False)
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("F[0,5](dist(a) <= 1) | F[0,3](dist(b) <= 1)", "disjunction ('|' or '->') of tasks"),
+    ("F[0,5](dist(a) <= 1 | dist(b) <= 1)", "disjunction ('|' or '->') inside a task"),
+    ("F[0,5](dist(a) <= 1 -> dist(b) <= 1)", "disjunction ('|' or '->') inside a task"),
+])
+def test_the_shield_refuses_disjunction_by_name(text, reason):
+    with pytest.raises(STLParseError, match=re.escape(reason)):
+        parse(text)

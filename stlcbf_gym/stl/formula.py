@@ -89,7 +89,7 @@ def _unary_operand(f: Formula) -> str:
 
 
 def _binary_operand(f: Formula) -> str:
-    if isinstance(f, (And, Until)):
+    if isinstance(f, (_Junction, Until)):
         return f"({f})"
     return str(f)
 
@@ -199,19 +199,20 @@ class Not(Formula):
 
 
 @dataclass(frozen=True)
-class And(Formula):
-    """n-ary conjunction; nested ``And`` children are flattened, at least 2 children."""
+class _Junction(Formula):
+    """An n-ary ``&`` or ``|``; nested children of the same kind are flattened, at least 2."""
 
+    SYMBOL: ClassVar[str]
     children: tuple[Formula, ...]
 
     def __post_init__(self):
         flat: list[Formula] = []
         for child in self.children:
             if not isinstance(child, Formula):
-                raise TypeError(f"And children must be Formula, got {type(child).__name__}")
-            flat.extend(child.children if isinstance(child, And) else (child,))
+                raise TypeError(f"{type(self).__name__} children must be Formula, got {type(child).__name__}")
+            flat.extend(child.children if type(child) is type(self) else (child,))
         if len(flat) < 2:
-            raise ValueError(f"And needs at least 2 children, got {len(flat)}")
+            raise ValueError(f"{type(self).__name__} needs at least 2 children, got {len(flat)}")
         object.__setattr__(self, "children", tuple(flat))
 
     @property
@@ -222,7 +223,22 @@ class And(Formula):
         return frozenset().union(*(child.places() for child in self.children))
 
     def __str__(self) -> str:
-        return " & ".join(_binary_operand(child) for child in self.children)
+        return f" {self.SYMBOL} ".join(_binary_operand(child) for child in self.children)
+
+
+@dataclass(frozen=True)
+class And(_Junction):
+    """n-ary conjunction (robustness: the minimum)."""
+
+    SYMBOL: ClassVar[str] = "&"
+
+
+@dataclass(frozen=True)
+class Or(_Junction):
+    """n-ary disjunction (robustness: the maximum); ``a -> b`` is read as ``!a | b``.
+    Full STL only: the shield's fragment has no disjunction (the monitor evaluates it)."""
+
+    SYMBOL: ClassVar[str] = "|"
 
 
 @dataclass(frozen=True)
@@ -313,10 +329,14 @@ def _check_state_formula(f: Formula, outer: Formula) -> None:
         for child in f.children:
             _check_state_formula(child, outer)
         return
+    if isinstance(f, Or):
+        raise STLFragmentError(f, "disjunction ('|' or '->') inside a task")
     raise STLFragmentError(f, f"{_SYMBOLS[type(f)]} nested inside {_SYMBOLS[type(outer)]}")
 
 
 def _top_level_reason(f: Formula) -> str:
+    if isinstance(f, Or):
+        return "disjunction ('|' or '->') of tasks"
     if isinstance(f, Predicate):
         return "predicate outside a temporal operator at top level"
     if isinstance(f, TrueFormula):

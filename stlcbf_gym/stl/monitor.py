@@ -27,7 +27,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .formula import Always, And, Eventually, Formula, Not, Predicate, TrueFormula, Until
+from .formula import Always, And, Eventually, Formula, Not, Or, Predicate, TrueFormula, Until
 
 TIME_TOL = 1e-9
 
@@ -129,6 +129,8 @@ def _signal(formula, times, positions, places):
         return -_signal(formula.child, times, positions, places)
     if isinstance(formula, And):
         return np.minimum.reduce([_signal(c, times, positions, places) for c in formula.children])
+    if isinstance(formula, Or):
+        return np.maximum.reduce([_signal(c, times, positions, places) for c in formula.children])
     lo, hi = _windows(times, formula.a, formula.b)
     if isinstance(formula, Eventually):
         child = _signal(formula.child, times, positions, places)

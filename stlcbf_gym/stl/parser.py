@@ -2,13 +2,15 @@
 
 Grammar, lowest precedence first::
 
-    formula   := until END
+    formula   := implies END
+    implies   := disj [ '->' implies ]                (right-associative; a -> b is !a | b)
+    disj      := until { ('|' | 'or') until }
     until     := conj [ 'U' interval until ]          (right-associative)
     conj      := unary { ('&' | 'and') unary }
     unary     := ('!' | 'not') unary
                | ('F' | 'G') interval unary
                | primary
-    primary   := '(' until ')' | 'true' | 'dist' '(' NAME ')' CMP NUMBER
+    primary   := '(' implies ')' | 'true' | 'dist' '(' NAME ')' CMP NUMBER
     interval  := '[' NUMBER ',' NUMBER ']'             (0 <= a <= b, seconds)
     CMP       := '<=' | '<' | '>=' | '>'
     NAME      := [A-Za-z_][A-Za-z0-9_]*
@@ -16,7 +18,8 @@ Grammar, lowest precedence first::
 
 So ``F[0,1] dist(a) <= 1 & dist(b) <= 2`` is ``(F[0,1] dist(a) <= 1) & dist(b) <= 2``,
 ``a & b U[0,1] c`` is ``(a & b) U[0,1] c`` and ``a U[0,1] b U[0,2] c`` is
-``a U[0,1] (b U[0,2] c)``.  ``F``, ``G`` and ``U`` are keywords only when followed by
+``a U[0,1] (b U[0,2] c)``; ``a | b & c`` is ``a | (b & c)``. Disjunction and implication
+are full STL (for the monitor, ``fragment=False``): the shield's fragment has neither.  ``F``, ``G`` and ``U`` are keywords only when followed by
 ``[``; inside ``dist(...)`` any NAME is a place (``dist(F_1)``, ``dist(U)``).
 Whitespace is free.  Numbers carry no sign: bounds and thresholds are >= 0.  Digits are
 ASCII only: ``float()`` and regular expressions' ``\\d`` also take other scripts' digits
@@ -36,6 +39,7 @@ from .formula import (
     Eventually,
     Formula,
     Not,
+    Or,
     Predicate,
     STLFragmentError,
     TrueFormula,
@@ -49,17 +53,13 @@ _TOKEN_RE = re.compile(
     r"(?P<space>\s+)"
     r"|(?P<number>(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)"
     r"|(?P<name>[A-Za-z_][A-Za-z0-9_]*)"
-    r"|(?P<punct><=|>=|[<>()\[\],&!])"
+    r"|(?P<punct><=|>=|->|[<>()\[\],&!|])"
     r"|(?P<unknown>[^\sA-Za-z0-9_()\[\],&!.]+|.)",
     re.DOTALL,
 )
 
 _UNSUPPORTED = {
-    "|": "disjunction is not supported",
-    "||": "disjunction is not supported",
-    "or": "disjunction is not supported",
-    "=>": "implication is not supported",
-    "->": "implication is not supported",
+    "=>": "write implication as '->'",
 }
 
 
@@ -163,12 +163,30 @@ class _Parser:
 
     # -- grammar ---------------------------------------------------------------
     def formula(self) -> Formula:
-        node = self.until()
+        node = self.implies()
         token = self.peek()
         if token.kind != "end":
             hint = "unbalanced parenthesis: no matching '('" if token.text == ")" else ""
-            raise self.fail(token, "'&', 'and', 'U[a,b]' or end of input", hint)
+            raise self.fail(token, "'&', '|', '->', 'U[a,b]' or end of input", hint)
         return node
+
+    def implies(self) -> Formula:
+        left = self.disj()
+        if not self.at("->"):
+            return left
+        operator = self.advance()
+        self.nest(operator)
+        node = self.record(Or((self.record(Not(left), operator.position), self.implies())), operator.position)
+        self.depth -= 1
+        return node
+
+    def disj(self) -> Formula:
+        first = self.peek()
+        children = [self.until()]
+        while self.at("|") or self.at("or"):
+            self.advance()
+            children.append(self.until())
+        return children[0] if len(children) == 1 else self.record(Or(tuple(children)), first.position)
 
     def until(self) -> Formula:
         left = self.conj()
@@ -210,7 +228,7 @@ class _Parser:
         if self.at("("):
             self.advance()
             self.nest(token)
-            node = self.until()
+            node = self.implies()
             self.expect(")", f"to close '(' at position {token.position}")
             self.depth -= 1
             return node
