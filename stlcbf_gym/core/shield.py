@@ -75,13 +75,12 @@ class BatchShield:
         self._l_qp = np.zeros((self.n, c.m))
         self._u_qp = np.zeros((self.n, c.m))
         self._has_F = np.array([task.kind == "F" for task in mission.tasks])
+        self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
         self.reset(np.arange(self.n))
 
     def reset(self, index: np.ndarray) -> None:
         """Start new episodes for robots ``index`` (k,) (their layouts already drawn)."""
         self.barrier.reset(index)
-        if not hasattr(self, "_last_v_max"):
-            self._last_v_max = np.full(self.n, np.nan)
         self._last_v_max[index] = np.nan
         radii = self.world.obstacles(np.zeros(self.n))[2]
         self._keep_out2 = (self.robot.body_radius + radii + self.params.obstacle_margin) ** 2
