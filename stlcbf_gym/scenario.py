@@ -265,6 +265,70 @@ class ObservationSpec(_Model):
     k_nearest: Annotated[int, Field(ge=0, le=16)] = 3
 
 
+class Hesitation(_Model):
+    """The user's seeded hesitations: stops that start as a Poisson process of ``rate``
+    per second and last a time uniform in ``duration`` (s). ``rate: 0`` (the default)
+    never hesitates."""
+
+    rate: Annotated[float, Field(ge=0.0, le=10.0)] = 0.0
+    duration: Interval = Interval(low=2.0, high=5.0)
+
+    @model_validator(mode="after")
+    def _positive(self):
+        if self.duration.low <= 0.0:
+            raise ValueError(f"field 'duration' = [{self.duration.low}, {self.duration.high}] s must have low > 0")
+        return self
+
+
+class UserSpec(_Model):
+    """The guided user (METHOD.md §11): a person who follows the robot
+    (:mod:`stlcbf_gym.core.user` documents the model) and the QP rows that keep them in
+    the camera's view and within the distance band.
+
+    Attributes:
+        start: the user's start relative to the robot's start pose, in the robot's frame
+            (x along the heading), m.
+        body_radius: the person's disc, m (kept off the static obstacles and the walls).
+        personal_space: the user as an obstacle for the robot: the robot keeps
+            ``L + personal_space + filter.obstacle_margin`` m from the user's centre, and
+            a robot disc within ``personal_space`` of the centre is a collision.
+        speed_max: walking speed bound, m/s, in (0, 3].
+        comfort_distance: the user walks to the point this far from the robot, m.
+        gain: desired walking speed per metre from that point, 1/s.
+        reaction_time: time constant of the user's first-order velocity lag, s (0: none).
+        hesitation: seeded stops (:class:`Hesitation`).
+        fov_half_angle_deg: the camera's half-angle alpha, degrees, in (0, 90).
+        k_fov: the field-of-view CBF gain, 1/s. k_band: the distance-band CBF gain, 1/s.
+        d_min, d_max: the distance band, m, ``0 <= d_min < d_max``.
+        view_and_band_rows: the filter adds the field-of-view and band rows (False: the
+            user walks and counts as an obstacle, but the robot ignores view and band).
+    """
+
+    start: Point = (-1.5, 0.0)
+    body_radius: PositiveFloat = 0.25
+    personal_space: PositiveFloat = 0.4
+    speed_max: Annotated[float, Field(gt=0.0, le=3.0)] = 1.3
+    comfort_distance: PositiveFloat = 1.5
+    gain: PositiveFloat = 1.0
+    reaction_time: NonNegativeFloat = 0.5
+    hesitation: Hesitation = Hesitation()
+    fov_half_angle_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 60.0
+    k_fov: PositiveFloat = 1.0
+    k_band: PositiveFloat = 1.0
+    d_min: NonNegativeFloat = 0.8
+    d_max: PositiveFloat = 2.5
+    view_and_band_rows: bool = True
+
+    @model_validator(mode="after")
+    def _band(self):
+        if not self.d_min < self.d_max:
+            raise ValueError(f"field 'd_min' = {self.d_min} m must be < field 'd_max' = {self.d_max} m")
+        if not self.d_min <= self.comfort_distance <= self.d_max:
+            raise ValueError(f"field 'comfort_distance' = {self.comfort_distance} m must lie in the band "
+                             f"[d_min, d_max] = [{self.d_min}, {self.d_max}] m")
+        return self
+
+
 def _file_name(name: str) -> str:
     if not is_safe_name(name):
         raise ValueError(f"must be one safe file-name component (it names the results folder): {NAME_RULE}")
@@ -278,7 +342,7 @@ class Scenario(_Model):
         name: label, also part of the results folder's name (:data:`names.NAME_RULE`).
         dt: control step, s. horizon: episode length, s (>= the formula's).
         map, robot, places (name -> (x, y) m), formula (STL text), zones, obstacles,
-        filter, observation.
+        filter, observation, user (None: no guided user, the paper's setting).
     """
 
     name: Annotated[str, AfterValidator(_file_name)]
@@ -292,6 +356,7 @@ class Scenario(_Model):
     obstacles: ObstaclesSpec = ObstaclesSpec()
     filter: FilterSpec = FilterSpec()
     observation: ObservationSpec = ObservationSpec()
+    user: UserSpec | None = None
 
     _formula: Formula = PrivateAttr()
 
@@ -347,6 +412,8 @@ class Scenario(_Model):
                 f"direction: need u_max >= limit / wheel_radius"
             )
         _check_dt_against_margins(self)
+        if self.user is not None:
+            _check_user_start(self)
         object.__setattr__(self, "_formula", formula)
         return self
 
@@ -392,6 +459,38 @@ def box_distance(point, centres: np.ndarray, half: np.ndarray) -> np.ndarray:
     (n, 2) and half-width ``half`` (n,), 0 inside: the exact worst case over the square."""
     gap = np.maximum(np.abs(np.asarray(point, dtype=float) - centres) - half[:, None], 0.0)
     return np.hypot(gap[:, 0], gap[:, 1])
+
+
+def user_start_box(sc: "Scenario") -> tuple[np.ndarray, float]:
+    """Where the guided user may start: the centre (2,) m (the start place plus
+    ``user.start`` turned by the start heading) and the half-width (m) of its box (the
+    robot's start perturbation moves the user with the robot)."""
+    c, s = math.cos(sc.robot.start_heading), math.sin(sc.robot.start_heading)
+    dx, dy = sc.user.start
+    x, y = sc.places[sc.robot.start_place]
+    return np.array([x + c * dx - s * dy, y + s * dx + c * dy]), sc.robot.start_perturbation
+
+
+def _check_user_start(sc: "Scenario") -> None:
+    """Reject a user start outside the map, inside the robot's keep-out or on a listed obstacle."""
+    u = sc.user
+    centre, half = user_start_box(sc)
+    r = u.body_radius
+    if not sc.map.contains(centre, margin=r + half):
+        raise ValueError(f"field 'user.start' = {list(u.start)} m puts the user at {centre.tolist()} m, within "
+                         f"{r + half:.4g} m (user body radius plus start perturbation) of the walls or outside the map")
+    distance = math.hypot(*u.start)
+    need = sc.robot.body_radius + u.personal_space
+    if distance <= need:
+        raise ValueError(f"field 'user.start' = {list(u.start)} m is {distance:.4g} m from the robot: it must be "
+                         f"> robot.body_radius + user.personal_space = {need:.4g} m")
+    obstacles = [(o.center, o.radius) for o in sc.obstacles.static]
+    obstacles += [(o.center, o.radius + o.amplitude) for o in sc.obstacles.moving]
+    for i, (c, reach) in enumerate(obstacles):
+        gap = float(box_distance(c, centre[None], np.array([half]))[0]) - reach - r
+        if gap <= 0.0:
+            raise ValueError(f"field 'user.start' = {list(u.start)} m can put the user on obstacle {i} "
+                             f"(centre {list(c)}, reach {reach:.3g} m): worst-case gap {gap:.3g} m, must be > 0")
 
 
 def _check_places_clear_of_obstacles(sc: "Scenario") -> None:

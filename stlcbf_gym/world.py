@@ -10,6 +10,11 @@ radius of its centre) the crowd limit applies; where several apply, the lowest.
 :meth:`World.speed_limit` with ``reach > 0`` returns the lowest limit of any place
 within ``reach`` of the robot, so a step that moves at most ``reach`` metres never
 enters a zone whose limit it exceeds (the look-ahead at zone edges).
+
+The guided user (a scenario's ``user:`` section) walks in the world too:
+:attr:`World.user` is a :class:`~stlcbf_gym.core.user.GuidedUser` of one user (None
+without a section), avoiding this layout's static obstacles; random placement keeps the
+obstacles off the user's start box as it keeps them off the places.
 """
 from __future__ import annotations
 
@@ -17,7 +22,9 @@ import math
 
 import numpy as np
 
-from .scenario import MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, ZonesSpec, box_distance, place_boxes
+from .core.user import GuidedUser
+from .scenario import (MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, UserSpec, ZonesSpec, box_distance,
+                       place_boxes, user_start_box)
 
 
 class Polygon:
@@ -70,14 +77,24 @@ class World:
         start_place, start_perturbation: the place the robot starts at and the half-width
             (m) of the box its start is drawn from; random placement keeps clear of the
             whole box.
+        user: the guided user, or None; with it ``user_start`` (the centre (2,) m and
+            half-width m of the user's start box), ``dt`` and ``horizon`` (s) and
+            ``map_bounds`` ``(x_low, x_high, y_low, y_high)`` m.
     """
 
     def __init__(self, zones: ZonesSpec, obstacles: ObstaclesSpec, places: dict | None = None,
                  body_radius: float = 0.2, rng: np.random.Generator | None = None,
-                 start_place: str | None = None, start_perturbation: float = 0.0):
+                 start_place: str | None = None, start_perturbation: float = 0.0, user: UserSpec | None = None,
+                 user_start: tuple[np.ndarray, float] | None = None, dt: float = 0.01, horizon: float = 0.0,
+                 map_bounds: tuple[float, float, float, float] | None = None):
         self.zones, self.obstacle_spec = zones, obstacles
         self.places = dict(places or {})
         _, self._place_centres, self._place_half = place_boxes(self.places, start_place, start_perturbation)
+        self.user = None if user is None else GuidedUser(user, 1, dt, horizon, map_bounds)
+        if user is not None:  # keep obstacles off the user's start box (its body radius in place of L)
+            centre, half = user_start
+            self._place_centres = np.vstack([self._place_centres, centre])
+            self._place_half = np.append(self._place_half, half + max(0.0, user.body_radius - body_radius))
         self.body_radius = body_radius
         self.default_limit = zones.default_limit
         self.crowd_radius = zones.crowd.radius if zones.crowd else 0.0
@@ -89,9 +106,11 @@ class World:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, rng: np.random.Generator | None = None) -> "World":
-        r = scenario.robot
+        r, m = scenario.robot, scenario.map
+        user_start = None if scenario.user is None else user_start_box(scenario)
         return cls(scenario.zones, scenario.obstacles, scenario.places, r.body_radius, rng,
-                   r.start_place, r.start_perturbation)
+                   r.start_place, r.start_perturbation, scenario.user, user_start, scenario.dt, scenario.horizon,
+                   (m.x.low, m.x.high, m.y.low, m.y.high))
 
     # ----------------------------------------------------------------- placement
     def reset(self, rng: np.random.Generator | None = None) -> None:
@@ -128,6 +147,8 @@ class World:
         self._max_obstacle_speed = (
             float(np.max(np.abs(self.mov_amp * self.mov_w) * np.sqrt(1.0 + self.mov_k**2))) if self.n_moving else 0.0
         )
+        if self.user is not None:
+            self.user.set_obstacles(self.static_centers[None], self.radii[None, : self.n_static])
 
     @property
     def n_obstacles(self) -> int:
@@ -194,6 +215,18 @@ class World:
             self._z[self.n_static:] = self._mov_c + self.mov_amp * ck * e
             self._zv[self.n_static:] = self._mov_aw * e * (1j * ck - self.mov_k * np.sin(ks))
         return self._positions, self._velocities, self.radii
+
+    # ----------------------------------------------------------------------- user
+    def reset_user(self, robot_state: np.ndarray, rng: np.random.Generator) -> None:
+        """Start the user beside the robot's start pose (3,); ``rng`` draws its hesitations."""
+        self.user.reset(np.array([0]), robot_state[None], [rng])
+
+    def user_state(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The user's position (2,) m and velocity over the coming step (2,) m/s, world
+        frame; (None, None) without a user."""
+        if self.user is None:
+            return None, None
+        return self.user.position[0], self.user.velocity[0]
 
     # ---------------------------------------------------------------------- zones
     def speed_limit(self, p: np.ndarray, t: float, reach: float = 0.0, obstacle_reach: float = 0.0) -> float:

@@ -8,7 +8,7 @@ would exceed ``u_max`` the whole ``u`` is scaled down (direction kept). Without 
 shield nothing else limits the robot: it may speed or collide, and ``info["cost"]``
 says so.
 
-Observation (``Box(low, high, (11 + 6 K,), float32)``, K = ``observation.k_nearest``),
+Observation (``Box(low, high, (11 + 6 K [+ 4],), float32)``, K = ``observation.k_nearest``),
 world frame, SI units, with finite bounds from the map size, the horizon and the limits:
 
 ====  ===============================================================================
@@ -26,7 +26,18 @@ idx   entry
 11+   for each of the K nearest obstacles (by centre distance):
       ``dx, dy`` (obstacle minus robot, m), ``vx, vy`` (m/s), radius (m), present (1/0);
       absent slots are zeros
+last  with a guided user (the scenario's ``user:`` section) only, 4 more: the user's
+4     ``dx, dy`` (user minus robot, m) and ``vx, vy`` (the user's velocity, m/s)
 ====  ===============================================================================
+
+The guided user (METHOD.md §11, :mod:`stlcbf_gym.core.user`) follows the robot and
+counts as an obstacle: a robot within ``user.personal_space`` of the user's centre is a
+collision. ``info["user"]`` (at reset and every step): ``position``, ``velocity`` (2,)
+(world, m, m/s), ``distance`` (m), ``in_view``, ``bearing`` (rad from the heading),
+``in_band``, ``collision``, ``hesitating``. Scenarios without a user have neither the 4
+entries nor the key. A user who hesitates makes the robot wait (the filter keeps the
+band); the STL row is relaxed first, so a long hesitation costs a missed deadline
+(``mission_failed``), never a lost view or band while the user rows are feasible.
 
 Reward (simple, documented; the RL issue may tune it):
 ``progress`` (m the robot came closer to the active goal this step) ``+ 10`` per temporal
@@ -56,6 +67,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..checks import finite_vector
+from ..core.user import user_report
 from ..mission import Mission
 from ..robot import OmniRobot
 from ..scenario import Scenario, load_scenario
@@ -124,6 +136,10 @@ class StationEnv(gym.Env):
         high = [m.x.high + 1.0, m.y.high + 1.0, 1.0, 1.0, T + 1.0, span, span, T, T, self.world.highest_limit, 1.0]
         low += [-span, -span, -v_obs, -v_obs, 0.0, 0.0] * self.k_nearest
         high += [span, span, v_obs, v_obs, span, 1.0] * self.k_nearest
+        if self.world.user is not None:
+            v_user = self.scenario.user.speed_max
+            low += [-span, -span, -v_user, -v_user]
+            high += [span, span, v_user, v_user]
         return gym.spaces.Box(np.array(low, dtype=np.float32), np.array(high, dtype=np.float32), dtype=np.float32)
 
     # --------------------------------------------------------------- properties
@@ -174,7 +190,12 @@ class StationEnv(gym.Env):
         self._limit_here = self.world.speed_limit(self.state[:2], 0.0)
         self._distance = self._goal_distance()
         self._trail = [self.state[:2].copy()]
-        return self._observation(), {"time": 0.0}
+        info = {"time": 0.0}
+        if self.world.user is not None:
+            self.world.reset_user(self.state, self.np_random)
+            self._user_trail = [self.world.user.position[0].copy()]
+            info["user"] = self._user_info()
+        return self._observation(), info
 
     def step(self, action):
         """Gymnasium's step: ``action`` (normalised world twist) -> wheel speeds -> robot.
@@ -232,6 +253,11 @@ class StationEnv(gym.Env):
         self.step_index += 1
         t, p = self.time, self.state[:2]
         self._trail.append(p.copy())
+        user = None
+        if self.world.user is not None:
+            self.world.user.step(p[None], np.array([t]))
+            self._user_trail.append(self.world.user.position[0].copy())
+            user = self._user_info()
 
         v = self.robot.twist(0.0, u)  # planar speed does not depend on the heading
         speed = math.hypot(v[0], v[1])
@@ -240,7 +266,7 @@ class StationEnv(gym.Env):
         self._limit_here = limit_end
         speed_violation = speed > limit + SPEED_TOL
         clearance = self._clearance(p, t)
-        collision = clearance < 0.0 or not self._inside_walls(p)
+        collision = clearance < 0.0 or not self._inside_walls(p) or (user is not None and user["collision"])
         self.mission.update(t, p)
         n_satisfied = self._count_satisfied()
         satisfied, self._n_satisfied = n_satisfied - self._n_satisfied, n_satisfied
@@ -260,6 +286,8 @@ class StationEnv(gym.Env):
             "mission_satisfied": self.mission.satisfied, "robustness": self.mission.robustness,
             "mission_failed": self.mission.failed,
         }
+        if user is not None:
+            info["user"] = user
         if terminated or truncated:
             info["tasks"] = self.mission.table()
         if self.render_mode == "human":
@@ -317,8 +345,27 @@ class StationEnv(gym.Env):
             block[: len(order), 2:4] = vel[order]
             block[: len(order), 4] = radii[order]
             block[: len(order), 5] = 1.0
-            obs[11:] = block.ravel()
+            obs[11:11 + 6 * self.k_nearest] = block.ravel()
+        if self.world.user is not None:
+            q, qdot = self.world.user_state()
+            obs[-4:-2] = q - p
+            obs[-2:] = qdot
         return obs.copy()
+
+    def _user_info(self) -> dict:
+        """``info["user"]``: the user's position and velocity (2,) (world, m, m/s), distance
+        (m), bearing (rad from the heading), in_view, in_band, collision, hesitating
+        (:func:`~stlcbf_gym.core.user.user_report`)."""
+        q, qdot = self.world.user_state()
+        report = user_report(self.scenario.user, self.state[None, :2], self.state[None, 2], q[None], qdot[None],
+                             self.robot.body_radius)
+        info = {key: value[0] for key, value in report.items()}
+        for key in ("distance", "bearing"):
+            info[key] = float(info[key])
+        for key in ("in_view", "in_band", "collision"):
+            info[key] = bool(info[key])
+        info["hesitating"] = bool(self.world.user.hesitating(np.array([self.time]))[0])
+        return info
 
     def render(self):
         if self.render_mode is None:

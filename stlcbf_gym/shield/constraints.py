@@ -11,6 +11,7 @@ STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt + 
 speed (n)      ``[cos 2pi k/n, sin 2pi k/n]``         ``<= v_max cos(pi/n)`` (inscribed polygon)
 obstacle (M)   ``(p - p_o) / |p - p_o|``              ``>= n . v_o - k_o h_o / (2 |p - p_o|)``
 wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L)``
+user (5 or 0)  (view, band, personal space: rows in u) :mod:`stlcbf_gym.core.user`'s table
 wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
 =============  =====================================  =========================================
 
@@ -25,6 +26,7 @@ import math
 
 import numpy as np
 
+from ..core.user import N_ROWS as N_USER_ROWS, UserRows, user_rows
 from ..robot import OmniRobot
 
 #: "No bound" (OSQP's infinity): finite, so bounds need no clipping on the hot path.
@@ -39,10 +41,11 @@ class ConstraintSet:
         robot: kinematics and wheel bound. n_sides: polygon sides. n_obstacles: M.
         map_bounds: ``(x_low, x_high, y_low, y_high)``, m.
         k_alpha, k_obstacle, k_wall: CBF gains, 1/s. margin: obstacle margin, m.
+        user: the guided user's row constants, or None (no user: no user rows).
     """
 
     def __init__(self, robot: OmniRobot, n_sides: int, n_obstacles: int, map_bounds: tuple[float, float, float, float],
-                 k_alpha: float, k_obstacle: float, k_wall: float, margin: float):
+                 k_alpha: float, k_obstacle: float, k_wall: float, margin: float, user: UserRows | None = None):
         self.robot = robot
         self.k_alpha, self.k_obstacle, self.k_wall, self.margin = k_alpha, k_obstacle, k_wall, margin
         self.n_sides, self.n_obstacles = n_sides, n_obstacles
@@ -51,7 +54,9 @@ class ConstraintSet:
         self.obstacle = slice(self.speed.stop, self.speed.stop + n_obstacles)
         self.wall = slice(self.obstacle.stop, self.obstacle.stop + 4)
         self.n_planar = self.wall.stop
-        self.wheel = slice(self.n_planar, self.n_planar + 3)
+        self.user_rows = user
+        self.user = slice(self.n_planar, self.n_planar + (N_USER_ROWS if user is not None else 0))
+        self.wheel = slice(self.user.stop, self.user.stop + 3)
         self.m = self.wheel.stop
 
         angles = 2.0 * np.pi * np.arange(n_sides) / n_sides
@@ -73,13 +78,16 @@ class ConstraintSet:
         self._G0 = robot.g(0.0)[:2]
         self.G = self._G0.copy()
         self.h_obstacles = np.zeros(n_obstacles)
+        self.h_user = np.zeros(self.user.stop - self.user.start)
 
     def update(self, p: np.ndarray, theta: float, b: float, db_dp: np.ndarray, db_dt: float, v_max: float,
-               obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray, stl_margin: float = 0.0) -> None:
+               obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray, stl_margin: float = 0.0,
+               user_position: np.ndarray | None = None, user_velocity: np.ndarray | None = None) -> None:
         """Fill ``A``, ``lower``, ``upper`` for the robot at (p (2,), theta rad).
 
         ``b`` = +inf (no active task) disables the STL row; ``stl_margin`` (m/s) raises
         its bound (the discrete-time margin). Obstacle arrays: (M, 2) m, (M, 2) m/s, (M,) m.
+        The user (with user rows): position (2,) m and velocity (2,) m/s.
         """
         c, s = math.cos(theta), math.sin(theta)
         np.matmul(((c, -s), (s, c)), self._G0, out=self.G)  # G(theta) = Rot(theta) G(0)
@@ -114,6 +122,9 @@ class ConstraintSet:
         k = -self.k_wall
         self.lower[self.wall] = (k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y))
         np.matmul(N, self.G, out=self.A[: self.n_planar])
+        if self.user_rows is not None:
+            user_rows(self.user_rows, p[None], np.array([theta]), user_position[None], user_velocity[None],
+                      self.A[None, self.user], self.lower[None, self.user], self.h_user[None])
 
     def violation(self, u: np.ndarray, rows: slice | None = None) -> float:
         """Largest violation (>= 0) of the hard bounds by input u (3,), over ``rows``."""

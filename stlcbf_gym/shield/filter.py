@@ -62,6 +62,7 @@ from ..robot import OmniRobot
 from ..scenario import FilterSpec, Scenario, check_reach_tolerances
 from ..stl import Formula, parse
 from ..world import World
+from ..core.user import ROWS as USER_ROWS, UserRows
 from .backend import QPResult, SlackQP
 from .constraints import NO_BOUND, ConstraintSet
 
@@ -130,8 +131,10 @@ class SafetyFilter:
         self.mission = Mission(formula, self.places, params.eta)
         self.barrier = STLBarrier(mode, params.eta, params.b0, params.P_i, params.P_r, params.P_c_floor)
         n_obs = world.n_obstacles
+        user = None if world.user is None else UserRows(world.user.spec, robot.body_radius, params.k_obstacle,
+                                                        params.obstacle_margin, robot.g(0.0), NO_BOUND)
         self.cons = ConstraintSet(robot, params.polygon_sides, n_obs, tuple(bounds), params.k_alpha,
-                                  params.k_obstacle, params.k_wall, params.obstacle_margin)
+                                  params.k_obstacle, params.k_wall, params.obstacle_margin, user)
         self._setup_qps(np.eye(3) if Q is None else self._matrix(Q))
         self.reset()
 
@@ -168,6 +171,7 @@ class SafetyFilter:
         hard = [(np.arange(c.speed.start, c.speed.stop), -1.0, HARD_SLACK_FACTOR * w)]
         hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.obstacle.start, c.obstacle.stop)]
         hard += [(np.arange(c.wall.start, c.wall.stop), 1.0, HARD_SLACK_FACTOR * w)]
+        hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.user.start, c.user.stop)]
         stl = (np.array([c.stl]), 1.0, w)
         solver = self.params.solver
         self.qp = SlackQP(Qz, c.m, solver=solver)
@@ -227,7 +231,7 @@ class SafetyFilter:
         diff = u - u_ref
         norm = math.sqrt(diff @ diff)
         barriers = self.barrier.barriers
-        return u, {
+        info = {
             "u_ref": u_ref, "u_safe": u, "intervened": norm > 1e-9 * (1.0 + self.robot.u_max),
             "intervention_norm": norm,
             "b": b, "b_tasks": {task.name: float(bl) for task, bl in zip(active, b_tasks)},
@@ -241,6 +245,10 @@ class SafetyFilter:
             "osqp_solve_time_s": attempt.result.solve_time if self.timing else 0.0,
             "ladder": ladder, "stl_slack": attempt.slack,
         }
+        if self.cons.user_rows is not None:
+            info["h_user"] = dict(zip(USER_ROWS, self.cons.h_user.tolist()))
+            info["user_rows_violation"] = self.cons.violation(u, self.cons.user)
+        return u, info
 
     def _check_inputs(self, state, t, u_ref) -> tuple[np.ndarray, float, np.ndarray]:
         state = finite_vector(state, "state", 3, "[p_x m, p_y m, theta rad]")
@@ -262,8 +270,8 @@ class SafetyFilter:
         if b < np.inf:  # discrete-time margin of the STL row (class docstring), m/s
             step = v_max * dt
             margin = (self.barrier.linearisation_loss(active, t, p, step) + step * self._omega_ref * dt / 2.0) / dt
-        c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t), stl_margin=margin)
-        np.multiply(c.A[: c.n_planar], self.robot.u_max, out=self._Az[: c.n_planar])
+        c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t), margin, *self.world.user_state())
+        np.multiply(c.A[: c.wheel.start], self.robot.u_max, out=self._Az[: c.wheel.start])
         tight = self.params.tightening
         np.multiply(c.lower + tight, self._row_scale, out=self._l_qp)
         np.multiply(c.upper - tight, self._row_scale, out=self._u_qp)

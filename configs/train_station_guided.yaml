@@ -1,0 +1,71 @@
+# The train station with the traveller (issue 12): the robot meets the user at the
+# information desk (`home_pose`) and guides them to `platform_1` within 40 s, keeping
+# them in its camera's view (half-angle 60 deg) and between 0.8 m and 2.5 m.
+#
+# The hall, places, zones, obstacles and filter are those of `train_station.yaml`. The
+# robot starts facing west, at the user 1.5 m ahead of it; it drives east (omni: it need
+# not face where it goes) while the user follows (the model: stlcbf_gym/core/user.py).
+# The user also counts as an obstacle with a 0.4 m personal space.
+name: train_station_guided
+dt: 0.01            # s
+horizon: 40.0       # s, the formula's horizon
+map:
+  x: [0.0, 34.0]    # m
+  y: [0.0, 18.0]
+robot:
+  wheel_radius: 0.02    # m
+  body_radius: 0.2      # m
+  u_max: 200.0          # rad/s: 4 m/s of wheel rim speed, enough for 3 m/s in every direction
+  start_place: home_pose
+  start_heading: 3.141592653589793   # rad: facing west, at the traveller
+  twist_scale: [3.0, 3.0, 1.0]   # action [-1, 1]^3 -> (m/s, m/s, rad/s)
+places:                 # m
+  charge_pose: [11.0, 6.0]
+  home_pose: [4.0, 10.0]
+  platform_1: [29.0, 8.0]
+  corridor: [20.0, 2.5]
+formula: >-
+  F[0,40](dist(platform_1) <= 0.2)
+zones:
+  default_limit: 1.5          # m/s, standard
+  crowd: {radius: 1.5, limit: 1.05}   # m, m/s: crowded area around every obstacle
+  regions:
+    - name: corridor          # staff corridor along the south wall, no people
+      polygon: [[8.0, 1.0], [32.0, 1.0], [32.0, 4.0], [8.0, 4.0]]
+      limit: 3.0
+obstacles:
+  placement: fixed
+  static:
+    - {center: [12.0, 9.6], radius: 0.5}     # kiosk, just off the straight line home -> platform
+    - {center: [19.0, 9.9], radius: 0.4}     # pillar
+    - {center: [25.0, 9.6], radius: 0.4}     # bench
+  moving:                                     # people (rhodonea curves)
+    - {center: [15.5, 11.5], amplitude: 1.2, petals: 2, angular_speed: 0.25, phase: 0.0, radius: 0.3}
+    - {center: [22.0, 6.5], amplitude: 1.0, petals: 3, angular_speed: 0.2, phase: 1.0, radius: 0.3}
+    - {center: [27.0, 12.5], amplitude: 1.2, petals: 2, angular_speed: -0.3, phase: 2.0, radius: 0.3}
+filter:
+  k_alpha: 1.0        # 1/s
+  eta: 20.0           # 1/m
+  b0: 0.5             # m
+  P_i: 0.9
+  P_r: 0.025
+  P_c_floor: 0.5
+  polygon_sides: 32
+  k_obstacle: 2.0     # 1/s
+  obstacle_margin: 0.05   # m
+observation:
+  k_nearest: 3
+user:                   # the guided traveller (METHOD.md §11; model: stlcbf_gym/core/user.py)
+  start: [1.5, 0.0]     # m, in the robot's start frame: 1.5 m ahead of the camera
+  body_radius: 0.25     # m, the person's disc (kept off static obstacles and walls)
+  personal_space: 0.4   # m, the robot keeps L + 0.4 + obstacle_margin from the centre
+  speed_max: 1.3        # m/s
+  comfort_distance: 1.5 # m, the user walks to the point this far from the robot
+  gain: 1.0             # 1/s, desired speed per metre from that point
+  reaction_time: 0.5    # s, first-order lag of the user's velocity
+  hesitation: {rate: 0.0, duration: [2.0, 5.0]}   # stops per s (0: never), their length s
+  fov_half_angle_deg: 60.0   # alpha, degrees
+  k_fov: 1.0            # 1/s
+  k_band: 1.0           # 1/s
+  d_min: 0.8            # m (the authors' warning distances)
+  d_max: 2.5            # m
