@@ -11,7 +11,7 @@ from pydantic import Field, StrictInt, StrictStr, ValidationError, field_validat
 from ..atomic import atomic_write
 from ..config_files import format_validation_errors
 from ..names import NAME_RULE, is_safe_name
-from .config import _Model
+from .config import StrictModel
 
 LATEST = "latest.json"
 
@@ -42,7 +42,7 @@ class CheckpointError(ValueError):
 MAX_POINTER_BYTES = 65_536  # latest.json is a few dozen bytes; anything larger is not one
 
 
-class CheckpointEntry(_Model):
+class CheckpointEntry(StrictModel):
     """``latest.json``: the last complete checkpoint, by file names inside its folder.
 
     Attributes:

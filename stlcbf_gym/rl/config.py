@@ -24,14 +24,16 @@ class ConfigError(ValueError):
     """A training config is invalid; the message names the field and what is allowed."""
 
 
-class _Model(BaseModel):
+class StrictModel(BaseModel):
+    """A frozen pydantic model that refuses unknown fields (a typo in a config is an error)."""
+
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 NonNegative = Annotated[float, Field(ge=0)]
 
 
-class RewardSpec(_Model):
+class RewardSpec(StrictModel):
     """Weights of the RL reward terms (module docstring). All >= 0."""
 
     holding: NonNegative = 1.0        # per m of progress toward the next goal while holding
@@ -43,7 +45,7 @@ class RewardSpec(_Model):
     cost: NonNegative = 1.0           # per cost step, on top of the env's -1
 
 
-class NormalizeSpec(_Model):
+class NormalizeSpec(StrictModel):
     """VecNormalize: running mean/std of observations (and of returns for the reward)."""
 
     obs: bool = True
@@ -51,7 +53,7 @@ class NormalizeSpec(_Model):
     clip_obs: Annotated[float, Field(gt=0)] = 10.0
 
 
-class PPOSpec(_Model):
+class PPOSpec(StrictModel):
     """stable-baselines3 PPO hyper-parameters (their meaning: SB3's PPO docs)."""
 
     learning_rate: Annotated[float, Field(gt=0, le=1)] = 3e-4
@@ -69,7 +71,7 @@ class PPOSpec(_Model):
     device: Literal["cpu", "auto"] = "cpu"
 
 
-class TrainConfig(_Model):
+class TrainConfig(StrictModel):
     """One training run (``configs/ppo.yaml``). Relative paths are relative to the config file.
 
     Attributes:

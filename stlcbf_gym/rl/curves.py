@@ -27,7 +27,7 @@ def read_scalars(logdir: str | Path, tags: list[str]) -> dict[str, tuple[np.ndar
 def plot_training_curves(logdir: str | Path, path: str | Path, title: str = "") -> dict:
     """PNG of the intervention fraction, satisfaction rate, mission time and cost per rollout
     (from the tensorboard data). Returns the curves (tag -> (steps, values))."""
-    from .plotting import _figure, save_figure
+    from ..plotting import _figure, save_figure
 
     tags = ["shield/intervention_fraction", "mission/satisfaction_rate", "mission/mean_total_time",
             "safety/cost_rate"]

@@ -58,8 +58,8 @@ def make_vec(config: TrainConfig, scenario: Scenario | str | Path, seed_offset: 
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
     if config.vec_env == "vector":
-        from .envs.vector import StationVectorEnv
-        from .sb3 import SB3VecEnv
+        from ..envs.vector import StationVectorEnv
+        from ..sb3 import SB3VecEnv
 
         seeds = functools.partial(training_seed, *config.train_seeds, config.n_envs, seed_offset)
         venv = StationVectorEnv(config.n_envs, scenario, shield=config.mode if config.shield else None,
