@@ -235,6 +235,12 @@ class FilterSpec(_Model):
         slack_weight: weight of the STL slack when the STL constraint is relaxed.
         solver: ``"osqp"`` (OSQP, with the exact active-set solver deciding whenever OSQP
             does not deliver an accepted solution) or ``"exact"`` (the active-set solver alone).
+        stall_time: s, (0, 60]: a robot stopped short of its active goal for this long is
+            reported ``stalled`` (:mod:`stlcbf_gym.core.stall`). stall_speed: m/s, (0, 1]:
+            below this planar speed it counts as stopped.
+        stall_escape: add a tangential bias to the reference of a stalled robot, around
+            the obstacle that blocks it (off by default: the paper's filter).
+        escape_speed: m/s, (0, 3]: the bias's magnitude.
     """
 
     k_alpha: PositiveFloat = 1.0
@@ -251,6 +257,10 @@ class FilterSpec(_Model):
     feasibility_tol: PositiveFloat = 1e-6
     slack_weight: PositiveFloat = 100.0
     solver: Literal["osqp", "exact"] = "osqp"
+    stall_time: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
+    stall_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    stall_escape: bool = False
+    escape_speed: Annotated[float, Field(gt=0.0, le=3.0)] = 0.5
 
     @model_validator(mode="after")
     def _floor(self):

@@ -26,7 +26,9 @@ from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
 from .mission import BatchMission
+from .robot import twist_batch, wheel_speeds_batch
 from .rows import BatchRows
+from .stall import StallMonitor, reach_goals
 from .world import BatchWorld
 
 #: ``report["solver_status"]`` codes beyond :mod:`~stlcbf_gym.shield.active_set`'s:
@@ -76,12 +78,15 @@ class BatchShield:
         self._u_qp = np.zeros((self.n, c.m))
         self._has_F = np.array([task.kind == "F" for task in mission.tasks])
         self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
+        self.stall = StallMonitor(self.n, reach_goals(mission.tasks), p.stall_time, p.stall_speed, p.stall_escape,
+                                  p.escape_speed, self.robot.body_radius + p.obstacle_margin)
         self.reset(np.arange(self.n))
 
     def reset(self, index: np.ndarray) -> None:
         """Start new episodes for robots ``index`` (k,) (their layouts already drawn)."""
         self.barrier.reset(index)
         self._last_v_max[index] = np.nan
+        self.stall.reset(index)
         radii = self.world.obstacles(np.zeros(self.n))[2]
         self._keep_out2 = (self.robot.body_radius + radii + self.params.obstacle_margin) ** 2
 
@@ -97,7 +102,8 @@ class BatchShield:
             ``u_safe`` (N, 3) rad/s and the report, arrays with a leading N: ``ladder``,
             ``solver_status`` (codes of :data:`STATUS_NAMES`), ``solver_iterations``, ``b``
             (m), ``v_max`` (m/s), ``P_c``, ``stl_slack`` (m/s), ``intervention_norm``
-            (rad/s), ``intervened``, ``u_ref``, ``u_safe``.
+            (rad/s), ``intervened``, ``u_ref``, ``u_safe``, ``stalled`` and ``escaping``
+            (:mod:`~stlcbf_gym.core.stall`, as the single filter).
         """
         n, p, theta = self.n, state[:, :2], state[:, 2]
         world = self.world
@@ -109,7 +115,12 @@ class BatchShield:
             self.barrier.rebuild_adaptive(changed, t, p, v_max)
         self._last_v_max = v_max.copy()  # reset() writes into it; the report keeps v_max
         omega_ref = np.abs(u_ref @ self.robot._g0[2])
-        pos, vel, _ = world.obstacles(t)
+        pos, vel, radii = world.obstacles(t)
+        escaping = self.stall.escaping.copy()
+        u_target = u_ref
+        if escaping.any():  # the escape's bias joins the reference (its omega is 0)
+            bias = self.stall.bias(p, self.mission.active, pos, radii)
+            u_target = u_ref + wheel_speeds_batch(self.robot, theta, np.column_stack([bias, np.zeros(n)]))
         every = np.ones(n, dtype=bool)
         b = self._assemble(every, state, t, v_max, omega_ref, pos, vel)
 
@@ -118,7 +129,7 @@ class BatchShield:
         status = np.full(n, active_set.MAX_ITER, dtype=np.int8)
         iterations = np.zeros(n, dtype=np.int64)
         hard = self.rows.speed.start  # rung 2 keeps the rows from the speed polygon on; plain rungs all
-        left = self._rung(self.template.qp, np.arange(n), u_ref, u, status, iterations, 0)
+        left = self._rung(self.template.qp, np.arange(n), u_target, u, status, iterations, 0)
         if self.mode == "adaptive" and left.size:
             retry = left[self.mission.active[left][:, self._has_F].any(axis=1)]
             if retry.size:
@@ -128,17 +139,17 @@ class BatchShield:
                 self.barrier.rebuild_adaptive(mask, t, p, v_max)
                 b[retry] = self._assemble(mask, state, t, v_max, omega_ref, pos, vel)
                 ladder[retry] = 1
-                failed = self._rung(self.template.qp, retry, u_ref, u, status, iterations, 0)
+                failed = self._rung(self.template.qp, retry, u_target, u, status, iterations, 0)
                 left = np.union1d(np.setdiff1d(left, retry), failed)
         if left.size:
             relax = left[np.isfinite(b[left])]
             if relax.size:
                 ladder[relax] = 2
-                failed = self._rung(self.template.qp_stl_relaxed, relax, u_ref, u, status, iterations, hard)
+                failed = self._rung(self.template.qp_stl_relaxed, relax, u_target, u, status, iterations, hard)
                 left = np.union1d(np.setdiff1d(left, relax), failed)
         if left.size:
             ladder[left] = 3
-            failed = self._rung(self.template.qp_emergency, left, u_ref, u, status, iterations,
+            failed = self._rung(self.template.qp_emergency, left, u_target, u, status, iterations,
                                 self.rows.wheel.start, stl_off=True)
             u[failed] = 0.0
             status[failed] = BRAKE
@@ -148,9 +159,11 @@ class BatchShield:
         rows = self.rows
         stl = np.maximum(0.0, rows.lower[:, rows.stl] - np.sum(rows.A[:, rows.stl] * u, axis=1))
         P_c = np.where(self.mission.active, self.barrier.P_c, 0).max(axis=1, initial=0)
+        v = twist_batch(self.robot, theta, u)
+        stalled = self.stall.update(t, np.hypot(v[:, 0], v[:, 1]), stl, self.mission.active, p, pos, radii)
         report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,
                   "b": b, "v_max": v_max, "P_c": P_c, "stl_slack": stl, "intervention_norm": norm,
-                  "intervened": norm > 1e-9 * (1.0 + self.robot.u_max)}
+                  "intervened": norm > 1e-9 * (1.0 + self.robot.u_max), "stalled": stalled, "escaping": escaping}
         return u, report
 
     def _assemble(self, robots: np.ndarray, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:

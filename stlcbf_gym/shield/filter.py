@@ -38,6 +38,17 @@ The ladder, when a rung fails (each reported in ``info["ladder"]``):
 
 The filter never returns NaN and never passes an unchecked input through.
 
+Local minima. Like every CBF shield, the filter can deadlock: with an obstacle on the
+straight line to the goal, the STL gradient points into the obstacle, the obstacle row
+forbids that direction, and the minimum-norm input goes to zero. The robot stops in
+front of the obstacle on rung 2, the STL slack grows as ``gamma_l(t)`` rises, and the
+task fails at its deadline. ``info["stalled"]`` reports it: the robot has been below
+``params.stall_speed`` short of an active goal, with the slack positive and not falling,
+for at least ``params.stall_time`` (default 1 s). ``params.stall_escape`` (off by default,
+so the paper's filter is unchanged) then adds ``params.escape_speed`` along the blocking
+obstacle's tangent to the reference, which takes the robot around it
+(``info["escaping"]``; the rules in :mod:`stlcbf_gym.core.stall`).
+
 Discrete time. The CBF conditions hold in continuous time, but the input is held for
 ``dt``. ``h`` of a reach predicate is concave and a held twist with ``omega != 0`` bends
 the path, so ``b`` can fall below its linear prediction by up to ``loss`` (m) over a step
@@ -57,6 +68,7 @@ import numpy as np
 
 from ..barrier import STLBarrier
 from ..checks import finite_float, finite_vector
+from ..core.stall import StallMonitor, reach_goals
 from ..mission import Mission
 from ..robot import OmniRobot
 from ..scenario import FilterSpec, Scenario, check_reach_tolerances
@@ -136,6 +148,9 @@ class SafetyFilter:
         self.cons = ConstraintSet(robot, params.polygon_sides, n_obs, tuple(bounds), params.k_alpha,
                                   params.k_obstacle, params.k_wall, params.obstacle_margin, user)
         self._setup_qps(np.eye(3) if Q is None else self._matrix(Q))
+        self.stall = StallMonitor(1, reach_goals(self.mission.tasks), params.stall_time, params.stall_speed,
+                                  params.stall_escape, params.escape_speed, robot.body_radius + params.obstacle_margin)
+        self._active = np.zeros((1, len(self.mission.tasks)), dtype=bool)
         self.reset()
 
     @classmethod
@@ -191,6 +206,7 @@ class SafetyFilter:
             qp.reset()
         self._last_t = -np.inf
         self._last_v_max = None
+        self.stall.reset(0)
 
     # ------------------------------------------------------------------ per step
     def nominal(self, state, t: float) -> tuple[np.ndarray, dict]:
@@ -220,14 +236,26 @@ class SafetyFilter:
         if self._last_v_max is not None and v_max != self._last_v_max:
             self.barrier.rebuild_adaptive(active, t, p, v_max)
         self._last_v_max = v_max
+        self._active[:] = False
+        self._active[0, [task.index for task in active]] = True
+        escaping = bool(self.stall.escaping[0])
+        u_target = u_ref
+        if escaping:  # the escape's bias joins the reference (its omega is 0)
+            pos, _, radii = world.obstacles(t)
+            bias = self.stall.bias(p[None], self._active, pos[None], radii[None])[0]
+            u_target = u_ref + self.robot.wheel_speeds(theta, (bias[0], bias[1], 0.0))
 
         self._omega_ref = abs(self.robot.twist(0.0, u_ref)[2])
         b, _ = self._assemble(p, theta, t, v_max, active)
-        ladder, attempt = self._ladder(u_ref, p, theta, t, v_max, active, b)
+        ladder, attempt = self._ladder(u_target, p, theta, t, v_max, active, b)
         b, b_tasks = self._last_b
         u = attempt.u
-        solve_time = time.perf_counter() - tic
         v = self.cons.G @ u
+        speed = math.hypot(v[0], v[1])
+        pos, _, radii = world.obstacles(t)
+        stalled = bool(self.stall.update(np.array([t]), np.array([speed]), np.array([attempt.slack]), self._active,
+                                         p[None], pos[None], radii[None])[0])
+        solve_time = time.perf_counter() - tic
         diff = u - u_ref
         norm = math.sqrt(diff @ diff)
         barriers = self.barrier.barriers
@@ -235,7 +263,7 @@ class SafetyFilter:
             "u_ref": u_ref, "u_safe": u, "intervened": norm > 1e-9 * (1.0 + self.robot.u_max),
             "intervention_norm": norm,
             "b": b, "b_tasks": {task.name: float(bl) for task, bl in zip(active, b_tasks)},
-            "h_obstacles": self.cons.h_obstacles.copy(), "v_max": v_max, "speed": math.hypot(v[0], v[1]),
+            "h_obstacles": self.cons.h_obstacles.copy(), "v_max": v_max, "speed": speed,
             "mode": self.mode,
             "t_star": {task.name: barriers[task.index].t_star for task in active},
             "P_c": max((barriers[task.index].P_c for task in active), default=0),
@@ -243,7 +271,7 @@ class SafetyFilter:
             "solver_status": attempt.result.status, "solver_iterations": attempt.result.iterations,
             "solve_time_s": solve_time if self.timing else 0.0,
             "osqp_solve_time_s": attempt.result.solve_time if self.timing else 0.0,
-            "ladder": ladder, "stl_slack": attempt.slack,
+            "ladder": ladder, "stl_slack": attempt.slack, "stalled": stalled, "escaping": escaping,
         }
         if self.cons.user_rows is not None:
             info["h_user"] = dict(zip(USER_ROWS, self.cons.h_user.tolist()))
