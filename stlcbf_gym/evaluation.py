@@ -28,6 +28,10 @@ Metrics come from the recorded trajectory, not from the barrier or the env's fla
 * room around people: ``min_distance_to_people`` (m), the smallest gap between the
   robot's disc and a person's (moving obstacle) disc over the episode (None without people).
 
+* stalls: ``stalled`` (the shield's ``info["stalled"]`` at some step: the robot stopped
+  short of an active goal with the STL slack rising, :mod:`stlcbf_gym.core.stall`) and
+  ``stalled_at`` (s, the first such step's time); the summary counts ``stalled_episodes``.
+
 Rates get a 95% Wilson score interval (``scipy.stats.binomtest(...).proportion_ci``).
 
 ``summary.json`` is written atomically (temporary file, then rename).
@@ -61,6 +65,7 @@ class EpisodeRecord:
         mode: filter mode or None (no shield).
         intervened: (N,) bool, whether the shield changed the action (all False unshielded).
         cost: (N,) the env's ``info["cost"]`` per step.
+        stalled: (N,) bool, the shield's stall flag per step (all False unshielded).
     """
 
     seed: int
@@ -76,6 +81,7 @@ class EpisodeRecord:
     mode: str | None = None
     intervened: np.ndarray | None = None
     cost: np.ndarray | None = None
+    stalled: np.ndarray | None = None
 
 
 def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
@@ -83,7 +89,7 @@ def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
     obs, _ = env.reset(seed=seed)
     base: StationEnv = env.unwrapped
     times, states = [base.time], [base.state.copy()]
-    speed, vmax, b, ladder, ftime, interv, flags, cost = [], [], [], [], [], [], [], []
+    speed, vmax, b, ladder, ftime, interv, flags, cost, stalled = [], [], [], [], [], [], [], [], []
     mode = None
     info: dict = {}
     while True:
@@ -97,14 +103,15 @@ def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
             mode = sf["mode"]
             vmax.append(sf["v_max"]), b.append(sf["b"]), ladder.append(sf["ladder"])
             ftime.append(sf["solve_time_s"]), interv.append(sf["intervention_norm"]), flags.append(sf["intervened"])
+            stalled.append(sf["stalled"])
         else:
             vmax.append(np.nan), b.append(np.nan), ladder.append(-1), ftime.append(np.nan), interv.append(0.0)
-            flags.append(False)
+            flags.append(False), stalled.append(False)
         if terminated or truncated:
             break
     return EpisodeRecord(seed, np.array(times), np.array(states), np.array(speed), np.array(vmax), np.array(b),
                          np.array(ladder, dtype=int), np.array(ftime), np.array(interv), info.get("tasks", []), mode,
-                         np.array(flags, dtype=bool), np.array(cost, dtype=float))
+                         np.array(flags, dtype=bool), np.array(cost, dtype=float), np.array(stalled, dtype=bool))
 
 
 class BatchPolicy(Protocol):
@@ -232,6 +239,7 @@ class EpisodeRecorder:
         self.ladder = np.full((n, k), -1, dtype=np.int64)
         self.intervention, self.cost = np.zeros((n, k)), np.zeros((n, k))
         self.intervened = np.zeros((n, k), dtype=bool)
+        self.stalled = np.zeros((n, k), dtype=bool)
 
     def start(self, index: np.ndarray) -> None:
         """Sub-envs ``index`` (k,) start an episode at the vector env's current state."""
@@ -249,6 +257,7 @@ class EpisodeRecorder:
         if sf is not None:
             self.v_max[rows, j], self.b[rows, j], self.ladder[rows, j] = sf["v_max"], sf["b"], sf["ladder"]
             self.intervention[rows, j], self.intervened[rows, j] = sf["intervention_norm"], sf["intervened"]
+            self.stalled[rows, j] = sf["stalled"]
         self.steps += 1
 
     def finish(self, i: int, seed: int, info: dict) -> EpisodeRecord:
@@ -257,7 +266,8 @@ class EpisodeRecorder:
         return EpisodeRecord(seed, self.times[i, : k + 1].copy(), self.states[i, : k + 1].copy(),
                              self.speed[i, :k].copy(), self.v_max[i, :k].copy(), self.b[i, :k].copy(),
                              self.ladder[i, :k].astype(int), np.full(k, np.nan), self.intervention[i, :k].copy(),
-                             info["tasks"][i], self.mode, self.intervened[i, :k].copy(), self.cost[i, :k].copy())
+                             info["tasks"][i], self.mode, self.intervened[i, :k].copy(), self.cost[i, :k].copy(),
+                             self.stalled[i, :k].copy())
 
 
 def run_batched(venv, policy: BatchPolicy, seeds, recorder=None) -> Iterator:
@@ -332,6 +342,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     rungs = np.nonzero(record.ladder >= 1)[0]
     ft = record.filter_time[np.isfinite(record.filter_time)]
     intervened = record.intervened if record.intervened is not None else record.intervention > 0.0
+    stalls = np.flatnonzero(record.stalled) if record.stalled is not None else np.zeros(0, dtype=int)
     jerk = mean_jerk(p, env.dt)
     return {
         "seed": record.seed, "robustness": float(rho) if np.isfinite(rho) else None, "satisfied": bool(rho > 0),
@@ -342,6 +353,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
         "min_barrier": float(np.min(finite_b)) if len(finite_b) else None,
         "ladder_counts": ladder_counts,
         "first_fallback_at": float(record.times[rungs[0]]) if len(rungs) else None,
+        "stalled": bool(len(stalls)), "stalled_at": float(record.times[stalls[0]]) if len(stalls) else None,
         "mean_intervention_norm": float(np.mean(record.intervention)) if len(record.intervention) else 0.0,
         "steps": int(len(record.speed)),
         "intervention_fraction": float(np.mean(intervened)) if len(intervened) else 0.0,
@@ -429,6 +441,7 @@ def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | 
         "max_speed_ratio": max((e["max_speed_ratio"] for e in episodes), default=None),
         "min_clearance": min((e["min_clearance"] for e in episodes if e["min_clearance"] is not None), default=None),
         "ladder_counts": {k: sum(e["ladder_counts"][k] for e in episodes) for k in ("0", "1", "2", "3")},
+        "stalled_episodes": sum(bool(e.get("stalled")) for e in episodes),
         "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
                            "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
         "per_episode": episodes,
