@@ -4,7 +4,7 @@ KKT conditions and hand-built geometry; its torch path against its numpy path.""
 import numpy as np
 import pytest
 import torch
-from test_active_set import assert_kkt, contradictory_batch, random_batch, reference, sliver
+from qp_helpers import assert_kkt, contradictory_batch, random_batch, reference, sliver
 
 from stlcbf_gym.shield.active_set import INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, solve_batch
 from stlcbf_gym.shield.active_set3 import solve_batch3

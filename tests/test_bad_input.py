@@ -18,15 +18,7 @@ import stlcbf_gym as sg
 from stlcbf_gym import OmniRobot, SafetyFilter, World
 from stlcbf_gym.scenario import ObstaclesSpec, ZonesSpec, discrete_time_bounds
 
-from test_scenario import BASE, broken  # noqa: E402  (the scenario-mutation helper)
-
-
-def set_path(data: dict, path: tuple, value) -> None:
-    """Set ``data[path[0]][path[1]]... = value`` in a nested scenario dict."""
-    node = data
-    for key in path[:-1]:
-        node = node[key]
-    node[path[-1]] = value
+from helpers import BASE, broken, set_path  # noqa: E402  (the scenario-mutation helpers)
 
 
 # ------------------------------------------------------------------ scenario

@@ -16,7 +16,7 @@ from stlcbf_gym.scenario import FilterSpec, ObstaclesSpec, ZonesSpec
 from stlcbf_gym.stl import STLParseError, parse
 from stlcbf_gym.stl.parser import MAX_DEPTH
 
-from test_scenario import BASE, broken  # noqa: E402  (the scenario-mutation helper)
+from helpers import BASE, broken  # noqa: E402  (the scenario-mutation helper)
 
 
 # ------------------------------------------------------------------ scenario values

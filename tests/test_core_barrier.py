@@ -4,7 +4,7 @@ scenarios and along wandering robots with G, U and conjunctions; values by hand.
 import numpy as np
 import pytest
 from core_replay import Trajectory, replay, scenario_parts, shielded_episode, wandering
-from test_core_mission import FORMULAS, PLACES
+from helpers import MISSION_FORMULAS as FORMULAS, MISSION_PLACES as PLACES
 
 from stlcbf_gym.core.barrier import BatchBarrier
 from stlcbf_gym.core.mission import BatchMission

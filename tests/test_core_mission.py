@@ -5,24 +5,14 @@ import math
 import numpy as np
 import pytest
 from core_replay import replay, wandering
+from helpers import MISSION_FORMULAS, MISSION_PLACES
 
 from stlcbf_gym.core.mission import BatchMission
 from stlcbf_gym.mission import Mission
 from stlcbf_gym.stl import parse
 
-PLACES = {"A": np.array([2.0, 3.0]), "B": np.array([8.0, 1.0]), "C": np.array([5.0, 6.0]),
-          "D": np.array([9.0, 8.0])}
+PLACES, FORMULAS = MISSION_PLACES, MISSION_FORMULAS
 ETA = 20.0
-#: missions with F, G and U tasks, conjunctions, negations and ``true``; goals that overlap
-#: (a task may be met at the sample it is activated: several activations in one call)
-FORMULAS = [
-    "F[0,30](dist(A) <= 0.5) & F[0,40](dist(B) <= 0.4 & dist(C) >= 1) & G[3,50](dist(D) >= 0.5) & "
-    "(dist(C) >= 0.5 U[5,45] dist(D) <= 0.6)",
-    "(true U[0,20] dist(B) <= 0.6) & G[0,60] !(dist(C) <= 0.3) & F[2,25](dist(B) <= 0.9) & "
-    "F[0,50](dist(A) <= 0.6 & dist(A) <= 0.9)",
-    "G[5,15](dist(A) >= 0.4) & F[0,12](dist(D) <= 0.5) & F[0,12.5](dist(D) <= 0.7) & F[0,45] true & G[0,8] true",
-    "G[0,20](dist(C) >= 0.02 & dist(D) >= 0.02)",
-]
 
 
 def test_literal_values_equal_literals_of_every_task():

@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
+from helpers import write_train_config
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
 from stlcbf_gym.evaluation import episode_metrics, mean_jerk, run_episode, summarize, wilson_interval
@@ -258,20 +258,6 @@ def test_shielded_env_under_gymnasium_make_vec():
 
 
 # ------------------------------------------------------------------ config
-def _write_config(tmp_path, **changes):
-    data = yaml.safe_load((CONFIG_DIR / "ppo.yaml").read_text())
-    data["scenario"] = str(RANDOM)
-    for key, value in changes.items():
-        if "." in key:
-            outer, inner = key.split(".")
-            data[outer][inner] = value
-        else:
-            data[key] = value
-    path = tmp_path / "ppo.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
 def test_shipped_training_config_is_valid():
     config, scenario = load_train_config(CONFIG_DIR / "ppo.yaml")
     assert scenario == RANDOM.resolve() and config.shield and config.mode == "adaptive"
@@ -293,7 +279,7 @@ def test_shipped_training_config_is_valid():
 ])
 def test_bad_training_config_is_a_clear_error(tmp_path, change, match):
     with pytest.raises(ConfigError, match=match):
-        load_train_config(_write_config(tmp_path, **change))
+        load_train_config(write_train_config(tmp_path, **change))
 
 
 def test_missing_or_broken_training_config(tmp_path):

@@ -3,18 +3,9 @@ import copy
 
 import pytest
 import yaml
+from helpers import BASE, broken
 
 import stlcbf_gym as sg
-
-BASE = yaml.safe_load((sg.CONFIG_DIR / "train_station.yaml").read_text())
-
-
-def broken(mutate):
-    data = copy.deepcopy(BASE)
-    mutate(data)
-    with pytest.raises(sg.ScenarioError) as err:
-        sg.Scenario.from_dict(data)
-    return str(err.value)
 
 
 def test_shipped_station_is_valid(station):

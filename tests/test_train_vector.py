@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_vector_env import same_rows, scenario  # short-mission exact-solver scenarios; task-table equality
+from helpers import exact_scenario, same_rows, write_train_config
 
 from stlcbf_gym.rl import ConfigError, MissionStatsCallback, TrainConfig, load_train_config, make_vec
 from stlcbf_gym.scenario import Scenario
@@ -30,7 +30,7 @@ def test_vector_path_gives_the_process_paths_stream_and_seeds():
     """Same obs, rewards, dones, terminal observations, Monitor episode records; the seed of
     env ``rank``'s ``k``-th episode is ``low + (offset + rank + n_envs k) mod (high - low)``."""
     n, steps = 3, 320  # the short mission's horizon is 300 steps: every env ends at least once
-    sc = Scenario.from_dict(scenario("train_station_random.yaml", short=True))
+    sc = Scenario.from_dict(exact_scenario("train_station_random.yaml", short=True))
     vector = make_vec(config("vector", n), sc, seed_offset=OFFSET)
     dummy = make_vec(config("dummy", n), sc, seed_offset=OFFSET)
     obs_v, obs_d = vector.reset(), dummy.reset()
@@ -64,7 +64,7 @@ def test_tiny_ppo_learns_on_the_vector_env_under_vecnormalize():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    sc = Scenario.from_dict(scenario("train_station_random.yaml", dt=0.1, short=True))  # 150-step episodes
+    sc = Scenario.from_dict(exact_scenario("train_station_random.yaml", dt=0.1, short=True))  # 150-step episodes
     cfg = config("vector", 2, n_steps=64, batch_size=64)
     venv = VecNormalize(make_vec(cfg, sc), gamma=cfg.ppo.gamma, clip_obs=cfg.normalize.clip_obs)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu",
@@ -78,16 +78,8 @@ def test_tiny_ppo_learns_on_the_vector_env_under_vecnormalize():
 
 
 def test_num_envs_trains_checkpoints_and_resumes(tmp_path):
-    import yaml
-
-    from stlcbf_gym import CONFIG_DIR
-
-    cfg = yaml.safe_load((CONFIG_DIR / "ppo.yaml").read_text())
-    cfg.update(name="vec", scenario=str(CONFIG_DIR / "train_station_random.yaml"), total_timesteps=256,
-               checkpoint_every=128)
-    cfg["ppo"].update(n_steps=32, batch_size=64, n_epochs=1, net_arch=[8])
-    path = tmp_path / "vec.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path = write_train_config(tmp_path, name="vec", total_timesteps=256, checkpoint_every=128, **{
+        "ppo.n_steps": 32, "ppo.batch_size": 64, "ppo.n_epochs": 1, "ppo.net_arch": [8]})
     runs = tmp_path / "runs"
     argv = ["--runs-dir", str(runs), "--no-progress"]
     assert train_ppo.main([*argv, "--config", str(path), "--num-envs", "4"]) == 0
@@ -119,14 +111,7 @@ def test_num_envs_argument_errors(flags, message, capsys):
     ("vector", 8193, "less than or equal to 8192"),
 ])
 def test_n_envs_bounds_per_engine(vec_env, n_envs, message, tmp_path):
-    import yaml
-
-    from stlcbf_gym import CONFIG_DIR
-
-    cfg = yaml.safe_load((CONFIG_DIR / "ppo.yaml").read_text())
-    cfg.update(scenario=str(CONFIG_DIR / "train_station_random.yaml"), vec_env=vec_env, n_envs=n_envs)
-    path = tmp_path / "c.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    path = write_train_config(tmp_path, vec_env=vec_env, n_envs=n_envs)
     with pytest.raises(ConfigError, match="n_envs") as err:
         load_train_config(path)
     assert message in str(err.value)

@@ -10,25 +10,13 @@ import functools
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
+from helpers import exact_scenario, same_rows
 
 import stlcbf_gym  # noqa: F401  (registers the ids)
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.policies import make_policy
 from stlcbf_gym.rl import RewardSpec, RLRewardWrapper, TrainingSeeds, training_seed
-
-
-def scenario(name: str, dt: float | None = None, short: bool = False):
-    """A shipped scenario with the exact solver; optionally a coarser dt and (``short``)
-    only the first task of the mission, so that episodes end within the test."""
-    data = yaml.safe_load((CONFIG_DIR / name).read_text())
-    data.setdefault("filter", {})["solver"] = "exact"
-    if dt is not None:
-        data["dt"] = dt
-    if short:
-        data["formula"], data["horizon"] = "F[0,10](dist(home_pose) <= 0.2) & F[5,15](dist(platform_1) <= 0.2)", 15.0
-    return data
 
 
 def singles(config, n, shield, reward, train_seeds=None):
@@ -45,16 +33,6 @@ def singles(config, n, shield, reward, train_seeds=None):
     return envs
 
 
-def same_rows(rows, expected) -> bool:
-    """Task tables equal, floats to 1e-9 (robustness sums differ in their last bits)."""
-    def close(a, b):
-        if isinstance(a, float) and isinstance(b, float):
-            return a == pytest.approx(b, abs=1e-9)
-        return a == b
-    return len(rows) == len(expected) and all(
-        row.keys() == exp.keys() and all(close(row[k], exp[k]) for k in row) for row, exp in zip(rows, expected))
-
-
 CASES = [
     ("train_station_random.yaml", 0.05, "adaptive", "random"),
     ("train_station_random.yaml", 0.05, "fixed", "chase_person"),
@@ -68,7 +46,7 @@ CASES = [
 @pytest.mark.parametrize("name, dt, shield, policy_name", CASES)
 def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
     n, seed, steps = 4, 7, 700
-    config = scenario(name, dt, short=name == "train_station_random.yaml")
+    config = exact_scenario(name, dt, short=name == "train_station_random.yaml")
     reward = RewardSpec() if policy_name == "random" else None
     train_seeds = (0, 1000) if policy_name == "ram" else None  # TrainingSeeds' schedule, as in training
     schedule = None if train_seeds is None else functools.partial(training_seed, *train_seeds, n, 5)
@@ -144,7 +122,7 @@ def test_bad_arguments_are_named():
     not __import__("torch").cuda.is_available(), reason="no CUDA device here"))])
 def test_the_shield_on_torch_follows_the_numpy_shield(device):
     """The same solver on torch tensors (CPU, or CUDA where present) gives the numpy path's trajectories."""
-    config = scenario("train_station_random.yaml", 0.05, short=True)
+    config = exact_scenario("train_station_random.yaml", 0.05, short=True)
     paths = []
     for dev in (None, device):
         venv = StationVectorEnv(4, config, shield="adaptive", device=dev)

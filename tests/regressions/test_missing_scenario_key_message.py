@@ -4,7 +4,7 @@ Field required``), a wall of text that hides the point. Expected: the field, tha
 missing, and nothing else of the input."""
 import pytest
 
-from test_scenario import broken  # noqa: E402  (tests/ is on sys.path: its conftest)
+from helpers import broken  # noqa: E402  (tests/ is on sys.path: its conftest)
 
 
 @pytest.mark.parametrize("key", ["formula", "zones"])  # top-level keys: the parent is the whole file

@@ -8,8 +8,7 @@ import pytest
 
 import stlcbf_gym as sg
 
-from test_bad_input import set_path  # noqa: E402  (tests/ is on sys.path: its conftest)
-from test_scenario import BASE  # noqa: E402
+from helpers import BASE, set_path  # noqa: E402  (tests/ is on sys.path: its conftest)
 
 NAN, INF = float("nan"), float("inf")
 

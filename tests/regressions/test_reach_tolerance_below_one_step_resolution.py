@@ -9,7 +9,7 @@ import pytest
 from stlcbf_gym import OmniRobot, SafetyFilter, World
 from stlcbf_gym.scenario import ObstaclesSpec, Scenario, ZonesSpec
 
-from test_scenario import BASE, broken  # noqa: E402  (the scenario-mutation helper)
+from helpers import BASE, broken  # noqa: E402  (the scenario-mutation helper)
 
 # The train station: coordinates up to C = 34 m (x in [0, 34]), highest limit 3 m/s (the
 # corridor), dt = 0.01 s: 2.220446e-16 * (34 + 0.03) = 7.5562e-15 m

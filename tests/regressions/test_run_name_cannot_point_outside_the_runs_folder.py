@@ -7,12 +7,12 @@ import pytest
 from stlcbf_gym import CONFIG_DIR
 from stlcbf_gym.rl import ConfigError, load_train_config
 
-from test_rl import _write_config  # noqa: E402  (tests/ is on sys.path: its conftest)
+from helpers import write_train_config  # noqa: E402  (tests/ is on sys.path: its conftest)
 
 
 @pytest.mark.parametrize("name", [".", ".."])
 def test_config_name_dot_or_dotdot_is_refused(tmp_path, name):
     with pytest.raises(ConfigError, match=rf"field 'name' = '{name}'.*not '\.' or '\.\.'"):
-        load_train_config(_write_config(tmp_path, name=name))
+        load_train_config(write_train_config(tmp_path, name=name))
     with pytest.raises(ConfigError, match="must name a folder inside the runs folder"):
         load_train_config(CONFIG_DIR / "ppo.yaml", name=name)

@@ -7,7 +7,7 @@ import pytest
 import stlcbf_gym as sg
 from stlcbf_gym.stl import STLParseError, parse
 
-from test_scenario import broken  # noqa: E402  (the scenario-mutation helper)
+from helpers import broken  # noqa: E402  (the scenario-mutation helper)
 
 CASES = [  # (text, position of the first non-ASCII digit)
     ("F[0,１０](dist(a) <= 0.2)", 4),               # full-width

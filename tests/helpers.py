@@ -1,0 +1,86 @@
+"""Helpers shared by several test files (tests import these, never each other).
+
+Scenario dicts and their mutation, training-config files, task-table comparison, and
+the missions that the batched mission tests replay.
+"""
+import copy
+
+import numpy as np
+import pytest
+import yaml
+
+import stlcbf_gym as sg
+from stlcbf_gym import CONFIG_DIR
+
+#: the shipped train station's scenario file as a dict (copy it before changing it)
+BASE = yaml.safe_load((CONFIG_DIR / "train_station.yaml").read_text())
+
+
+def broken(mutate) -> str:
+    """The ScenarioError message of the station after ``mutate(data)`` (which must break it)."""
+    data = copy.deepcopy(BASE)
+    mutate(data)
+    with pytest.raises(sg.ScenarioError) as err:
+        sg.Scenario.from_dict(data)
+    return str(err.value)
+
+
+def set_path(data: dict, path: tuple, value) -> None:
+    """Set ``data[path[0]][path[1]]... = value`` in a nested scenario dict."""
+    node = data
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+
+
+def exact_scenario(name: str, dt: float | None = None, short: bool = False) -> dict:
+    """A shipped scenario (file ``name``) with the exact solver; optionally a coarser ``dt``
+    (s) and (``short``) only the first task of the mission, so that episodes end within a test."""
+    data = yaml.safe_load((CONFIG_DIR / name).read_text())
+    data.setdefault("filter", {})["solver"] = "exact"
+    if dt is not None:
+        data["dt"] = dt
+    if short:
+        data["formula"], data["horizon"] = "F[0,10](dist(home_pose) <= 0.2) & F[5,15](dist(platform_1) <= 0.2)", 15.0
+    return data
+
+
+def write_train_config(tmp_path, **changes):
+    """``configs/ppo.yaml`` on the random station with ``changes`` (``"ppo.gamma"`` sets a
+    nested key), written to ``tmp_path / "ppo.yaml"``; returns the path."""
+    data = yaml.safe_load((CONFIG_DIR / "ppo.yaml").read_text())
+    data["scenario"] = str(CONFIG_DIR / "train_station_random.yaml")
+    for key, value in changes.items():
+        if "." in key:
+            outer, inner = key.split(".")
+            data[outer][inner] = value
+        else:
+            data[key] = value
+    path = tmp_path / "ppo.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def same_rows(rows, expected) -> bool:
+    """Task tables equal, floats to 1e-9 (robustness sums differ in their last bits)."""
+    def close(a, b):
+        if isinstance(a, float) and isinstance(b, float):
+            return a == pytest.approx(b, abs=1e-9)
+        return a == b
+    return len(rows) == len(expected) and all(
+        row.keys() == exp.keys() and all(close(row[k], exp[k]) for k in row) for row, exp in zip(rows, expected))
+
+
+MISSION_PLACES = {"A": np.array([2.0, 3.0]), "B": np.array([8.0, 1.0]), "C": np.array([5.0, 6.0]),
+                  "D": np.array([9.0, 8.0])}
+#: missions over :data:`MISSION_PLACES` with F, G and U tasks, conjunctions, negations and
+#: ``true``; goals that overlap (a task may be met at the sample it is activated: several
+#: activations in one call)
+MISSION_FORMULAS = [
+    "F[0,30](dist(A) <= 0.5) & F[0,40](dist(B) <= 0.4 & dist(C) >= 1) & G[3,50](dist(D) >= 0.5) & "
+    "(dist(C) >= 0.5 U[5,45] dist(D) <= 0.6)",
+    "(true U[0,20] dist(B) <= 0.6) & G[0,60] !(dist(C) <= 0.3) & F[2,25](dist(B) <= 0.9) & "
+    "F[0,50](dist(A) <= 0.6 & dist(A) <= 0.9)",
+    "G[5,15](dist(A) >= 0.4) & F[0,12](dist(D) <= 0.5) & F[0,12.5](dist(D) <= 0.7) & F[0,45] true & G[0,8] true",
+    "G[0,20](dist(C) >= 0.02 & dist(D) >= 0.02)",
+]
