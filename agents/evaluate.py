@@ -72,6 +72,7 @@ from tqdm import tqdm
 
 from stlcbf_gym import ScenarioError, ShieldWrapper, StationEnv, load_scenario
 from stlcbf_gym.atomic import OutputError, StagedFolder, check_path
+from stlcbf_gym.barrier import MODES
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.evaluation import (EpisodeRecord, RandomBatchPolicy, StatelessPolicy, episode_metrics, format_table_one,
                                    run_batched, run_episode, summarize, write_json, zero_policy)
@@ -106,7 +107,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     shield.add_argument("--shield", dest="shield", action="store_true", default=True,
                         help="filter the actions through the safety filter (default)")
     shield.add_argument("--no-shield", dest="shield", action="store_false", help="apply the actions directly")
-    parser.add_argument("--mode", choices=("adaptive", "fixed"), default=None,
+    parser.add_argument("--mode", choices=MODES, default=None,
                         help="the shield's barrier mode: adaptive (default) = the paper's t*_new; "
                              "fixed = Lindemann 2018 (t* = b)")
     parser.add_argument("--episodes", type=int, default=1, help="number of episodes (>= 1)")

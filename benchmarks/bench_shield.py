@@ -21,13 +21,14 @@ import numpy as np
 import osqp
 
 from stlcbf_gym import ShieldWrapper, StationEnv, load_scenario
+from stlcbf_gym.barrier import MODES
 from stlcbf_gym.shield.backend import OSQP_SETTINGS
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", default="configs/train_station.yaml")
-    parser.add_argument("--mode", default="adaptive", choices=("adaptive", "fixed"))
+    parser.add_argument("--mode", default=MODES[0], choices=MODES)
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     scenario = load_scenario(args.config)

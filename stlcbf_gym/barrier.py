@@ -31,6 +31,10 @@ import numpy as np
 
 from .mission import Task
 
+#: The barrier's modes: ``"adaptive"`` (the paper's deadline ``t*`` rebuilt as the robot
+#: goes) and ``"fixed"`` (Lindemann 2018: ``t* = b``, never rebuilt). The first is the default.
+MODES = ("adaptive", "fixed")
+
 
 @dataclass
 class TaskBarrier:
@@ -67,8 +71,8 @@ class STLBarrier:
     """
 
     def __init__(self, mode: str, eta: float, b0: float, P_i: float, P_r: float, P_c_floor: float):
-        if mode not in ("adaptive", "fixed"):
-            raise ValueError(f"mode must be 'adaptive' or 'fixed', got {mode!r}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be {' or '.join(map(repr, MODES))}, got {mode!r}")
         self.mode, self.eta, self.b0 = mode, eta, b0
         self.P_i, self.P_r = P_i, P_r
         self.P_c_max = int(np.floor((P_i - P_c_floor) / P_r + 1e-9))

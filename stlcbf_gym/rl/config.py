@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from ..barrier import MODES
 from ..config_files import format_validation_errors, read_yaml_mapping
 from ..names import NAME_RULE, is_safe_name
 from ..scenario import ScenarioError, load_scenario
@@ -90,7 +91,7 @@ class TrainConfig(StrictModel):
     name: str
     scenario: str
     shield: bool = True
-    mode: Literal["adaptive", "fixed"] = "adaptive"
+    mode: Literal[MODES] = MODES[0]
     seed: Annotated[int, Field(ge=0, lt=2**31)] = 0
     total_timesteps: Annotated[int, Field(ge=1)]
     n_envs: Annotated[int, Field(ge=1, le=MAX_VECTOR_ENVS)] = 2

@@ -66,7 +66,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..barrier import STLBarrier
+from ..barrier import MODES, STLBarrier
 from ..checks import finite_float, finite_vector
 from ..core.stall import StallMonitor, reach_goals
 from ..mission import Mission
@@ -78,7 +78,6 @@ from ..core.user import ROWS as USER_ROWS, UserRows
 from .backend import QPResult, SlackQP
 from .constraints import NO_BOUND, ConstraintSet
 
-MODES = ("adaptive", "fixed")
 #: A reference may ask for at most this many times the wheel bound (``ValueError``
 #: beyond: OSQP's data would lose precision, and no policy means it). The env's actions
 #: stay within about 1.1 u_max. Far outside the wheel box ADMM converges slowly: with
