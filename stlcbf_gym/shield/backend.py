@@ -40,7 +40,7 @@ class QPResult:
     solve_time: float
 
 
-OSQP_INFINITY = 1e30  # OSQP treats bounds beyond this as absent
+OSQP_INFINITY = active_set.NO_BOUND  # OSQP treats bounds beyond this as absent (its 1e30)
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
 _POLISHED = 1  # info.status_polish: the active set was identified and solved exactly
 _CAN_BLOCK = hasattr(signal, "pthread_sigmask")

@@ -28,9 +28,7 @@ import numpy as np
 
 from ..core.user import N_ROWS as N_USER_ROWS, UserRows, user_rows
 from ..robot import OmniRobot
-
-#: "No bound" (OSQP's infinity): finite, so bounds need no clipping on the hot path.
-NO_BOUND = 1e30
+from .active_set import NO_BOUND  # "no bound" (OSQP's infinity): finite, so bounds need no clipping
 
 
 class ConstraintSet:
