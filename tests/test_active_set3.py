@@ -290,3 +290,80 @@ def test_cuda_gives_the_numpy_answers():
 def test_bad_input_is_named(change, message):
     with pytest.raises(ValueError, match=message):
         solve_with_a_bad_argument(solve_batch3, change)
+
+
+def assert_paths_agree(H, f, A, lo, hi, kind=None):
+    """The compiled kernel (the numpy default) against the array code on numpy
+    (``compiled=False``): status identical; where solved, the iteration counts, x to 1e-9,
+    the objective to 1e-9 relative and, where multipliers are unique, multipliers and
+    active sets. Returns the kernel's result."""
+    kernel = solve_batch3(H, f, A, lo, hi)
+    array = solve_batch3(H, f, A, lo, hi, compiled=False)
+    np.testing.assert_array_equal(kernel.status, array.status)
+    assert kernel.status.dtype == np.int8 and kernel.active.dtype == np.int8 and kernel.iterations.dtype == np.int64
+    ok = array.status == SOLVED
+    np.testing.assert_array_equal(kernel.iterations[ok], array.iterations[ok])
+    np.testing.assert_allclose(kernel.x[ok], array.x[ok], rtol=0, atol=1e-9)
+    assert np.all(np.isnan(kernel.x[~ok])) and np.all(np.isnan(kernel.multipliers[~ok]))
+    scale = np.maximum(1.0, np.abs(array.objective[ok]))
+    assert np.all(np.abs(kernel.objective[ok] - array.objective[ok]) <= OBJECTIVE * scale)
+    unique = ok if kind is None else ok & (kind != "vertex") & (kind != "duplicates")
+    scale = np.maximum(1.0, np.abs(array.multipliers[unique]).max(axis=1, keepdims=True, initial=0.0))
+    assert np.all(np.abs(kernel.multipliers[unique] - array.multipliers[unique]) <= 1e-9 * scale)
+    np.testing.assert_array_equal(kernel.active[unique], array.active[unique])
+    return kernel
+
+
+@pytest.mark.parametrize("metric", ["2I", "diagonal", "dense", "per problem"])
+@pytest.mark.parametrize("m", [0, 8, 46])
+def test_compiled_kernel_gives_the_array_codes_answers(metric, m):
+    rng = np.random.default_rng(100 + m + len(metric))
+    H = metrics(metric, rng)
+    if m:
+        f, A, lo, hi, kind = shield_like_batch(rng, 240, m, H)
+    else:
+        f, A, lo, hi, kind = rng.normal(size=(240, 3)), np.zeros((240, 0, 3)), np.zeros((240, 0)), np.zeros((240, 0)), None
+    result = assert_paths_agree(H, f, A, lo, hi, kind)
+    if m:
+        assert np.any(result.iterations >= 3)
+        assert np.all(result.status[kind == "infeasible"] == INFEASIBLE)
+    else:  # no rows: the unconstrained minimiser -H^{-1} f, by hand
+        z = -np.linalg.solve(H, f[..., None])[..., 0] if H.ndim == 3 else -np.linalg.solve(H, f.T).T
+        np.testing.assert_allclose(result.x, z, rtol=1e-12, atol=1e-12)
+        assert np.all(result.status == SOLVED) and np.all(result.iterations == 0)
+
+
+def test_compiled_kernel_on_the_shields_own_qps_matches_the_array_code_and_quadprog(monkeypatch):
+    """The plain QPs the vector env's shield poses on the random station under random
+    actions (every robot, 12 steps): both paths agree, and their objectives equal
+    quadprog's to 1e-6 relative wherever it solved."""
+    from stlcbf_gym import CONFIG_DIR
+    from stlcbf_gym.envs.vector import StationVectorEnv
+    from stlcbf_gym.shield import active_set3
+
+    posed = []
+    solve = active_set3.solve_batch3
+
+    def record(H, f, A, lo, hi, **kwargs):
+        posed.append((np.array(H), np.array(f), np.array(A), np.array(lo), np.array(hi)))
+        return solve(H, f, A, lo, hi, **kwargs)
+
+    monkeypatch.setattr(active_set3, "solve_batch3", record)
+    venv = StationVectorEnv(16, CONFIG_DIR / "train_station_random.yaml", shield="adaptive")
+    venv.reset(seed=5)
+    rng = np.random.default_rng(5)
+    for _ in range(12):
+        venv.step(rng.uniform(-1.0, 1.0, (16, 3)))
+    monkeypatch.undo()
+    H, f, A, lo, hi = (np.concatenate([np.broadcast_to(q[i], (len(q[1]), *q[i].shape)) if i == 0 else q[i]
+                                       for q in posed]) for i in range(5))
+    result = assert_paths_agree(H, f, A, lo, hi)
+    assert np.all(result.status == SOLVED) and np.any(result.iterations >= 2)
+    compared = 0
+    for i in range(len(f)):
+        ref = reference(H[i], f[i], A[i], lo[i], hi[i])
+        if ref is not None:
+            obj = 0.5 * ref[0] @ H[i] @ ref[0] + f[i] @ ref[0]
+            assert abs(result.objective[i] - obj) <= 1e-6 * max(1.0, abs(obj)), i
+            compared += 1
+    assert compared >= 0.9 * len(f)

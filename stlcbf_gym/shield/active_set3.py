@@ -43,13 +43,13 @@ once they are a quarter of it. No loop over problems or rows, only over iteratio
 
 Backends. The code is written once against the array API (through ``array_api_compat``):
 numpy arrays (or lists) in give numpy arrays out, torch tensors (CPU or CUDA) in give
-tensors on the same device out, by the same algorithm step for step. numpy is the
-default on the CPU: on ``benchmarks/bench_active_set3.py``'s filter-like problems (m = 46,
-one thread, a loaded 2-core machine) it solved 171,000 problems/s at N = 1024 and 184,000
-at N = 16,384, against 76,000 and 93,000 for the same code on torch CPU tensors made
-from the numpy arrays (``torch.from_numpy``), whose per-operation overhead is higher
-(``active_set.solve_batch``: 68,000 and 29,000). At N = 1 the ~200 array operations per
-iteration cost ~0.7 ms a solve: small batches pay for Python, not for the maths.
+tensors on the same device out, by the same algorithm step for step. On the CPU, numpy
+inputs go by default to :mod:`~stlcbf_gym.shield.active_set3_numba`, the same steps
+compiled as loops over problems and rows (``compiled=False`` runs this array code on
+them): on the shield's own QPs (m = 46, N = 1024, a shared 2-core machine) it is 4-20
+times faster, since the array code pays ~200 array operations an iteration and a dozen
+(N, m) temporaries. At N = 1 the array code's operations cost ~0.7 ms a solve: small
+batches pay for Python, not for the maths.
 """
 from __future__ import annotations
 
@@ -60,6 +60,7 @@ from array_api_compat import array_namespace, is_torch_array
 from array_api_compat import device as device_of
 from array_api_compat import numpy as xp_numpy
 
+from . import active_set3_numba
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED, ActiveSetResult
 
 __all__ = ["solve_batch3"]
@@ -72,7 +73,8 @@ NORMAL, BOUND, FACTOR, MULT, INDEX, RECORD = slice(0, 3), 3, 4, 5, 6, 7
 COMPACT = 0.25
 
 
-def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None,
+                 compiled: bool = True) -> ActiveSetResult:
     """Solve N problems ``min 1/2 z'Hz + f'z  s.t.  lo <= A z <= hi`` in three unknowns.
 
     Args:
@@ -83,6 +85,9 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = N
         tol: feasibility tolerance in the units of the rows, as in
             :func:`~stlcbf_gym.shield.active_set.solve_batch`.
         max_iter: iteration limit per problem; default ``4 (3 + m)``.
+        compiled: numpy inputs are solved by the compiled kernel
+            (:mod:`~stlcbf_gym.shield.active_set3_numba`, the same steps; the default) or,
+            with False, by this array code. torch tensors always take the array code.
 
     Returns:
         :class:`~stlcbf_gym.shield.active_set.ActiveSetResult`: x (N, 3), status (N,) int8,
@@ -101,6 +106,8 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = N
     shared = H.ndim == 2
     L_inv = _inverse_cholesky(xp, H[None] if shared else H)                  # (1 or N, 3, 3)
     diagonal = bool(xp.all(H[..., [0, 0, 1], [1, 2, 2]] == 0.0))
+    if compiled and xp is xp_numpy:
+        return ActiveSetResult(*active_set3_numba.solve3(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter))
     # the entries of L^{-1} that can be nonzero (row, column): a diagonal or a lower triangle
     terms = ((0, 0), (1, 1), (2, 2)) if diagonal else ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
     M = _lanes_last(xp, L_inv)                                                # (3, 3, 1 or N)
