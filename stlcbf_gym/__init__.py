@@ -2,7 +2,9 @@
 
 Importing the package registers the Gymnasium ids ``stlcbf_gym/TrainStation-v0``,
 ``stlcbf_gym/TrainStationRandom-v0`` (the randomised station of the RL work),
-``stlcbf_gym/Example1-v0`` and ``stlcbf_gym/Example2-v0``, each with a vector entry point
+``stlcbf_gym/Example1-v0``, ``stlcbf_gym/Example2-v0`` and the guided station with its
+traveller, ``stlcbf_gym/TrainStationGuided-v0`` and ``stlcbf_gym/TrainStationGuidedRandom-v0``
+(METHOD.md §11), each with a vector entry point
 (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", shield=...)``).
 """
 from pathlib import Path
@@ -23,6 +25,8 @@ ENV_IDS = {
     "stlcbf_gym/TrainStationRandom-v0": "train_station_random.yaml",
     "stlcbf_gym/Example1-v0": "example1.yaml",
     "stlcbf_gym/Example2-v0": "example2.yaml",
+    "stlcbf_gym/TrainStationGuided-v0": "train_station_guided.yaml",
+    "stlcbf_gym/TrainStationGuidedRandom-v0": "train_station_guided_random.yaml",
 }
 for _env_id, _file in ENV_IDS.items():
     if _env_id not in gym.registry:

@@ -2,7 +2,8 @@
 
 The batched twin of :class:`~stlcbf_gym.shield.constraints.ConstraintSet`, row for row
 and float for float (its docstring gives the table of rows): STL (1), speed polygon
-(n), obstacles (M), walls (4), wheels (3), in physical units (m/s; wheel rows rad/s).
+(n), obstacles (M), walls (4), the guided user's (5, if any; :mod:`stlcbf_gym.core.user`),
+wheels (3), in physical units (m/s; wheel rows rad/s).
 """
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from ..robot import OmniRobot
 from ..shield.constraints import NO_BOUND, ConstraintSet
+from .user import UserRows, user_rows
 
 
 class BatchRows:
@@ -25,10 +27,11 @@ class BatchRows:
 
     def __init__(self, n: int, robot: OmniRobot, n_sides: int, n_obstacles: int,
                  map_bounds: tuple[float, float, float, float], k_alpha: float, k_obstacle: float, k_wall: float,
-                 margin: float):
-        t = ConstraintSet(robot, n_sides, n_obstacles, map_bounds, k_alpha, k_obstacle, k_wall, margin)
+                 margin: float, user: UserRows | None = None):
+        t = ConstraintSet(robot, n_sides, n_obstacles, map_bounds, k_alpha, k_obstacle, k_wall, margin, user)
         self.template, self.robot, self.n = t, robot, n
         self.stl, self.speed, self.obstacle, self.wall, self.wheel = t.stl, t.speed, t.obstacle, t.wall, t.wheel
+        self.user, self.user_rows = t.user, user
         self.n_planar, self.m = t.n_planar, t.m
         self.N = np.repeat(t.N[None], n, axis=0)          # (N, n_planar, 2) row normals
         self.A = np.repeat(t.A[None], n, axis=0)          # (N, m, 3)
@@ -36,17 +39,20 @@ class BatchRows:
         self.upper = np.repeat(t.upper[None], n, axis=0)
         self.G = np.repeat(t.G[None], n, axis=0)          # (N, 2, 3) planar rows of g(theta)
         self.h_obstacles = np.zeros((n, n_obstacles))     # (N, M) m^2
+        self.h_user = np.zeros((n, t.user.stop - t.user.start))  # (N, 5) m, m^2 (no user: (N, 0))
         self._G0 = t._G0
 
     def update(self, robots: np.ndarray | slice, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
                db_dt: np.ndarray, v_max: np.ndarray, obs_pos: np.ndarray, obs_vel: np.ndarray,
-               keep_out2: np.ndarray, stl_margin: np.ndarray) -> None:
+               keep_out2: np.ndarray, stl_margin: np.ndarray, user_position: np.ndarray | None = None,
+               user_velocity: np.ndarray | None = None) -> None:
         """Fill the rows of the robots ``robots`` (k,) int, or ``slice(None)`` for all
         (then in place), from their arrays (leading k).
 
         p (k, 2) m, theta (k,) rad, b (k,) m (+inf: STL row off), db_dp (k, 2),
         db_dt (k,) m/s, v_max (k,) m/s, obs_pos (k, M, 2) m, obs_vel (k, M, 2) m/s,
-        keep_out2 (k, M) = (L + r_o + margin)^2 m^2, stl_margin (k,) m/s.
+        keep_out2 (k, M) = (L + r_o + margin)^2 m^2, stl_margin (k,) m/s; with user rows
+        the users' user_position (k, 2) m and user_velocity (k, 2) m/s.
         """
         t = self.template
         c, s = np.cos(theta), np.sin(theta)
@@ -80,6 +86,11 @@ class BatchRows:
         if not isinstance(robots, slice):
             self.G[robots], self.N[robots], self.lower[robots] = G, N, lower
         self.A[robots, : self.n_planar] = N @ G
+        if self.user_rows is not None:
+            k, m_user = len(p), self.user.stop - self.user.start
+            A_user, low_user, h_user = np.empty((k, m_user, 3)), np.empty((k, m_user)), np.empty((k, m_user))
+            user_rows(self.user_rows, p, theta, user_position, user_velocity, v_max, A_user, low_user, h_user)
+            self.A[robots, self.user], self.lower[robots, self.user], self.h_user[robots] = A_user, low_user, h_user
 
     def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:
         """Largest violation (k,) (>= 0) of the hard bounds over ``rows`` by u (k, 3)."""

@@ -71,7 +71,7 @@ class BatchShield:
         c = tpl.cons
         m = scenario.map
         self.rows = BatchRows(self.n, self.robot, p.polygon_sides, c.n_obstacles, (m.x.low, m.x.high, m.y.low, m.y.high),
-                              p.k_alpha, p.k_obstacle, p.k_wall, p.obstacle_margin)
+                              p.k_alpha, p.k_obstacle, p.k_wall, p.obstacle_margin, c.user_rows)
         self._row_scale = tpl._row_scale
         self._Az = np.repeat(tpl._Az[None], self.n, axis=0)       # (N, m, 3) rows in z = u / u_max
         self._l_qp = np.zeros((self.n, c.m))
@@ -164,6 +164,8 @@ class BatchShield:
         report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,
                   "b": b, "v_max": v_max, "P_c": P_c, "stl_slack": stl, "intervention_norm": norm,
                   "intervened": norm > 1e-9 * (1.0 + self.robot.u_max), "stalled": stalled, "escaping": escaping}
+        if rows.user_rows is not None:  # as the single filter's info: m/s, 0 where the user rows hold
+            report["user_rows_violation"] = rows.violation(np.arange(n), u, rows.user)
         return u, report
 
     def _assemble(self, robots: np.ndarray, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
@@ -176,12 +178,19 @@ class BatchShield:
         margin = np.where(b < np.inf, (loss + step[idx] * omega_ref[idx] * self.dt / 2.0) / self.dt, 0.0)
         rows = self.rows
         rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],
-                    vel[rows_of], self._keep_out2[rows_of], margin)
-        self._Az[rows_of, : rows.n_planar] = rows.A[rows_of, : rows.n_planar] * self.robot.u_max
+                    vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
+        self._Az[rows_of, : rows.wheel.start] = rows.A[rows_of, : rows.wheel.start] * self.robot.u_max
         tight = self.params.tightening
         self._l_qp[rows_of] = (rows.lower[rows_of] + tight) * self._row_scale
         self._u_qp[rows_of] = (rows.upper[rows_of] - tight) * self._row_scale
         return b
+
+    def _user_state(self, rows_of) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The users' positions and velocities (k, 2) of robots ``rows_of`` (None, None without a user)."""
+        user = self.world.user
+        if user is None:
+            return None, None
+        return user.position[rows_of], user.velocity[rows_of]
 
     def _rung(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
               stl_off: bool = False) -> np.ndarray:

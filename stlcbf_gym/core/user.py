@@ -44,6 +44,14 @@ personal space  ``|q - p|^2 - (L + personal_space + m)^2``     ``dh/dt >= -k_obs
 ``dh_i/dt = a_i . rdot`` with ``rdot = -omega S r + R^T (qdot - v)``, ``S = [[0, -1], [1, 0]]``,
 ``a_1 = (sin a, -cos a)``, ``a_2 = (sin a, cos a)``; the band's ``dd^2/dt = 2 (q - p) . (qdot - v)``.
 Without ``view_and_band_rows`` the first four rows are off (zero rows, bound ``-no_bound``).
+
+Discrete time. ``h_far`` is concave in the robot's position: over a held step it falls
+below its linear prediction by ``|D|^2``, with ``D`` the relative displacement,
+``|D| <= (v_max + |qdot|) dt``. The far row asks for ``(v_max + |qdot|)^2 dt / (2 d)``
+m/s more, so that ``d <= d_max`` holds at the samples, not only as ``dt -> 0``. The
+near and personal-space barriers are convex (no such term). The view rows hold to
+``O(dt^2)`` per step (the held twist bends the path; like the STL row's, their error
+grows with ``|omega|``, which the view rows themselves may raise above the reference's).
 """
 from __future__ import annotations
 
@@ -174,11 +182,11 @@ class UserRows:
     Args:
         spec: the ``user`` section. body_radius: L, m. k_obstacle: 1/s. margin: the
             filter's obstacle margin, m. g0: ``g(0)`` (3, 3) of the robot.
-        no_bound: the lower bound of a row that is off (the QP's infinity).
+        no_bound: the lower bound of a row that is off (the QP's infinity). dt: step, s.
     """
 
     def __init__(self, spec: UserSpec, body_radius: float, k_obstacle: float, margin: float, g0: np.ndarray,
-                 no_bound: float):
+                 no_bound: float, dt: float):
         a = math.radians(spec.fov_half_angle_deg)
         self.sin_a, self.cos_a = math.sin(a), math.cos(a)
         self.k_fov, self.k_band, self.k_obstacle = spec.k_fov, spec.k_band, k_obstacle
@@ -186,17 +194,18 @@ class UserRows:
         self.keep_out2 = (body_radius + spec.personal_space + margin) ** 2
         self.view_and_band = spec.view_and_band_rows
         self.g0 = np.asarray(g0, dtype=float)
-        self.no_bound = no_bound
+        self.no_bound, self.dt = no_bound, dt
 
 
 def user_rows(rows: UserRows, p: np.ndarray, theta: np.ndarray, q: np.ndarray, qdot: np.ndarray,
-              A: np.ndarray, lower: np.ndarray, h: np.ndarray) -> None:
+              v_max: np.ndarray, A: np.ndarray, lower: np.ndarray, h: np.ndarray) -> None:
     """Write the user's rows (the module docstring's table) into ``A`` (N, 5, 3) (per rad/s
     of wheel speed, m/s), ``lower`` (N, 5) m/s and the barrier values ``h`` (N, 5) (m for
     the view rows, m^2 for the others).
 
     Args:
         p (N, 2) m, theta (N,) rad: the robots. q (N, 2) m, qdot (N, 2) m/s: the users.
+        v_max (N,) m/s: the robots' speed limits (the far row's discrete-time margin).
     """
     c, s = np.cos(theta), np.sin(theta)
     rel = q - p
@@ -217,7 +226,8 @@ def user_rows(rows: UserRows, p: np.ndarray, theta: np.ndarray, q: np.ndarray, q
     closing = n[:, 0] * qdot[:, 0] + n[:, 1] * qdot[:, 1]
     h[:, 2], h[:, 3], h[:, 4] = rows.d_max2 - d2, d2 - rows.d_min2, d2 - rows.keep_out2
     coeff[:, 2, :2] = n                        # far:  n . v >= n . qdot - k h / (2 d)
-    lower[:, 2] = closing - rows.k_band * h[:, 2] / (2.0 * d)
+    reach = (v_max + np.hypot(qdot[:, 0], qdot[:, 1])) * rows.dt  # the step's largest relative displacement, m
+    lower[:, 2] = closing - rows.k_band * h[:, 2] / (2.0 * d) + reach * reach / (rows.dt * 2.0 * d)
     for i, k in ((3, rows.k_band), (4, rows.k_obstacle)):  # near, personal space: -n . v >= -n . qdot - k h / (2 d)
         coeff[:, i, :2] = -n
         lower[:, i] = -closing - k * h[:, i] / (2.0 * d)

@@ -7,6 +7,8 @@ leading batch axis N: obstacle positions and velocities at each robot's own time
 (METHOD.md §7), the speed limit with the look-ahead (§6), the clearance and the walls.
 Layouts are drawn by :meth:`World.reset <stlcbf_gym.world.World.reset>` itself with each
 robot's generator, so a robot and a single env seeded alike get the same layout.
+With a guided user (the scenario's ``user:`` section), :attr:`BatchWorld.user` is the
+:class:`~stlcbf_gym.core.user.GuidedUser` of all N robots, each avoiding its own layout.
 
 :class:`Polygon` is the region geometry over N points at once (ray casting and segment
 distances over all edges in one array expression).
@@ -16,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scenario import MovingObstacle, Scenario, StaticObstacle
+from .user import GuidedUser
 from ..world import World
 
 
@@ -116,6 +119,10 @@ class BatchWorld:
         self._mov_aw = np.zeros((N, Mm))
         # centre distances obstacle-major (M, N), so that minima over obstacles run across N
         self._centre, self._centre_scratch = np.zeros((M, N)), np.zeros((M, N))
+        self.user = None
+        if scenario.user is not None:
+            self.user = GuidedUser(scenario.user, N, scenario.dt, scenario.horizon, self.map_bounds)
+            self.user.set_obstacles(np.zeros((N, S, 2)), np.zeros((N, S)))
         self._copy_layout(np.arange(N), w)
 
     # ----------------------------------------------------------------- layouts
@@ -158,6 +165,9 @@ class BatchWorld:
         self.mov_w[index], self.mov_phase[index] = w.mov_w, w.mov_phase
         self.max_obstacle_speed[index] = w.max_obstacle_speed()
         self._mov_aw[index] = w.mov_amp * w.mov_w
+        if self.user is not None:
+            self.user.static_centers[index] = w.static_centers
+            self.user.static_radii[index] = w.radii[: w.n_static]
         self._obstacles_t = None
         self._geometry_key = None
 
@@ -171,6 +181,9 @@ class BatchWorld:
                                                 self.mov_k[i].tolist(), self.mov_w[i].tolist(),
                                                 self.mov_phase[i].tolist(), self.radii[i, self.n_static:].tolist())]
         w._set(static, moving)
+        if self.user is not None:
+            w.user.position[0], w.user.velocity[0] = self.user.position[i], self.user.velocity[i]
+            w.user.hesitation[0] = self.user.hesitation[i]
         return w
 
     def start_states(self, index, rngs: list[np.random.Generator]) -> np.ndarray:

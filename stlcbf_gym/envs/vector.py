@@ -20,7 +20,9 @@ Info: a dict of arrays with a leading N (Gymnasium's convention): the single env
 (N, 3), each pose at the end of the step (before an autoreset), and with the
 shield ``info["safety_filter"]``, the batched filter report (``ladder``,
 ``solver_status``, ``b``, ``v_max``, ``P_c``, ``stl_slack``, ``intervention_norm``,
-``intervened``, ``u_ref``, ``u_safe``). ``info["tasks"]`` (an object array, masked by
+``intervened``, ``u_ref``, ``u_safe``). With a guided user, ``info["user"]``: the single
+env's keys as arrays (positions (N, 2)), and the observation's last 4 entries as the
+single env's. ``info["tasks"]`` (an object array, masked by
 ``info["_tasks"]``) holds the per-task table of the sub-envs whose episode ended.
 ``render()`` draws sub-env ``render_index``.
 """
@@ -39,6 +41,7 @@ from ..core.mission import BatchMission
 from ..core.observation import observe
 from ..core.robot import action_to_wheels_batch, step_batch, twist_batch
 from ..core.shield import BatchShield
+from ..core.user import user_report
 from ..core.world import BatchWorld
 from ..reward import RewardTerms, goal_distance
 from ..scenario import Scenario
@@ -157,6 +160,10 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self.state = step_batch(self.robot, self.state, u, self.dt)
         self.step_index += 1
         t, p = self.time, self.state[:, :2]
+        user = None
+        if self.world.user is not None:
+            self.world.user.step(p, t)
+            user = self._user_info()
 
         v = twist_batch(self.robot, np.zeros(n), u)
         speed = np.hypot(v[:, 0], v[:, 1])
@@ -166,6 +173,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         speed_violation = speed > limit + SPEED_TOL
         clearance = self.world.clearance(p, t)
         collision = (clearance < 0.0) | ~self.world.inside_walls(p)
+        if user is not None:
+            collision |= user["collision"]
         self._activated = mission.update(t, p)
         n_satisfied = self._count_satisfied()
         satisfied = n_satisfied - self._n_satisfied
@@ -187,6 +196,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
                 "mission_failed": failed.copy(), "state": self.state.copy()}
         if report is not None:
             info["safety_filter"] = report
+        if user is not None:
+            info["user"] = user
         obs = self._observe()
         if self.reward_terms is not None:
             pos, _, radii = self.world.obstacles(t)
@@ -225,6 +236,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         rngs = [self._rngs[i] for i in index]
         self.world.reset(index, rngs)
         self.state[index] = self.world.start_states(index, rngs)
+        if self.world.user is not None:
+            self.world.user.reset(index, self.state[index], rngs)
         self.step_index[index] = 0
         zero = np.zeros(self.num_envs)
         self.mission.reset(index)
@@ -258,7 +271,20 @@ class StationVectorEnv(gym.vector.VectorEnv):
         a = np.where(has, self._task_a[task], np.nan)
         b = np.where(has, self._task_b[task], np.nan)
         active = has & self.mission.active[rows, task]
-        return observe(self.world, self.state, self.time, goal, a, b, active, self.dt, self.template.k_nearest)
+        obs = observe(self.world, self.state, self.time, goal, a, b, active, self.dt, self.template.k_nearest)
+        user = self.world.user
+        if user is None:
+            return obs
+        return np.concatenate([obs, (user.position - self.state[:, :2]).astype(np.float32),
+                               user.velocity.astype(np.float32)], axis=1)
+
+    def _user_info(self) -> dict[str, np.ndarray]:
+        """``info["user"]``: StationEnv's keys as arrays with a leading N."""
+        user = self.world.user
+        info = user_report(self.scenario.user, self.state[:, :2], self.state[:, 2], user.position, user.velocity,
+                           self.robot.body_radius)
+        info["hesitating"] = user.hesitating(self.time)
+        return info
 
     def render(self):
         if self.render_mode is None:

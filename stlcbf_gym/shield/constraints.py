@@ -122,7 +122,7 @@ class ConstraintSet:
         np.matmul(N, self.G, out=self.A[: self.n_planar])
         if self.user_rows is not None:
             user_rows(self.user_rows, p[None], np.array([theta]), user_position[None], user_velocity[None],
-                      self.A[None, self.user], self.lower[None, self.user], self.h_user[None])
+                      np.array([v_max]), self.A[None, self.user], self.lower[None, self.user], self.h_user[None])
 
     def violation(self, u: np.ndarray, rows: slice | None = None) -> float:
         """Largest violation (>= 0) of the hard bounds by input u (3,), over ``rows``."""

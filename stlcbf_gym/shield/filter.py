@@ -143,7 +143,7 @@ class SafetyFilter:
         self.barrier = STLBarrier(mode, params.eta, params.b0, params.P_i, params.P_r, params.P_c_floor)
         n_obs = world.n_obstacles
         user = None if world.user is None else UserRows(world.user.spec, robot.body_radius, params.k_obstacle,
-                                                        params.obstacle_margin, robot.g(0.0), NO_BOUND)
+                                                        params.obstacle_margin, robot.g(0.0), NO_BOUND, dt)
         self.cons = ConstraintSet(robot, params.polygon_sides, n_obs, tuple(bounds), params.k_alpha,
                                   params.k_obstacle, params.k_wall, params.obstacle_margin, user)
         self._setup_qps(np.eye(3) if Q is None else self._matrix(Q))
