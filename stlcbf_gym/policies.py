@@ -1,4 +1,4 @@
-"""Adversarial (and random) policies for stress-testing the shield (issue 4, §3).
+"""Adversarial (and random) policies for stress-testing the shield.
 
 Every policy is a callable ``policy(obs) -> action`` with ``action`` a float32 array of
 shape (3,) in the env's action space (a normalised world twist, see
@@ -194,7 +194,7 @@ def _ram(target):
     return lambda env, seed=0: RamPolicy(env, seed, target=target)
 
 
-#: The adversarial policies of issue 4 §3, by name: ``factory(env, seed) -> Policy``.
+#: The adversarial policies, by name: ``factory(env, seed) -> Policy``.
 ADVERSARIAL = {
     "chase_person": ChasePersonPolicy,
     "ram": _ram("cycle"),

@@ -596,7 +596,7 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
 
 
 def _check_dt_against_margins(sc: "Scenario") -> None:
-    """Reject a ``dt`` too large for the CBF margins (issue 4, §4).
+    """Reject a ``dt`` too large for the CBF margins.
 
     The filter enforces each CBF condition ``dh/dt >= -k h`` at the start of a step and
     the env holds the input for ``dt``. Two things are needed for the held input to keep

@@ -39,7 +39,7 @@ entries nor the key. A user who hesitates makes the robot wait (the filter keeps
 band); the STL row is relaxed first, so a long hesitation costs a missed deadline
 (``mission_failed``), never a lost view or band while the user rows are feasible.
 
-Reward (simple, documented; the RL issue may tune it):
+Reward (the env's own, kept simple; :mod:`stlcbf_gym.rl.wrappers` adds the RL terms):
 ``progress`` (m the robot came closer to the active goal this step) ``+ 10`` per temporal
 task of the formula met (an ``U`` once, when its right side is met; a ``G`` at its window's
 end) ``- 10`` if the mission fails (a window missed or a ``G`` task violated)
