@@ -10,8 +10,22 @@ import numpy as np
 
 from .world import BatchWorld
 
+# The observation's fields (the table of :mod:`stlcbf_gym.envs.station`): an index or a
+# slice into the head of an observation, and into one obstacle slot after it.
+POSITION = slice(0, 2)  # p_x, p_y, m
+HEADING = slice(2, 4)  # cos theta, sin theta
+TIME = 4  # t, s
+GOAL_OFFSET = slice(5, 7)  # the current goal minus the position, m (zeros once all tasks are done)
+TIME_TO_END = 7  # b - t of the current task, s
+TIME_TO_START = 8  # max(a - t, 0) of the current task, s
+SPEED_LIMIT = 9  # the local speed limit v_max with the step's look-ahead, m/s
+TASK_ACTIVE = 10  # 1 if the current task is active, 0 while holding or when done
 HEAD = 11  # entries before the K obstacle slots
-SLOT = 6  # entries per obstacle slot: dx, dy, vx, vy, radius, present
+SLOT_OFFSET = slice(0, 2)  # obstacle minus robot, m
+SLOT_VELOCITY = slice(2, 4)  # the obstacle's velocity, m/s
+SLOT_RADIUS = 4  # m
+SLOT_PRESENT = 5  # 1 for an obstacle, 0 for an absent slot
+SLOT = 6  # entries per obstacle slot
 
 
 def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarray, a: np.ndarray, b: np.ndarray,
@@ -38,16 +52,17 @@ def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarra
     else:
         obs = out
     p, th = state[:, :2], state[:, 2]
-    obs[:, 0:2] = p
-    obs[:, 2] = np.cos(th)
-    obs[:, 3] = np.sin(th)
-    obs[:, 4] = t
-    obs[:, 5:7] = np.where(np.isnan(goal), 0.0, goal - p)
+    obs[:, POSITION] = p
+    obs[:, HEADING.start] = np.cos(th)
+    obs[:, HEADING.start + 1] = np.sin(th)
+    obs[:, TIME] = t
+    obs[:, GOAL_OFFSET] = np.where(np.isnan(goal), 0.0, goal - p)
     has_task = ~np.isnan(b)
-    obs[:, 7] = np.where(has_task, b - t, 0.0)
-    obs[:, 8] = np.where(has_task, np.maximum(a - t, 0.0), 0.0)
-    obs[:, 9] = world.speed_limit(p, t, reach=world.highest_limit * dt, obstacle_reach=world.max_obstacle_speed * dt)
-    obs[:, 10] = active
+    obs[:, TIME_TO_END] = np.where(has_task, b - t, 0.0)
+    obs[:, TIME_TO_START] = np.where(has_task, np.maximum(a - t, 0.0), 0.0)
+    obs[:, SPEED_LIMIT] = world.speed_limit(p, t, reach=world.highest_limit * dt,
+                                            obstacle_reach=world.max_obstacle_speed * dt)
+    obs[:, TASK_ACTIVE] = active
     slots = obs[:, HEAD:].reshape(n, k_nearest, SLOT)
     slots[:] = 0.0
     if k_nearest and world.n_obstacles:
@@ -56,8 +71,8 @@ def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarra
         order = np.argsort(world.obstacle_distances(p, t), axis=1, kind="stable")[:, :k_nearest]
         k = order.shape[1]
         flat = order + np.arange(0, n * m, m)[:, None]  # (N, k) indices into the (N * M) obstacles
-        slots[:, :k, 0:2] = np.take(pos.reshape(-1, 2), flat, axis=0) - p[:, None, :]
-        slots[:, :k, 2:4] = np.take(vel.reshape(-1, 2), flat, axis=0)
-        slots[:, :k, 4] = np.take(radii.reshape(-1), flat)
-        slots[:, :k, 5] = 1.0
+        slots[:, :k, SLOT_OFFSET] = np.take(pos.reshape(-1, 2), flat, axis=0) - p[:, None, :]
+        slots[:, :k, SLOT_VELOCITY] = np.take(vel.reshape(-1, 2), flat, axis=0)
+        slots[:, :k, SLOT_RADIUS] = np.take(radii.reshape(-1), flat)
+        slots[:, :k, SLOT_PRESENT] = 1.0
     return obs

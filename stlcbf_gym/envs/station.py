@@ -67,7 +67,10 @@ import gymnasium as gym
 import numpy as np
 
 from ..checks import finite_vector
+from ..core.observation import (GOAL_OFFSET, HEAD, HEADING, POSITION, SLOT, SLOT_OFFSET, SLOT_PRESENT, SLOT_RADIUS,
+                                SLOT_VELOCITY, SPEED_LIMIT, TASK_ACTIVE, TIME, TIME_TO_END, TIME_TO_START)
 from ..core.user import user_report
+from ..metrics import disc_gaps
 from ..mission import Mission
 from ..robot import OmniRobot
 from ..scenario import Scenario, load_scenario
@@ -116,7 +119,7 @@ class StationEnv(gym.Env):
         self.observation_space = self._observation_bounds()
         self._reach = self.world.highest_limit * self.dt
         self._obs_buffer = np.zeros(self.observation_space.shape, dtype=np.float32)
-        self._obs_block = np.zeros((self.k_nearest, 6))
+        self._obs_block = np.zeros((self.k_nearest, SLOT))
         m = sc.map
         self._bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
         self._renderer = None
@@ -312,8 +315,7 @@ class StationEnv(gym.Env):
         if not self.world.n_obstacles:
             return np.inf
         pos, _, radii = self.world.obstacles(t)
-        centre = np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1])
-        return float(np.min(centre - radii)) - self.robot.body_radius
+        return float(np.min(disc_gaps(p, pos, radii, self.robot.body_radius)))
 
     def _inside_walls(self, p: np.ndarray) -> bool:
         x0, x1, y0, y1 = self._bounds
@@ -323,29 +325,32 @@ class StationEnv(gym.Env):
     def _observation(self) -> np.ndarray:
         p, th, t = self.state[:2], self.state[2], self.time
         x, y = float(p[0]), float(p[1])
-        head = [x, y, math.cos(th), math.sin(th), t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        head = [0.0] * HEAD
+        head[POSITION] = x, y
+        head[HEADING] = math.cos(th), math.sin(th)
+        head[TIME] = t
         task = self.mission.current
         if task is not None:
             goals = task.literals.q[task.literals.reach]
             if len(goals):
-                head[5], head[6] = goals[0, 0] - x, goals[0, 1] - y
-            head[7] = task.b - t
-            head[8] = max(task.a - t, 0.0)
-            head[10] = float(task.active)
+                head[GOAL_OFFSET] = goals[0, 0] - x, goals[0, 1] - y
+            head[TIME_TO_END] = task.b - t
+            head[TIME_TO_START] = max(task.a - t, 0.0)
+            head[TASK_ACTIVE] = float(task.active)
         # the limit the shield will use for the next step (same look-ahead, same cache key)
-        head[9] = self.world.speed_limit(p, t, reach=self._reach, obstacle_reach=self._obstacle_reach)
+        head[SPEED_LIMIT] = self.world.speed_limit(p, t, reach=self._reach, obstacle_reach=self._obstacle_reach)
         obs = self._obs_buffer
-        obs[:11] = head
+        obs[:HEAD] = head
         if self.k_nearest and self.world.n_obstacles:
             pos, vel, radii = self.world.obstacles(t)
             rel = pos - p
             order = np.argsort(np.hypot(rel[:, 0], rel[:, 1]), kind="stable")[: self.k_nearest]
             block = self._obs_block
-            block[: len(order), 0:2] = rel[order]
-            block[: len(order), 2:4] = vel[order]
-            block[: len(order), 4] = radii[order]
-            block[: len(order), 5] = 1.0
-            obs[11:11 + 6 * self.k_nearest] = block.ravel()
+            block[: len(order), SLOT_OFFSET] = rel[order]
+            block[: len(order), SLOT_VELOCITY] = vel[order]
+            block[: len(order), SLOT_RADIUS] = radii[order]
+            block[: len(order), SLOT_PRESENT] = 1.0
+            obs[HEAD:HEAD + SLOT * self.k_nearest] = block.ravel()
         if self.world.user is not None:
             q, qdot = self.world.user_state()
             obs[-4:-2] = q - p
