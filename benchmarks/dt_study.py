@@ -2,7 +2,7 @@
 
 The CBF conditions of the filter hold in continuous time; the env holds each input for
 ``dt``. For every adversarial policy and every ``dt`` this runs shielded episodes on the
-randomised train station (``benchmarks/soak.py``; same seeds, so the same worlds, for
+randomised train station (:mod:`stlcbf_gym.stress`; same seeds, so the same worlds, for
 every ``dt``) with the default margins and prints, per cell: the minimum clearance
 between the robot's and any obstacle's disc (m), the minimum distance to a wall beyond
 the body (m), the minimum composite barrier ``b`` (m), collisions, speed violations
@@ -22,12 +22,9 @@ import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from soak import DEFAULT_SEED_START, aggregate, randomised_station, run_episode  # noqa: E402
-
-from stlcbf_gym.policies import ADVERSARIAL, POLICIES  # noqa: E402
+from stlcbf_gym.policies import ADVERSARIAL, POLICIES
+from stlcbf_gym.stress import DEFAULT_SEED_START, aggregate, randomised_station, run_episode
 
 DTS = (0.005, 0.01, 0.02, 0.05, 0.1)
 

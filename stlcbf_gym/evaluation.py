@@ -84,8 +84,12 @@ class EpisodeRecord:
     stalled: np.ndarray | None = None
 
 
-def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
-    """Roll out ``policy`` (obs -> action) on ``env`` (a StationEnv, maybe shielded) from ``reset(seed)``."""
+def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] | None = None) -> EpisodeRecord:
+    """Roll out ``policy`` (obs -> action) on ``env`` (a StationEnv, maybe shielded) from ``reset(seed)``.
+
+    ``on_step(info)``, if given, sees each step's info as the step ends (per-step counters
+    such as :class:`stlcbf_gym.stress.Counts`, which need flags the record does not keep).
+    """
     obs, _ = env.reset(seed=seed)
     base: StationEnv = env.unwrapped
     times, states = [base.time], [base.state.copy()]
@@ -94,6 +98,8 @@ def run_episode(env, policy: Policy, seed: int) -> EpisodeRecord:
     info: dict = {}
     while True:
         obs, _, terminated, truncated, info = env.step(policy(obs))
+        if on_step is not None:
+            on_step(info)
         times.append(base.time)
         states.append(base.state.copy())
         speed.append(info["speed"])

@@ -2,22 +2,17 @@
 
 The policies are first shown to be adversarial: without the shield they collide or
 speed. Then each runs whole episodes under the shield, on the shipped station and on
-the randomised one of ``benchmarks/soak.py``; the plant (the env) counts collisions and
+the randomised one of the soak (:mod:`stlcbf_gym.stress`); the plant (the env) counts collisions and
 speed violations, the filter's ladder is tallied per policy (reported, not asserted).
 """
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 import stlcbf_gym as sg
+from stlcbf_gym import stress
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, RamPolicy, make_policy
 
 pytestmark = pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import soak  # noqa: E402
 
 STATION = sg.CONFIG_DIR / "train_station.yaml"
 
@@ -96,12 +91,11 @@ def test_policies_are_adversarial_without_the_shield(station, name, expect):
 # ------------------------------------------------------------ under the shield
 
 
-
 @pytest.mark.parametrize("world", ["station", "randomised"])
 @pytest.mark.parametrize("name", sorted(ADVERSARIAL) + ["random"])
 def test_shielded_episode_is_safe(name, world):
-    scenario = sg.load_scenario(STATION) if world == "station" else soak.randomised_station()
-    result = soak.run_episode(scenario, name, seed=7)
+    scenario = sg.load_scenario(STATION) if world == "station" else stress.randomised_station()
+    result = stress.run_episode(scenario, name, seed=7)
     assert result["exception"] is None, result["exception"]
     assert result["steps"] > 500  # a real episode, not an early exit
     assert result["collisions"] == 0 and result["min_clearance"] > 0.0

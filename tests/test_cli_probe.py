@@ -12,13 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from stlcbf_gym import CONFIG_DIR
+from stlcbf_gym import CONFIG_DIR, stress
+from stlcbf_gym.cli import soak as soak_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "agents"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 import evaluate  # noqa: E402
-import soak  # noqa: E402
 import train_ppo  # noqa: E402
 
 STATION = CONFIG_DIR / "train_station.yaml"
@@ -69,7 +68,7 @@ def test_train_runs_dir_that_is_a_file(tmp_path, capsys):
 # ------------------------------------------------------------------ soak
 def _soak_cli(capsys, *argv):
     with pytest.raises(SystemExit) as exc:
-        soak.main([*argv])
+        soak_cli.main([*argv])
     return exc.value.code, capsys.readouterr().err
 
 
@@ -91,10 +90,10 @@ def test_soak_journal_that_cannot_be_used(tmp_path, capsys, kind):
         journal.mkdir()
         expected = "not a regular file"
     else:
-        settings = {"dt": 0.2, "horizon_scale": 0.3, "policies": list(soak.DEFAULT_POLICIES), "mode": "adaptive",
+        settings = {"dt": 0.2, "horizon_scale": 0.3, "policies": list(stress.DEFAULT_POLICIES), "mode": "adaptive",
                     "seed_start": 1_000_000, "fast_people": False, "engine": "single", "solver": "osqp"}
-        header = {"soak_journal": 1, "settings": settings, "code": soak.code_fingerprint()}
+        header = {"soak_journal": 1, "settings": settings, "code": stress.code_fingerprint()}
         journal.write_text(json.dumps(header) + "\n{not json\n")
         expected = "line 2 is not an episode record"
-    code = soak.main(["--episodes", "1", "--dt", "0.2", "--horizon-scale", "0.3", "--journal", str(journal)])
+    code = soak_cli.main(["--episodes", "1", "--dt", "0.2", "--horizon-scale", "0.3", "--journal", str(journal)])
     assert code == 2 and expected in capsys.readouterr().err

@@ -6,7 +6,6 @@ seeded generator) under the shield, with a fixed action sequence; "trajectory" m
 every observation, reward and state, compared as raw bytes (SHA-256).
 """
 import hashlib
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 
 import stlcbf_gym as sg
+from stlcbf_gym.stress import randomised_station
 
 pytestmark = pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")
 
@@ -23,15 +23,8 @@ STEPS = 300
 SEEDS = (3, 4)
 
 
-def _soak():
-    spec = importlib.util.spec_from_file_location("soak", ROOT / "benchmarks" / "soak.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def make_env():
-    return sg.ShieldWrapper(sg.StationEnv(_soak().randomised_station()), timing=False)
+    return sg.ShieldWrapper(sg.StationEnv(randomised_station()), timing=False)
 
 
 def actions(n=STEPS):

@@ -17,16 +17,16 @@ from pathlib import Path
 
 import pytest
 
+from stlcbf_gym import stress
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import soak  # noqa: E402  (a real module: the worker processes pickle its functions by name)
 
 EPISODES, DT, SEED_START = 200, 0.1, 2_000_000
 
 
 @pytest.fixture(scope="module")
 def result():
-    return soak.soak(EPISODES, workers=2, dt=DT, seed_start=SEED_START)
+    return stress.soak(EPISODES, workers=2, dt=DT, seed_start=SEED_START)
 
 
 def test_soak_no_collision_no_speeding_no_exception(result):
@@ -35,7 +35,7 @@ def test_soak_no_collision_no_speeding_no_exception(result):
     assert result["collisions"] == 0
     assert result["speed_violations"] == 0
     for name, p in result["per_policy"].items():
-        assert p["episodes"] == EPISODES // len(soak.DEFAULT_POLICIES)
+        assert p["episodes"] == EPISODES // len(stress.DEFAULT_POLICIES)
         assert p["min_clearance"] > 0.0 and p["min_wall_clearance"] >= 0.0, name
         assert p["max_speed_ratio"] <= 1.0 + 1e-9, name
     # the counts add up: every step is on exactly one rung

@@ -7,15 +7,12 @@ seed (counts exactly, minima and ratios to 1e-9); a vector journal resumes with 
 Tiny, coarse episodes (an 18 s mission at dt = 0.2 s) keep this fast.
 """
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import soak  # noqa: E402
+from stlcbf_gym import stress
+from stlcbf_gym.cli import soak as soak_cli
 
 ARGS = dict(dt=0.2, horizon_scale=0.3, seed_start=4_000_000)
 EPISODES = 10  # every default policy twice
@@ -32,13 +29,13 @@ def same_record(got: dict, ref: dict) -> None:
 
 @pytest.fixture(scope="module")
 def vector():
-    return soak.soak(EPISODES, workers=1, num_envs=3, **ARGS)
+    return stress.soak(EPISODES, workers=1, num_envs=3, **ARGS)
 
 
 def test_vector_records_equal_the_single_path_with_the_exact_solver(vector):
-    single = soak.soak(EPISODES, workers=1, solver="exact", **ARGS)
+    single = stress.soak(EPISODES, workers=1, solver="exact", **ARGS)
     assert [r["seed"] for r in vector["episode_results"]] == [r["seed"] for r in single["episode_results"]]
-    assert {r["policy"] for r in vector["episode_results"]} == set(soak.DEFAULT_POLICIES)
+    assert {r["policy"] for r in vector["episode_results"]} == set(stress.DEFAULT_POLICIES)
     for got, ref in zip(vector["episode_results"], single["episode_results"]):
         same_record(got, ref)
     assert vector["exceptions"] == 0 and sum(vector["ladder_counts"].values()) == vector["steps"]
@@ -46,29 +43,29 @@ def test_vector_records_equal_the_single_path_with_the_exact_solver(vector):
 
 def test_vector_journal_resumes_with_another_num_envs(tmp_path, vector):
     journal = tmp_path / "soak.jsonl"
-    first = soak.soak(4, workers=1, num_envs=4, journal=journal, **ARGS)
+    first = stress.soak(4, workers=1, num_envs=4, journal=journal, **ARGS)
     assert first["episodes"] == 4
-    resumed = soak.soak(EPISODES, workers=2, num_envs=2, journal=journal, **ARGS)
+    resumed = stress.soak(EPISODES, workers=2, num_envs=2, journal=journal, **ARGS)
     strip = lambda rs: [{k: v for k, v in r.items() if k not in ("run", "run_elapsed_s")} for r in rs]  # noqa: E731
     assert strip(resumed["episode_results"]) == vector["episode_results"]  # bit for bit
     with pytest.raises(ValueError, match="written with settings.*use a new journal file"):
-        soak.soak(EPISODES, workers=1, journal=journal, solver="exact", **ARGS)  # the single engine
+        stress.soak(EPISODES, workers=1, journal=journal, solver="exact", **ARGS)  # the single engine
 
 
 def test_replay_on_the_vector_engine_finds_identical_episodes(vector):
-    assert soak.replay(vector["episode_results"], 5, dt=ARGS["dt"], horizon_scale=ARGS["horizon_scale"],
+    assert stress.replay(vector["episode_results"], 5, dt=ARGS["dt"], horizon_scale=ARGS["horizon_scale"],
                        num_envs=2) == []
     changed = [dict(r) for r in vector["episode_results"]]
     changed[0]["min_clearance"] += 1e-12  # exact comparison: any change is caught
-    assert changed[0]["seed"] in soak.replay(changed, EPISODES, dt=ARGS["dt"], horizon_scale=ARGS["horizon_scale"],
+    assert changed[0]["seed"] in stress.replay(changed, EPISODES, dt=ARGS["dt"], horizon_scale=ARGS["horizon_scale"],
                                              num_envs=4)
 
 
 def test_counts_rows_are_independent_and_follow_the_coverage_rule():
     """Hand-derived: row 0's b < 0 steps follow a rung-2 step (covered until b >= 0 on rung
     0/1); row 1's do not; b = inf (no active task) counts in neither."""
-    scenario = soak.randomised_station(0.2, 0.3)
-    counts = soak.Counts(2, scenario)
+    scenario = stress.randomised_station(0.2, 0.3)
+    counts = stress.Counts(2, scenario)
     m, L = scenario.map, scenario.robot.body_radius
     xy = np.array([[m.x.low + L + 0.5, 5.0], [10.0, m.y.high - L - 0.25]])
     steps = [([0, 0], [1.0, -1.0]), ([2, 0], [-1.0, 1.0]), ([0, 0], [-0.5, -1.0]), ([0, 1], [np.inf, np.inf])]
@@ -93,13 +90,13 @@ def test_counts_rows_are_independent_and_follow_the_coverage_rule():
 ])
 def test_cli_refuses_bad_engine_arguments(capsys, argv, message):
     with pytest.raises(SystemExit):
-        soak.main(["--episodes", "1"] + argv)
+        soak_cli.main(["--episodes", "1"] + argv)
     assert message in capsys.readouterr().err
 
 
 def test_solver_of_names_the_argument():
     with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
-        soak.solver_of(0, None)
+        stress.solver_of(0, None)
     with pytest.raises(ValueError, match="solver must be 'osqp' or 'exact'"):
-        soak.solver_of(1, "qp")
-    assert (soak.solver_of(1, None), soak.solver_of(8, None), soak.solver_of(1, "exact")) == ("osqp", "exact", "exact")
+        stress.solver_of(1, "qp")
+    assert (stress.solver_of(1, None), stress.solver_of(8, None), stress.solver_of(1, "exact")) == ("osqp", "exact", "exact")

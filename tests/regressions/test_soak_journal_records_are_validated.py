@@ -7,14 +7,11 @@ Now every record is checked (types, counts >= 0 and consistent, no NaN) and a ba
 named by its number (exit 2, no traceback)."""
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import soak  # noqa: E402
+from stlcbf_gym import stress
+from stlcbf_gym.cli import soak as soak_cli
 
 ARGS = dict(dt=0.2, horizon_scale=0.3, seed_start=3_000_000)
 CLI = ["--episodes", "3", "--workers", "1", "--dt", "0.2", "--horizon-scale", "0.3", "--seed-start", "3000000"]
@@ -24,14 +21,14 @@ CLI = ["--episodes", "3", "--workers", "1", "--dt", "0.2", "--horizon-scale", "0
 def journal_lines(tmp_path_factory):
     """The lines of a real 3-episode journal: header, then episodes on lines 2-4."""
     path = tmp_path_factory.mktemp("soak") / "journal.jsonl"
-    soak.soak(3, workers=1, journal=path, **ARGS)
+    stress.soak(3, workers=1, journal=path, **ARGS)
     return path.read_text().splitlines()
 
 
 def _report(tmp_path, lines, capsys) -> tuple[int, str, str]:
     path = tmp_path / "journal.jsonl"
     path.write_text("\n".join(lines) + "\n")
-    rc = soak.main([*CLI, "--journal", str(path), "--report"])
+    rc = soak_cli.main([*CLI, "--journal", str(path), "--report"])
     out = capsys.readouterr()
     return rc, out.out, out.err
 

@@ -3,18 +3,14 @@ was locked, so a soak killed while writing it left a file that every later run r
 as "not a soak journal" (and two soaks started together could truncate each other's
 file). Now nothing is written before the lock, and a file that holds only a prefix of
 the header is started afresh."""
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-import soak  # noqa: E402
+from stlcbf_gym import stress
 
 
 def test_a_torn_header_starts_the_journal_afresh(tmp_path):
     settings = {"any": 1}
-    soak.Journal(tmp_path / "whole.jsonl", settings).close()
+    stress.Journal(tmp_path / "whole.jsonl", settings).close()
     header = (tmp_path / "whole.jsonl").read_text()
     journal = tmp_path / "torn.jsonl"
     journal.write_text(header[:20])  # killed while writing the header
-    soak.Journal(journal, settings).close()
+    stress.Journal(journal, settings).close()
     assert journal.read_text() == header
