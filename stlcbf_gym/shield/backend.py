@@ -93,7 +93,7 @@ class QPBackend:
     def reset(self) -> None:
         """Set the solver up afresh from the initial data. OSQP keeps state between
         solves (warm start, adapted step size, scaling); a fresh set-up per episode makes
-        an episode replay bit for bit whatever ran before it (about 0.1 ms)."""
+        an episode replay bit for bit whatever ran before it, for one set-up per episode."""
         P, A, l, u = self._data
         wrapper = osqp.OSQP()
         with _sigint_deferred():
@@ -208,7 +208,7 @@ class SlackQP:
         self._u = np.full(m + n_s, OSQP_INFINITY)
         self._two_Q = 2.0 * Q
         # The relaxed problems are nearly linear programs on which ADMM converges slowly
-        # (seen: 15,000 iterations); they are rare, so they may take longer.
+        # (over 10,000 iterations); they are rare, so they may take longer.
         if solver == "osqp":
             self.backend = QPBackend(P, A, self._l, self._u, max_iter=20_000 if n_s else 4000)
         self.certifier = ExactBackend(P, A, self._l, self._u)
