@@ -25,6 +25,7 @@ from .atomic import OutputError, atomic_write, check_path
 from .evaluation import EpisodeRecord, Policy, run_episode
 
 MAX_FPS = 30.0  # frames/s: at most this many in a video made with the default stride
+GIF_COLOURS = 64  # a GIF's palette, taken from its first frame
 
 
 def frame_stride(dt: float, max_fps: float = MAX_FPS) -> int:
@@ -125,3 +126,38 @@ def record_video(env: gym.Env, policy: Policy, path: str | Path, seed: int = 0, 
 
     atomic_write(path, write)
     return record[0]
+
+
+def record_gif(env: gym.Env, policy: Policy, path: str | Path, seed: int = 0, speedup: float = 4.0,
+               fps: float = 10.0, width: int = 480, progress: bool = False) -> EpisodeRecord:
+    """Run one episode from ``reset(seed)`` and write it to ``path`` as a looping animated GIF
+    that plays ``speedup`` times faster than simulated time; the episode's record.
+
+    Every ``round(speedup / (fps dt))``-th step becomes a frame, shown for ``1 / fps`` s (GIF
+    delays are whole centiseconds), and frames are scaled to ``width`` px (README-sized files:
+    a few hundred kB for the train station). ``env``, ``policy`` as for :func:`record_video`;
+    written all or nothing.
+    """
+    from PIL import Image
+
+    path = check_path(path, "GIF path", extra_name_bytes=len(".tmp") + 10)
+    for name, value in (("speedup", speedup), ("fps", fps), ("width", width)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ValueError(f"{name} must be a number > 0, got {value!r}")
+    stride = max(1, round(speedup / (fps * env.unwrapped.dt)))
+    frames: list[Image.Image] = []
+
+    def keep(frame: np.ndarray) -> None:
+        image = Image.fromarray(frame)
+        image = image.resize((int(width), max(1, round(image.height * width / image.width))), Image.Resampling.LANCZOS)
+        # one palette for all frames (octree: keeps the small discs' colours), without dithering,
+        # so that unchanged pixels stay unchanged and the GIF stores only what moved
+        if not frames:
+            frames.append(image.quantize(GIF_COLOURS, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE))
+        else:
+            frames.append(image.quantize(palette=frames[0], dither=Image.Dither.NONE))
+
+    record = run_rendered_episode(env, policy, seed, stride, keep, progress)
+    atomic_write(path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                                                  duration=round(1000.0 / fps), loop=0, optimize=True))
+    return record

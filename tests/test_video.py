@@ -90,3 +90,17 @@ def test_an_episode_that_fails_leaves_no_video(tmp_path):
     with pytest.raises(RuntimeError, match="policy failed"):
         record_video(ShieldWrapper(_timed_env(0.05, 1.0)), failing, tmp_path / "episode.mp4")
     assert os.listdir(tmp_path) == ["episode.mp4"] and (tmp_path / "episode.mp4").read_bytes() == b"old"
+
+
+def test_gif_plays_speedup_times_faster_than_simulated_time(tmp_path):
+    """speedup 2 at 10 frames/s and dt 0.05 s: a frame every 4 steps, 20 steps -> 6 frames of 0.1 s."""
+    from PIL import Image
+
+    from stlcbf_gym.video import record_gif
+
+    path = tmp_path / "episode.gif"
+    record_gif(ShieldWrapper(_timed_env(0.05, 1.0)), _zero, path, speedup=2.0, fps=10.0, width=200)
+    with Image.open(path) as gif:
+        assert (gif.n_frames, gif.info["duration"], gif.width) == (6, 100, 200)
+    with pytest.raises(ValueError, match="speedup"):
+        record_gif(ShieldWrapper(_timed_env(0.05, 1.0)), _zero, path, speedup=0.0)
