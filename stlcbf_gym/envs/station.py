@@ -88,7 +88,10 @@ class StationEnv(gym.Env):
     Args:
         config: a scenario file path, a :class:`~stlcbf_gym.scenario.Scenario`, or a dict
             with a scenario file's fields (validated as the file would be).
-        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``. An instance's
+            ``metadata["render_fps"]`` is ``1 / dt``: one frame per step plays in simulated
+            time (Gymnasium's ``RecordVideo``); :func:`stlcbf_gym.video.record_video` keeps
+            every ``stride``-th frame and plays them at ``1 / (stride dt)`` frames/s.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
@@ -373,6 +376,8 @@ class StationEnv(gym.Env):
         return info
 
     def render(self):
+        """The present frame (:class:`~stlcbf_gym.plotting.StationRenderer`): an (H, W, 3) uint8
+        image for ``rgb_array``; ``human`` draws in a window and waits ``dt``."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
