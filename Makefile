@@ -10,7 +10,7 @@ RESULTS ?= results
 
 .PHONY: reproduce test bench bench-vector rl-table soak clean
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch first: a plain `torch` requirement would pull a CUDA build of several GB.

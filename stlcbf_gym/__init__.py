@@ -7,6 +7,7 @@ traveller, ``stlcbf_gym/TrainStationGuided-v0`` and ``stlcbf_gym/TrainStationGui
 (METHOD.md §11), each with a vector entry point
 (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point", shield=...)``).
 """
+from importlib import resources
 from pathlib import Path
 
 import gymnasium as gym
@@ -18,7 +19,10 @@ from .shield import SafetyFilter
 from .world import World
 from .wrappers import ShieldWrapper
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: The folder of the shipped scenario and training files: the checkout's ``configs/`` in an
+#: editable install, the installed package ``stlcbf_gym.configs`` otherwise (pip unpacks
+#: wheels, so it is always a folder on disk).
+CONFIG_DIR = Path(str(resources.files(f"{__name__}.configs")))
 
 ENV_IDS = {
     "stlcbf_gym/TrainStation-v0": "train_station.yaml",
