@@ -62,3 +62,22 @@ def test_people_and_robot_are_drawn_where_they_are_now():
     behind = env.state[:2] - 0.5 * env.scenario.robot.body_radius * np.array([np.cos(env.state[2]), np.sin(env.state[2])])
     assert np.abs(_pixel(renderer, frame, behind) - robot).max() <= 15  # a 4-pixel disc; the white heading bar points ahead
     env.close()
+
+
+def test_the_vector_env_draws_its_chosen_sub_env_as_the_single_env_draws_it():
+    """Sub-env 2 (seed 2) of an unshielded vector env, trail included, is the single env from seed 2."""
+    from stlcbf_gym.envs.vector import StationVectorEnv
+
+    venv = StationVectorEnv(3, CONFIG_DIR / "example1.yaml", shield=None, render_mode="rgb_array", render_index=2)
+    env = StationEnv(CONFIG_DIR / "example1.yaml", render_mode="rgb_array")
+    venv.reset(seed=0)
+    env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        actions = rng.uniform(-1, 1, (3, 3))
+        venv.step(actions)
+        env.step(actions[2].astype(np.float32))
+    np.testing.assert_allclose(venv.state[2], env.state, atol=1e-9)
+    np.testing.assert_array_equal(venv.render(), env.render())
+    venv.close()
+    env.close()

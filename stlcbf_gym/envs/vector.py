@@ -24,7 +24,7 @@ shield ``info["safety_filter"]``, the batched filter report (``ladder``,
 env's keys as arrays (positions (N, 2)), and the observation's last 4 entries as the
 single env's. ``info["tasks"]`` (an object array, masked by
 ``info["_tasks"]``) holds the per-task table of the sub-envs whose episode ended.
-``render()`` draws sub-env ``render_index``.
+``render()`` draws sub-env ``render_index`` with its trail.
 """
 from __future__ import annotations
 
@@ -113,6 +113,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self._distance = np.zeros(n)
         self._n_satisfied = np.zeros(n, dtype=np.int64)
         self._started = False
+        self._trail: list[np.ndarray] = []  # sub-env render_index's positions this episode (when rendering)
 
     @property
     def time(self) -> np.ndarray:
@@ -160,6 +161,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self.state = step_batch(self.robot, self.state, u, self.dt)
         self.step_index += 1
         t, p = self.time, self.state[:, :2]
+        if self.render_mode is not None:
+            self._trail.append(p[self.render_index].copy())
         user = None
         if self.world.user is not None:
             self.world.user.step(p, t)
@@ -239,6 +242,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         if self.world.user is not None:
             self.world.user.reset(index, self.state[index], rngs)
         self.step_index[index] = 0
+        if self.render_mode is not None and self.render_index in index:
+            self._trail = [self.state[self.render_index, :2].copy()]
         zero = np.zeros(self.num_envs)
         self.mission.reset(index)
         reset_mask = np.zeros(self.num_envs, dtype=bool)
@@ -297,8 +302,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         i = self.render_index
         current = int(self.mission.current[i])
         status = SimpleNamespace(current=self.mission.tasks[current] if current >= 0 else None)
-        return self._renderer.draw(self.world.world(i), float(self.time[i]), self.state[i],
-                                   self.state[i : i + 1, :2], status)
+        return self._renderer.draw(self.world.world(i), float(self.time[i]), self.state[i], np.array(self._trail),
+                                   status)
 
     def close(self, **kwargs):
         if getattr(self, "_renderer", None) is not None:
