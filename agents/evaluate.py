@@ -620,7 +620,8 @@ def _write_outputs(dest: Path, summary: dict, rec: EpisodeRecord | None, scenari
     env.reset(seed=rec.seed)  # the world of the plotted episode
     world = env.world
     tag = f"{tag}, seed {rec.seed}"
-    plot_trajectory(scenario, world, rec.states[:, :2], dest / "trajectory.png", title=f"trajectory ({tag})")
+    plot_trajectory(scenario, world, rec.states[:, :2], dest / "trajectory.png", title=f"trajectory ({tag})",
+                    user=None if rec.user is None else rec.user["positions"])
     if args.shield:
         v_max = rec.v_max_filter
     else:  # no filter: the zone limit where the robot is (no look-ahead)

@@ -3,8 +3,9 @@
 Shielded nominal controller (zero action, the adaptive filter with the exact solver) on
 ``configs/train_station_guided_random.yaml``, seeds 100000-100199 by default, once with
 a user who never hesitates and once with ``--hesitation-rate`` stops per second. Prints
-collisions (obstacles, user), the steps out of view by rung (rungs 0-2: the user rows
-were feasible), band violations, the satisfaction rate and each failure's reason.
+the episodes with a collision (obstacle, wall or user) or a speed violation, the user
+collisions, the steps out of view by rung (rungs 0-2: the user rows were feasible), band
+violations, the satisfaction rate and each failure's reason.
 
     python benchmarks/guided_user.py [--episodes 200] [--envs 50] [--hesitation-rate 0.05]
 """
@@ -26,34 +27,15 @@ HELD_OUT = 100_000
 
 
 class GuidedRecorder(EpisodeRecorder):
-    """:class:`EpisodeRecorder` plus the user's path, view, collision and hesitation."""
-
-    def __init__(self, venv):
-        super().__init__(venv)
-        n, k = venv.num_envs, venv.n_steps + 1
-        self.user = np.zeros((n, k, 2))
-        self.in_view, self.user_collision, self.hesitating, self.collision = (np.zeros((n, k), dtype=bool)
-                                                                              for _ in range(4))
-
-    def start(self, index):
-        super().start(index)
-        self.user[index, 0] = self.venv.world.user.position[index]
-
-    def step(self, info):
-        rows, j, u = self._rows, self.steps.copy(), info["user"]
-        super().step(info)
-        self.user[rows, j + 1] = u["position"]
-        self.in_view[rows, j], self.user_collision[rows, j] = u["in_view"], u["collision"]
-        self.hesitating[rows, j], self.collision[rows, j] = u["hesitating"], info["collision"]
+    """:class:`EpisodeRecorder` whose result is the user's metrics, the rungs and the verdict."""
 
     def finish(self, i, seed, info):
         record = super().finish(i, seed, info)
-        k = len(record.ladder)
-        spec, dt = self.venv.scenario.user, self.venv.dt
-        user = user_metrics(spec, record.times, record.states[:, :2], self.user[i, : k + 1], self.in_view[i, :k],
-                            record.ladder, self.user_collision[i, :k], self.hesitating[i, :k], dt)
+        u = record.user
+        user = user_metrics(self.venv.scenario.user, record.times, record.states[:, :2], u["positions"], u["in_view"],
+                            record.ladder, u["collision"], u["hesitating"], self.venv.dt)
         satisfied = bool(info["final_info"]["mission_satisfied"][i])
-        collision = bool(np.any(self.collision[i, :k]))
+        collision = bool(np.any(record.cost > 0.0)) or user["user_collision"]  # cost > 0: a collision or speeding
         return {"seed": seed, "satisfied": satisfied, "collision": collision, "user": user,
                 "rungs": np.bincount(record.ladder, minlength=4).tolist(),
                 "reason": failure_reason(satisfied, collision, user, record.tasks)}
@@ -71,7 +53,7 @@ def measure(rate: float, episodes: int, envs: int) -> dict:
     failures = [(r["seed"], r["reason"]) for r in results if not r["satisfied"]]
     return {"hesitation_rate": rate, "episodes": len(results),
             "satisfaction_rate": sum(r["satisfied"] for r in results) / len(results),
-            "collisions": sum(r["collision"] for r in results), **pooled,
+            "collision_or_speeding_episodes": sum(r["collision"] for r in results), **pooled,
             "rung_steps": np.sum([r["rungs"] for r in results], axis=0).tolist(),
             "failures": failures, "wall_s": time.perf_counter() - tic}
 

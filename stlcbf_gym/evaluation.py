@@ -31,6 +31,11 @@ Metrics come from the recorded trajectory, not from the barrier or the env's fla
 * stalls: ``stalled`` (the shield's ``info["stalled"]`` at some step: the robot stopped
   short of an active goal with the STL slack rising, :mod:`stlcbf_gym.core.stall`) and
   ``stalled_at`` (s, the first such step's time); the summary counts ``stalled_episodes``.
+* the guided user (scenarios with ``user:``): ``user`` per episode and in the summary
+  (:mod:`stlcbf_gym.user_evaluation`: the fraction of steps in view, out-of-view steps by
+  rung, min/mean/max distance, time outside the band, user collisions, the monitor's
+  ``G[0,T](dist(user) <= d_max)``), ``collision`` includes the user, and
+  ``failure_reason`` says why an episode failed (a missed deadline while the user hesitated).
 
 Rates get a 95% Wilson score interval (``scipy.stats.binomtest(...).proportion_ci``).
 
@@ -48,6 +53,7 @@ from .atomic import write_json  # noqa: F401  (re-exported: evaluation.write_jso
 from .envs import StationEnv
 from .mission import Entry, task_row, total_time
 from .stl import Always, monitor
+from .user_evaluation import failure_reason, summarize_user, user_metrics
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -66,6 +72,8 @@ class EpisodeRecord:
         intervened: (N,) bool, whether the shield changed the action (all False unshielded).
         cost: (N,) the env's ``info["cost"]`` per step.
         stalled: (N,) bool, the shield's stall flag per step (all False unshielded).
+        user: with a guided user, ``positions`` (N+1, 2) m and ``in_view``, ``collision``,
+            ``hesitating`` (N,) bool from ``info["user"]``; None without one.
     """
 
     seed: int
@@ -82,6 +90,7 @@ class EpisodeRecord:
     intervened: np.ndarray | None = None
     cost: np.ndarray | None = None
     stalled: np.ndarray | None = None
+    user: dict | None = None
 
 
 def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] | None = None) -> EpisodeRecord:
@@ -90,9 +99,11 @@ def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] 
     ``on_step(info)``, if given, sees each step's info as the step ends (per-step counters
     such as :class:`stlcbf_gym.stress.Counts`, which need flags the record does not keep).
     """
-    obs, _ = env.reset(seed=seed)
+    obs, reset_info = env.reset(seed=seed)
     base: StationEnv = env.unwrapped
     times, states = [base.time], [base.state.copy()]
+    user = None if "user" not in reset_info else {"positions": [reset_info["user"]["position"]], "in_view": [],
+                                                  "collision": [], "hesitating": []}
     speed, vmax, b, ladder, ftime, interv, flags, cost, stalled = [], [], [], [], [], [], [], [], []
     mode = None
     info: dict = {}
@@ -104,6 +115,10 @@ def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] 
         states.append(base.state.copy())
         speed.append(info["speed"])
         cost.append(info["cost"])
+        if user is not None:
+            user["positions"].append(info["user"]["position"])
+            for key in ("in_view", "collision", "hesitating"):
+                user[key].append(info["user"][key])
         sf = info.get("safety_filter")
         if sf is not None:
             mode = sf["mode"]
@@ -117,7 +132,8 @@ def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] 
             break
     return EpisodeRecord(seed, np.array(times), np.array(states), np.array(speed), np.array(vmax), np.array(b),
                          np.array(ladder, dtype=int), np.array(ftime), np.array(interv), info.get("tasks", []), mode,
-                         np.array(flags, dtype=bool), np.array(cost, dtype=float), np.array(stalled, dtype=bool))
+                         np.array(flags, dtype=bool), np.array(cost, dtype=float), np.array(stalled, dtype=bool),
+                         None if user is None else {key: np.array(value) for key, value in user.items()})
 
 
 class BatchPolicy(Protocol):
@@ -246,12 +262,17 @@ class EpisodeRecorder:
         self.intervention, self.cost = np.zeros((n, k)), np.zeros((n, k))
         self.intervened = np.zeros((n, k), dtype=bool)
         self.stalled = np.zeros((n, k), dtype=bool)
+        self.user = None if venv.world.user is None else {
+            "positions": np.zeros((n, k, 2)), **{key: np.zeros((n, k), dtype=bool)
+                                                 for key in ("in_view", "collision", "hesitating")}}
 
     def start(self, index: np.ndarray) -> None:
         """Sub-envs ``index`` (k,) start an episode at the vector env's current state."""
         self.steps[index] = 0
         self.times[index, 0] = 0.0
         self.states[index, 0] = self.venv.state[index]
+        if self.user is not None:
+            self.user["positions"][index, 0] = self.venv.world.user.position[index]
 
     def step(self, info: dict) -> None:
         """Record one step of every sub-env from ``info`` (before the autoreset)."""
@@ -264,6 +285,10 @@ class EpisodeRecorder:
             self.v_max[rows, j], self.b[rows, j], self.ladder[rows, j] = sf["v_max"], sf["b"], sf["ladder"]
             self.intervention[rows, j], self.intervened[rows, j] = sf["intervention_norm"], sf["intervened"]
             self.stalled[rows, j] = sf["stalled"]
+        if self.user is not None:
+            self.user["positions"][rows, j + 1] = info["user"]["position"]
+            for key in ("in_view", "collision", "hesitating"):
+                self.user[key][rows, j] = info["user"][key]
         self.steps += 1
 
     def finish(self, i: int, seed: int, info: dict) -> EpisodeRecord:
@@ -273,7 +298,9 @@ class EpisodeRecorder:
                              self.speed[i, :k].copy(), self.v_max[i, :k].copy(), self.b[i, :k].copy(),
                              self.ladder[i, :k].astype(int), np.full(k, np.nan), self.intervention[i, :k].copy(),
                              info["tasks"][i], self.mode, self.intervened[i, :k].copy(), self.cost[i, :k].copy(),
-                             self.stalled[i, :k].copy())
+                             self.stalled[i, :k].copy(),
+                             None if self.user is None else {key: value[i, : k + 1 if key == "positions" else k].copy()
+                                                             for key, value in self.user.items()})
 
 
 def run_batched(venv, policy: BatchPolicy, seeds, recorder=None) -> Iterator:
@@ -349,8 +376,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     ft = record.filter_time[np.isfinite(record.filter_time)]
     intervened = record.intervened if record.intervened is not None else record.intervention > 0.0
     stalls = np.flatnonzero(record.stalled) if record.stalled is not None else np.zeros(0, dtype=int)
-    jerk = mean_jerk(p, env.dt)
-    return {
+    metrics = {
         "seed": record.seed, "robustness": float(rho) if np.isfinite(rho) else None, "satisfied": bool(rho > 0),
         "tasks": tasks, "total_time": total, "duration_s": float(record.times[-1]),
         "collision": bool(clearance < 0.0), "min_clearance": float(clearance) if np.isfinite(clearance) else None,
@@ -363,11 +389,18 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
         "mean_intervention_norm": float(np.mean(record.intervention)) if len(record.intervention) else 0.0,
         "steps": int(len(record.speed)),
         "intervention_fraction": float(np.mean(intervened)) if len(intervened) else 0.0,
-        "mean_jerk": jerk,
+        "mean_jerk": mean_jerk(p, env.dt),
         "min_distance_to_people": float(people) if np.isfinite(people) else None,
         "filter_time_us": {"median": float(np.median(ft) * 1e6) if len(ft) else None,
                            "p99": float(np.percentile(ft, 99) * 1e6) if len(ft) else None},
     }
+    if record.user is not None:  # the guided user: view, band, safety (stlcbf_gym.user_evaluation)
+        u = record.user
+        metrics["user"] = user_metrics(sc.user, record.times, p, u["positions"], u["in_view"], record.ladder,
+                                       u["collision"], u["hesitating"], env.dt)
+        metrics["collision"] = metrics["collision"] or metrics["user"]["user_collision"]
+        metrics["failure_reason"] = failure_reason(metrics["satisfied"], metrics["collision"], metrics["user"], tasks)
+    return metrics
 
 
 def task_report(entry: Entry, times: np.ndarray, positions: np.ndarray, places: dict,
@@ -469,6 +502,8 @@ def summarize(episodes: list[dict], scenario: str, controller: str, mode: str | 
         "mean_min_distance_to_people": float(np.mean(people)) if people else None,
         "steps": steps,
     })
+    if any("user" in e for e in episodes):
+        summary["user"] = summarize_user([e for e in episodes if "user" in e])
     if extra:
         summary.update(extra)
     summary["per_episode"] = summary.pop("per_episode")  # keep the long list last

@@ -90,14 +90,18 @@ def save_figure(fig: Figure, path: str | Path) -> None:
 
 
 def plot_trajectory(scenario: Scenario, world: World, positions: np.ndarray, path: str | Path,
-                    title: str = "") -> None:
-    """Fig. 3: the trajectory (N, 2) m over the map with zones and obstacle paths."""
+                    title: str = "", user: np.ndarray | None = None) -> None:
+    """Fig. 3: the trajectory (N, 2) m over the map with zones and obstacle paths; with
+    ``user`` (N, 2) m, the guided user's path beside it."""
     m = scenario.map
     fig = _figure(10, 10 * (m.y.high - m.y.low + 1) / (m.x.high - m.x.low + 1) + 0.8)
     ax = fig.add_subplot()
     draw_map(ax, scenario, world, t=0.0)
     ax.plot(positions[:, 0], positions[:, 1], color="#1971c2", lw=1.8, zorder=5, label="robot")
     ax.plot(*positions[0], "o", color="#1971c2", zorder=6)
+    if user is not None:
+        ax.plot(user[:, 0], user[:, 1], color=USER_COLOUR, lw=1.4, ls="--", zorder=5, label="user")
+        ax.plot(*user[0], "o", color=USER_COLOUR, zorder=6)
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title or f"{scenario.name}: trajectory")
     save_figure(fig, path)
@@ -135,6 +139,10 @@ def plot_barrier(times: np.ndarray, b: np.ndarray, path: str | Path, title: str 
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title or "STL barrier over time")
     save_figure(fig, path)
+
+
+#: The guided user's colour (path, body, personal space).
+USER_COLOUR = "#9c36b5"
 
 
 @dataclass
@@ -227,6 +235,23 @@ class Robot(Layer):
         self.heading.set_data([x, x + reach * np.cos(theta)], [y, y + reach * np.sin(theta)])
 
 
+class GuidedUserLayer(Layer):
+    """The guided user: their body (``user.body_radius``) and personal space (dashed)."""
+
+    def attach(self, ax, scenario, world):
+        spec = scenario.user
+        self.body = ax.add_patch(mpatches.Circle((0.0, 0.0), spec.body_radius, facecolor=USER_COLOUR,
+                                                 edgecolor="black", zorder=6))
+        self.space = ax.add_patch(mpatches.Circle((0.0, 0.0), spec.personal_space, fill=False, ls="--",
+                                                  edgecolor=USER_COLOUR, zorder=6))
+        return [self.body, self.space]
+
+    def update(self, frame):
+        q = frame.world.user.position[0]
+        self.body.set_center((q[0], q[1]))
+        self.space.set_center((q[0], q[1]))
+
+
 class Status(Layer):
     """The clock (time, s; top left, every frame) and the current task as the title (or
     "mission done"; in the background, as it changes a few times an episode)."""
@@ -257,12 +282,15 @@ class StationRenderer:
     the figure in a pyplot window and pauses ``dt`` per frame (real time).
 
     Attributes:
-        layers: the :class:`Layer` list, drawn in order: people, trail, robot, title.
+        layers: the :class:`Layer` list, drawn in order: people, trail, the guided user
+            (if any), robot, title.
     """
 
     def __init__(self, scenario: Scenario, human: bool = False):
         self.scenario, self.human = scenario, human
         self.layers: list[Layer] = [MovingObstacles(), Trail(), Robot(), Status()]
+        if scenario.user is not None:
+            self.layers.insert(2, GuidedUserLayer())
         m = scenario.map
         size = (8, 8 * (m.y.high - m.y.low + 1) / (m.x.high - m.x.low + 1) + 0.6)
         if human:
