@@ -21,12 +21,11 @@ Metrics come from the recorded trajectory, not from the barrier or the env's fla
   filter's time per step;
 * the shield's share: the fraction of steps on which it changed the action
   (``intervention_fraction``) and the mean ``intervention_norm`` (rad/s of wheel speed);
-* smoothness: ``mean_jerk`` (m/s^3), the mean of ``|j_k|`` with ``v_k = (p_{k+1} - p_k) / dt``,
-  ``a_k = (v_{k+1} - v_k) / dt`` and ``j_k = (a_{k+1} - a_k) / dt`` along the recorded
-  positions (finite differences over the trajectory, no padding at its ends; it grows
-  as ``1/dt^2`` for a step change of velocity, so compare runs at one ``dt`` only);
-* room around people: ``min_distance_to_people`` (m), the smallest gap between the
-  robot's disc and a person's (moving obstacle) disc over the episode (None without people).
+* smoothness: ``mean_jerk`` (m/s^3), the mean of :func:`stlcbf_gym.metrics.jerk` along the
+  recorded positions (finite differences, no padding at the trajectory's ends);
+* room around people: ``min_distance_to_people`` (m), the smallest gap
+  (:func:`stlcbf_gym.metrics.disc_gaps`) between the robot's disc and a person's (moving
+  obstacle) disc over the episode (None without people).
 
 * stalls: ``stalled`` (the shield's ``info["stalled"]`` at some step: the robot stopped
   short of an active goal with the STL slack rising, :mod:`stlcbf_gym.core.stall`) and
@@ -51,6 +50,7 @@ from scipy.stats import binomtest
 
 from .atomic import write_json  # noqa: F401  (re-exported: evaluation.write_json)
 from .envs import StationEnv
+from .metrics import disc_gaps, jerk
 from .mission import Entry, task_row, total_time
 from .stl import Always, monitor
 from .user_evaluation import failure_reason, summarize_user, user_metrics
@@ -363,7 +363,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     for t, q in zip(record.times, p):
         if world.n_obstacles:
             pos, _, radii = world.obstacles(t)
-            gaps = np.linalg.norm(pos - q, axis=1) - radii - robot.body_radius
+            gaps = disc_gaps(q, pos, radii, robot.body_radius)
             clearance = min(clearance, float(np.min(gaps)))
             if world.n_moving:
                 people = min(people, float(np.min(gaps[world.n_static:])))
@@ -422,18 +422,10 @@ def task_report(entry: Entry, times: np.ndarray, positions: np.ndarray, places: 
 
 
 def mean_jerk(positions: np.ndarray, dt: float) -> float | None:
-    """Mean jerk magnitude (m/s^3) of positions (N+1, 2) sampled every ``dt`` s (None if N < 3).
-
-    Third finite difference of the positions over ``dt^3`` (``np.diff(p, 3) / dt^3``), i.e.
-    the change of the change of the per-step velocity; the trajectory is not padded.
-    """
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0 s, got {dt!r}")
-    positions = np.asarray(positions, dtype=float)
-    if len(positions) < 4:
-        return None
-    jerk = np.diff(positions, n=3, axis=0) / dt**3
-    return float(np.mean(np.linalg.norm(jerk, axis=1)))
+    """Mean of :func:`stlcbf_gym.metrics.jerk` (m/s^3) over positions (N+1, 2) sampled every
+    ``dt`` s; None if N < 3 (no jerk sample)."""
+    magnitudes = jerk(positions, dt)
+    return float(np.mean(magnitudes)) if magnitudes.size else None
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> list[float] | None:

@@ -38,11 +38,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .stl import Always, And, Eventually, Formula, Not, Predicate, TrueFormula, Until, tasks
+from .stl.formula import literal, literal_slope, literal_sup, literal_value
 from .stl.monitor import TIME_TOL  # s, for comparing sample times k * dt with window bounds
 
 
 class Literals:
-    """A conjunction of distance literals ``h_i(p) = s_i (c_i - ||p - q_i||)``.
+    """A conjunction of distance literals ``h_i(p) = s_i (c_i - ||p - q_i||)``
+    (:func:`stlcbf_gym.stl.formula.literal_value`, the predicates' own definition).
 
     ``dist(q) <= c`` has ``s = +1`` (a *reach* literal), ``dist(q) >= c`` or a negated
     reach literal has ``s = -1``. ``h_psi`` of the conjunction is the smooth minimum of
@@ -53,10 +55,8 @@ class Literals:
     def __init__(self, psi: Formula, places: dict[str, np.ndarray], eta: float):
         rows = []
         for lit in _conjuncts(psi):
-            negated = isinstance(lit, Not)
-            pred = lit.child if negated else lit
-            sign = 1.0 if pred.op in ("<=", "<") else -1.0
-            rows.append((*places[pred.place], -sign if negated else sign, pred.threshold))
+            pred, sign = literal(lit)
+            rows.append((*places[pred.place], sign, pred.threshold))
         arr = np.array(rows, dtype=float).reshape(-1, 4)
         self.q, self.sign, self.c = arr[:, 0:2], arr[:, 2], arr[:, 3]
         self.eta = eta
@@ -66,7 +66,7 @@ class Literals:
             self._s0, self._c0 = float(self.sign[0]), float(self.c[0])
         self.reach = self.sign > 0
         #: sup of h_psi over the plane, m (min of the literals' sups: an upper bound).
-        self.h_opt = float(np.min(np.where(self.reach, self.c, np.inf))) if self.n else np.inf
+        self.h_opt = float(min((literal_sup(s, c) for s, c in zip(self.sign, self.c)), default=math.inf))
 
     def value_and_grad(self, p: np.ndarray) -> tuple[float, np.ndarray]:
         """h_psi(p) (m) and dh_psi/dp (2,) at position p (2,). h = +inf for ``true``."""
@@ -75,13 +75,12 @@ class Literals:
         if self.n == 1:  # the common case, in plain floats (no numpy call overhead)
             dx, dy = p[0] - self._q0[0], p[1] - self._q0[1]
             d = math.hypot(dx, dy)
-            k = -self._s0 / d if d > 1e-12 else 0.0
-            return self._s0 * (self._c0 - d), np.array([k * dx, k * dy])
+            k = literal_slope(self._s0, d)
+            return literal_value(self._s0, self._c0, d), np.array([k * dx, k * dy])
         diff = p - self.q
         d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        h = self.sign * (self.c - d)
-        unit = diff / np.maximum(d, 1e-12)[:, None]
-        grads = -self.sign[:, None] * unit
+        h = literal_value(self.sign, self.c, d)
+        grads = literal_slope(self.sign, d)[:, None] * diff
         m = h.min()
         w = np.exp(-self.eta * (h - m))
         total = w.sum()
@@ -95,9 +94,8 @@ class Literals:
         Lipschitz bound, e.g. at the cone's tip); ``dist >= c`` literals are convex (no
         loss). For one literal this is a bound. The smooth minimum of several literals
         adds ``eta |D|^2 (1 - |grad h|^2) / 2`` with the weights of the current point: a
-        first-order estimate that holds while ``eta * step`` is small. Sampled near the
-        ridge between two literals it held up to ``eta * step = 0.2`` and fell short by
-        8e-5 m at 0.4 and by 3e-2 m at 2 (the weights change within the step).
+        first-order estimate that holds while ``eta * step`` is small against 1; near the
+        ridge between two literals it falls short once the weights change within the step.
         """
         if self.n == 0:
             return 0.0
@@ -122,7 +120,7 @@ class Literals:
             d = math.hypot(p[0] - self._q0[0], p[1] - self._q0[1])
             return d if self._s0 > 0 else max(0.0, self._c0 - d)
         d = np.hypot(p[0] - self.q[:, 0], p[1] - self.q[:, 1])
-        h = self.sign * (self.c - d)
+        h = literal_value(self.sign, self.c, d)
         far = float(np.max(np.where(self.reach, d, 0.0)))
         return far + float(np.max(np.where(self.reach, 0.0, np.maximum(-h, 0.0))))
 
@@ -282,7 +280,7 @@ class Mission:
             value = math.inf
             for qx, qy, sign, c in lits:
                 dx, dy = x - qx, y - qy
-                value = min(value, sign * (c - math.sqrt(dx * dx + dy * dy)))
+                value = min(value, literal_value(sign, c, math.sqrt(dx * dx + dy * dy)))
             values.append(value)
         return values
 

@@ -1,4 +1,4 @@
-"""The RL reward's terms for N robots at once (the formula: :mod:`stlcbf_gym.rl`'s docstring).
+"""The RL reward's terms for N robots at once (the formula is in :mod:`stlcbf_gym.rl.wrappers`).
 
 One implementation for both paths: :class:`~stlcbf_gym.rl.RLRewardWrapper` runs it with
 N = 1 over a single env, :class:`~stlcbf_gym.envs.vector.StationVectorEnv` over its batch.
@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .core.observation import GOAL_OFFSET
+from .metrics import disc_gaps, jerk
+
 #: The terms, in the order they are reported (``info["reward_terms"]``).
 TERMS = ("env", "holding", "time", "intervention", "jerk", "comfort", "cost")
 
 
 class RewardTerms:
-    """Per-robot state of the reward (last position, last three velocities, goal distance).
+    """Per-robot state of the reward (the last four positions, for the jerk; the goal distance).
 
     Args:
         weights: a :class:`~stlcbf_gym.rl.RewardSpec`. n: robots. dt: step, s.
@@ -23,15 +26,14 @@ class RewardTerms:
     def __init__(self, weights, n: int, dt: float, wheel_radius: float, body_radius: float, margin: float):
         self.weights, self.dt = weights, dt
         self.wheel_radius, self.body_radius, self.margin = wheel_radius, body_radius, margin
-        self._position = np.zeros((n, 2))
-        self._velocities = np.zeros((n, 3, 2))  # oldest first
-        self._count = np.zeros(n, dtype=np.int64)
+        self._positions = np.zeros((n, 4, 2))  # oldest first
+        self._count = np.zeros(n, dtype=np.int64)  # positions recorded this episode (at most 4)
         self._goal_distance = np.zeros(n)
 
     def reset(self, index: np.ndarray, position: np.ndarray, goal_distance: np.ndarray) -> None:
         """New episodes for robots ``index`` (k,): positions (k, 2) m, goal distances (k,) m."""
-        self._position[index] = position
-        self._count[index] = 0
+        self._positions[index, -1] = position
+        self._count[index] = 1
         self._goal_distance[index] = goal_distance
 
     def __call__(self, env_reward: np.ndarray, cost: np.ndarray, position: np.ndarray, goal_distance: np.ndarray,
@@ -50,27 +52,26 @@ class RewardTerms:
         w, dt = self.weights, self.dt
         progress = np.where(holding, self._goal_distance - goal_distance, 0.0)
         self._goal_distance = goal_distance.copy()
-        v = self._velocities
-        v[:, :2] = v[:, 1:].copy()
-        v[:, 2] = (position - self._position) / dt
-        self._position = position.copy()
-        self._count = np.minimum(self._count + 1, 3)
-        third = v[:, 2] - 2.0 * v[:, 1] + v[:, 0]
-        jerk = np.where(self._count == 3, np.hypot(third[:, 0], third[:, 1]) / dt**2, 0.0)
+        window = self._positions
+        window[:, :3] = window[:, 1:].copy()
+        window[:, 3] = position
+        self._count = np.minimum(self._count + 1, 4)
+        j = np.where(self._count == 4, jerk(window, dt)[:, 0], 0.0)
         rim = np.zeros_like(cost) if intervention_norm is None else intervention_norm * self.wheel_radius
-        gaps = np.linalg.norm(people - position[:, None, :], axis=-1) - people_radii - self.body_radius - self.margin
+        gaps = disc_gaps(position, people, people_radii, self.body_radius) - self.margin
         discomfort = np.sum(np.maximum(0.0, 1.0 - gaps / w.comfort_distance), axis=-1)
         return {
             "env": env_reward,
             "holding": w.holding * progress,
             "time": -w.time * dt * active,
             "intervention": -w.intervention * dt * rim,
-            "jerk": -w.jerk * dt * jerk,
+            "jerk": -w.jerk * dt * j,
             "comfort": -w.comfort * dt * discomfort,
             "cost": -w.cost * cost,
         }
 
 
 def goal_distance(obs: np.ndarray) -> np.ndarray:
-    """(N,) distance (m) to the goal the observations (N, obs_dim) point at (entries 5-6)."""
-    return np.hypot(obs[:, 5].astype(float), obs[:, 6].astype(float))
+    """(N,) distance (m) to the goal the observations (N, obs_dim) point at (their ``GOAL_OFFSET``)."""
+    offset = obs[:, GOAL_OFFSET].astype(float)
+    return np.hypot(offset[:, 0], offset[:, 1])

@@ -11,6 +11,7 @@ import pytest
 from helpers import write_train_config
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
+from stlcbf_gym.core.observation import GOAL_OFFSET
 from stlcbf_gym.evaluation import episode_metrics, mean_jerk, run_episode, summarize, wilson_interval
 from stlcbf_gym.rl import (HELD_OUT_SEEDS, ConfigError, RewardSpec, RLRewardWrapper, TrainingSeeds,
                            env_factory, load_train_config)
@@ -173,7 +174,7 @@ def test_cost_term_without_the_shield(make_scenario):
 
 def _toward_goal(obs, speed=1.0):
     """Head for the observation's current goal at ``speed`` m/s (twist scale 3 m/s)."""
-    g = obs[5:7]
+    g = obs[GOAL_OFFSET]
     d = float(np.linalg.norm(g))
     return np.zeros(3, np.float32) if d < 1e-9 else np.array([*(g / d * speed / 3.0), 0.0], np.float32)
 
@@ -185,11 +186,11 @@ def test_holding_progress_counts_only_between_tasks():
     holding_terms, active_terms = [], []
     for _ in range(400):  # the first task is met before 10 s; then the robot holds until t = 10 s
         was_holding = mission.current is not None and not mission.current.active
-        d0 = float(np.linalg.norm(obs[5:7]))
+        d0 = float(np.linalg.norm(obs[GOAL_OFFSET]))
         obs, _, _, _, info = env.step(_toward_goal(obs))
         still = was_holding and mission.current is not None and not mission.current.active
         if still:
-            assert info["reward_terms"]["holding"] == pytest.approx(d0 - np.linalg.norm(obs[5:7]), abs=1e-5)
+            assert info["reward_terms"]["holding"] == pytest.approx(d0 - np.linalg.norm(obs[GOAL_OFFSET]), abs=1e-5)
             assert info["reward_terms"]["time"] == 0.0
             holding_terms.append(info["reward_terms"]["holding"])
         elif not was_holding:

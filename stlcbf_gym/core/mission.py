@@ -20,6 +20,7 @@ import numpy as np
 
 from ..mission import Mission, task_row
 from ..stl import Formula
+from ..stl.formula import literal_slope, literal_value
 from ..stl.monitor import TIME_TOL  # s
 
 
@@ -94,7 +95,6 @@ class BatchMission:
         self._one_each = bool((count == 1).all())
         self._empty = _column(count == 0)  # ``true``: h = +inf
         self._multi = _column(count >= 2)  # the smooth minimum's own bend applies
-        self._alone = _column((count == 1)[np.repeat(np.arange(T), count)])  # gradient 0 at its centre
         # task template (T, 1)
         self._is_G = _column([t.kind == "G" for t in tasks])
         self._is_sequenced = ~self._is_G
@@ -151,18 +151,15 @@ class BatchMission:
 
     def _inner(self, p: np.ndarray) -> np.ndarray:
         """Exact robustness of every task's inner formula (T, k) m at p (k, 2)."""
-        h = self._sign * (self._c - self._geometry(p)[2])
+        h = literal_value(self._sign, self._c, self._geometry(p)[2])
         return h if self._one_each else self._per_task(h, np.inf).min(axis=0)
 
     def _smooth(self, geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each task's smooth h_psi (T, k) m and its gradient dh/dx, dh/dy (T, k), as
         :meth:`Literals.value_and_grad` (h = +inf and gradient 0 for ``true``)."""
         dx, dy, d = geometry
-        h = self._sign * (self._c - d)
-        scale = -self._sign / np.maximum(d, 1e-12)
-        centre = self._alone & (d <= 1e-12)
-        if centre.any():  # as Literals' one-literal case: gradient 0 there
-            scale = np.where(centre, 0.0, scale)
+        h = literal_value(self._sign, self._c, d)
+        scale = literal_slope(self._sign, d)
         gx, gy = scale * dx, scale * dy
         if self._one_each:
             return h, gx, gy

@@ -19,10 +19,10 @@ The RL reward (:class:`RLRewardWrapper`), per step of ``dt`` seconds::
 * ``intervention_norm`` is ``|u_safe - u_ref|`` from ``info["safety_filter"]``: the policy
   pays for every rad/s the shield has to change, so it learns to propose safe actions.
   Without the shield the term is 0.
-* ``j`` is the third finite difference of the robot's positions over ``dt^3`` (the same
-  quantity as ``mean_jerk`` in :mod:`stlcbf_gym.evaluation`); 0 for the first 2 steps.
-* ``s`` is the gap (m) between the robot's disc and a person's disc beyond the hard
-  margin (``obstacle_margin``): inside ``comfort_distance`` of that margin the robot pays,
+* ``j`` is :func:`stlcbf_gym.metrics.jerk` of the robot's last four positions (the
+  evaluation's ``mean_jerk`` averages the same quantity); 0 for the first 2 steps.
+* ``s`` is the gap (m, :func:`stlcbf_gym.metrics.disc_gaps`) between the robot's disc and
+  a person's disc beyond the hard margin (``obstacle_margin``): inside ``comfort_distance`` of that margin the robot pays,
   linearly more the closer it gets. People are the moving obstacles.
 * ``cost`` adds to the env's own ``- info["cost"]`` and ``- 10`` per collision: it matters
   when the shield is off (with it on, the costs are 0).

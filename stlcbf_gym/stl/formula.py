@@ -51,6 +51,39 @@ def format_number(x: float) -> str:
     return repr(x)
 
 
+#: Within this distance (m) of a predicate's place the literal's gradient is regularised
+#: (:func:`literal_slope`): the direction to the place is undefined at the cone's tip.
+CENTRE_DISTANCE = 1e-12
+
+
+def literal_value(sign, threshold, distance):
+    """A distance literal's predicate function ``h = sign (threshold - distance)`` (m).
+
+    ``sign`` is +1 for ``dist <= c`` and -1 for ``dist >= c`` (a negation flips it; see
+    :func:`literal`). Floats or broadcasting arrays: the one definition that
+    :class:`Predicate` and the mission's conjunctions (:class:`stlcbf_gym.mission.Literals`) use.
+    """
+    return sign * (threshold - distance)
+
+
+def literal_slope(sign, distance):
+    """``slope = -sign / max(||p - q||, CENTRE_DISTANCE)`` (1/m): the gradient of
+    :func:`literal_value` is ``slope * (p - q)``, the unit vector's ``-sign`` beyond
+    :data:`CENTRE_DISTANCE`, shrinking to zero at the place (the cone's tip).
+
+    A float for a float ``distance`` (no numpy call: the single robot's hot path), else
+    an array of the broadcast shape of ``sign`` and ``distance``.
+    """
+    if isinstance(distance, float):
+        return -sign / (distance if distance > CENTRE_DISTANCE else CENTRE_DISTANCE)
+    return -np.asarray(sign) / np.maximum(distance, CENTRE_DISTANCE)
+
+
+def literal_sup(sign, threshold):
+    """sup of :func:`literal_value` over the plane (m): ``threshold`` for sign +1, +inf for -1."""
+    return threshold if sign > 0 else math.inf
+
+
 def _check_interval(a: float, b: float, symbol: str) -> tuple[float, float]:
     a, b = float(a) + 0.0, float(b) + 0.0  # + 0.0 turns -0.0 into 0.0
     if not (math.isfinite(a) and math.isfinite(b) and 0.0 <= a <= b):
@@ -142,9 +175,14 @@ class Predicate(Formula):
         return self.op in ("<=", "<")
 
     @property
+    def sign(self) -> float:
+        """+1 for ``<=``/``<``, -1 for ``>=``/``>``: ``h = sign (c - ||p - q||)`` (:func:`literal_value`)."""
+        return 1.0 if self.is_upper_bound else -1.0
+
+    @property
     def h_opt(self) -> float:
         """sup of h over the plane (metres): ``c`` for ``<=``/``<``, +inf for ``>=``/``>``."""
-        return self.threshold if self.is_upper_bound else math.inf
+        return literal_sup(self.sign, self.threshold)
 
     def place_position(self, places: Mapping[str, np.ndarray]) -> np.ndarray:
         """Position of this predicate's place from ``places`` (raises ValueError if unknown)."""
@@ -163,19 +201,17 @@ class Predicate(Formula):
         if positions.shape[-1:] != (2,) or positions.ndim > 2:
             raise ValueError(f"positions must have shape (2,) or (N, 2), got {positions.shape}")
         dist = np.linalg.norm(positions - self.place_position(places), axis=-1)
-        h = self.threshold - dist if self.is_upper_bound else dist - self.threshold
+        h = literal_value(self.sign, self.threshold, dist)
         return float(h) if h.ndim == 0 else h
 
     def grad_h(self, position: np.ndarray, places: Mapping[str, np.ndarray]) -> np.ndarray:
         """dh/dp (dimensionless), shape (2,) for position (2,) or (N, 2) for (N, 2).
 
         ``-(p - q)/||p - q||`` for ``<=``/``<``, ``+(p - q)/||p - q||`` for ``>=``/``>``;
-        defined as zero where ``p == q``.
+        zero at the place (:func:`literal_slope`).
         """
         diff = np.asarray(position, dtype=float) - self.place_position(places)
-        dist = np.linalg.norm(diff, axis=-1, keepdims=True)
-        unit = np.divide(diff, dist, out=np.zeros_like(diff), where=dist > 0)
-        return -unit if self.is_upper_bound else unit
+        return np.asarray(literal_slope(self.sign, np.linalg.norm(diff, axis=-1)))[..., None] * diff
 
     def __str__(self) -> str:
         return f"dist({self.place}) {self.op} {format_number(self.threshold)}"
@@ -344,6 +380,20 @@ def _top_level_reason(f: Formula) -> str:
     if isinstance(f.child, Predicate):
         return "negated predicate outside a temporal operator at top level"
     return "negation of a non-predicate at top level"
+
+
+def literal(f: Formula) -> tuple[Predicate, float]:
+    """The predicate of a literal ``mu`` or ``!mu`` and the sign of its predicate function
+    (:func:`literal_value`): ``mu``'s :attr:`Predicate.sign`, flipped by the negation.
+
+    Raises:
+        ValueError: ``f`` is not a literal.
+    """
+    if isinstance(f, Predicate):
+        return f, f.sign
+    if isinstance(f, Not) and isinstance(f.child, Predicate):
+        return f.child, -f.child.sign
+    raise ValueError(f"{f} is not a literal: expected dist(place) op c or its negation")
 
 
 def check_fragment(formula: Formula) -> None:

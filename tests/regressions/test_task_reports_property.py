@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from stlcbf_gym import StationEnv
+from stlcbf_gym.core.observation import GOAL_OFFSET
 from stlcbf_gym.evaluation import episode_metrics, format_table_one, run_episode, summarize
 from task_reports_reference import assert_rows_match, expected, text
 
@@ -40,7 +41,7 @@ def goal_seeker(speed, seed):
     rng = np.random.default_rng(seed)
 
     def policy(obs):
-        goal = np.asarray(obs[5:7], dtype=float)
+        goal = np.asarray(obs[GOAL_OFFSET], dtype=float)
         dist = float(np.hypot(*goal))
         v = goal / dist * min(speed, dist / DT) if dist > 1e-9 else np.zeros(2)
         v = v + rng.normal(scale=0.1, size=2)
