@@ -116,11 +116,11 @@ class BatchShield:
         self._last_v_max = v_max.copy()  # reset() writes into it; the report keeps v_max
         omega_ref = np.abs(u_ref @ self.robot._g0[2])
         pos, vel, radii = world.obstacles(t)
-        escaping = self.stall.escaping.copy()
         u_target = u_ref
-        if escaping.any():  # the escape's bias joins the reference (its omega is 0)
+        if self.stall.escaping.any():  # the escape's bias joins the reference (its omega is 0)
             bias = self.stall.bias(p, self.mission.active, pos, radii)
             u_target = u_ref + wheel_speeds_batch(self.robot, theta, np.column_stack([bias, np.zeros(n)]))
+        escaping = self.stall.escaping.copy()
         every = np.ones(n, dtype=bool)
         b = self._assemble(every, state, t, v_max, omega_ref, pos, vel)
 
@@ -145,8 +145,11 @@ class BatchShield:
             relax = left[np.isfinite(b[left])]
             if relax.size:
                 ladder[relax] = 2
-                failed = self._rung(self.template.qp_stl_relaxed, relax, u_target, u, status, iterations, hard)
-                left = np.union1d(np.setdiff1d(left, relax), failed)
+                out = escaping[relax]  # the escape: the STL row off, the hard rows kept
+                failed = [self._rung(qp, sub, u_target, u, status, iterations, hard, stl_off=stl_off)
+                          for qp, sub, stl_off in ((self.template.qp_stl_relaxed, relax[~out], False),
+                                                   (self.template.qp, relax[out], True)) if sub.size]
+                left = np.union1d(np.setdiff1d(left, relax), np.concatenate(failed))
         if left.size:
             ladder[left] = 3
             failed = self._rung(self.template.qp_emergency, left, u_target, u, status, iterations,
@@ -197,9 +200,9 @@ class BatchShield:
         """Solve ``qp`` for robots ``sub`` (k,); write accepted inputs into ``u`` (and
         ``status``, ``iterations``). Returns the robots of ``sub`` that failed."""
         rows, tight = self.rows, self.params.tightening
-        if qp.n_s == 0:  # u_ref inside the tightened rows is its own minimiser
+        if qp.n_s == 0:  # u_ref inside the tightened rows (the checked ones) is its own minimiser
             Au = (rows.A[sub] @ u_ref[sub][..., None])[..., 0]
-            inside = np.all((Au >= rows.lower[sub] + tight) & (Au <= rows.upper[sub] - tight), axis=1)
+            inside = np.all(((Au >= rows.lower[sub] + tight) & (Au <= rows.upper[sub] - tight))[:, checked_from:], axis=1)
             u[sub[inside]] = u_ref[sub[inside]]
             status[sub[inside]] = REFERENCE_FEASIBLE
             sub = sub[~inside]

@@ -237,12 +237,12 @@ class SafetyFilter:
         self._last_v_max = v_max
         self._active[:] = False
         self._active[0, [task.index for task in active]] = True
-        escaping = bool(self.stall.escaping[0])
         u_target = u_ref
-        if escaping:  # the escape's bias joins the reference (its omega is 0)
+        if self.stall.escaping[0]:  # the escape's bias joins the reference (its omega is 0)
             pos, _, radii = world.obstacles(t)
             bias = self.stall.bias(p[None], self._active, pos[None], radii[None])[0]
             u_target = u_ref + self.robot.wheel_speeds(theta, (bias[0], bias[1], 0.0))
+        escaping = bool(self.stall.escaping[0])
 
         self._omega_ref = abs(self.robot.twist(0.0, u_ref)[2])
         b, _ = self._assemble(p, theta, t, v_max, active)
@@ -319,7 +319,10 @@ class SafetyFilter:
             if attempt.u is not None:
                 return 1, attempt
         if np.isfinite(b):
-            attempt = self._solve(self.qp_stl_relaxed, u_ref, hard)
+            if self.stall.escaping[0]:
+                attempt = self._solve_escape(u_ref, hard)
+            else:
+                attempt = self._solve(self.qp_stl_relaxed, u_ref, hard)
             if attempt.u is not None:
                 return 2, attempt
         attempt = self._solve(self.qp_emergency, u_ref, c.wheel, stl_off=True)
@@ -334,13 +337,21 @@ class SafetyFilter:
             return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
         return self._solve(self.qp, u_ref, slice(0, self.cons.m))
 
-    def _strictly_feasible(self, u: np.ndarray) -> bool:
-        Au = self.cons.A @ u
+    def _solve_escape(self, u_ref: np.ndarray, hard: slice) -> _Attempt:
+        """Rung 2 while escaping a stall: the plain QP with the STL row off (the hard rows
+        kept); a reference inside the tightened hard rows is its own minimiser."""
+        if self._strictly_feasible(u_ref, hard):
+            return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0), self._stl_shortfall(u_ref))
+        return self._solve(self.qp, u_ref, hard, stl_off=True)
+
+    def _strictly_feasible(self, u: np.ndarray, rows: slice = slice(None)) -> bool:
+        Au = self.cons.A[rows] @ u
         tight = self.params.tightening
-        return bool(np.all(Au >= self.cons.lower + tight) and np.all(Au <= self.cons.upper - tight))
+        return bool(np.all(Au >= self.cons.lower[rows] + tight) and np.all(Au <= self.cons.upper[rows] - tight))
 
     def _solve(self, qp: SlackQP, u_ref: np.ndarray, checked: slice, stl_off: bool = False) -> _Attempt:
-        """Solve one rung. ``stl_off`` drops the STL row (the emergency rung). Should OSQP
+        """Solve one rung. ``stl_off`` drops the STL row (the emergency rung, rung 2 while
+        escaping a stall). Should OSQP
         not deliver an accepted solution, the exact solver decides (:meth:`SlackQP.certify`):
         a rung is left only when its QP is infeasible, never for an iteration limit."""
         lower, upper = self._l_qp, self._u_qp
