@@ -1,4 +1,4 @@
-"""Adversarial policies under the shield (issue 4, §3): 0 collisions, 0 speed violations.
+"""Adversarial policies under the shield: 0 collisions, 0 speed violations.
 
 The policies are first shown to be adversarial: without the shield they collide or
 speed. Then each runs whole episodes under the shield, on the shipped station and on

@@ -1,4 +1,4 @@
-"""Bad input (issue 4, §1): every bad case raises an error that names the field or
+"""Bad input: every bad case raises an error that names the field or
 argument, the value and what is allowed; nothing surfaces from numpy, OSQP or YAML.
 
 ``tests/test_scenario.py`` already covers: negative limits, reversed window, unknown

@@ -1,4 +1,4 @@
-"""Bad input found by an adversarial probe (issue 4, §1), each refused by name.
+"""Bad input found by an adversarial probe, each refused by name.
 
 Every case here got past validation before, or failed deep inside numpy, pydantic,
 YAML or OSQP. The NaN/inf ones let NaN reach the robot unshielded (they have a

@@ -1,4 +1,4 @@
-"""Determinism (issue 4, §6): the same seed gives bit-identical trajectories in one
+"""Determinism: the same seed gives bit-identical trajectories in one
 process, in two separate processes, and inside stable-baselines3's SubprocVecEnv.
 
 The episodes run on the randomised station (obstacles and start drawn from the env's

@@ -1,4 +1,4 @@
-"""Solver faults (issue 4, §2): replace the solver call, check the rung and the info.
+"""Solver faults: replace the solver call, check the rung and the info.
 
 Faults are injected at the two seams the filter uses: ``SlackQP.solve`` (the filter's
 ``qp``, ``qp_stl_relaxed``, ``qp_emergency`` objects) and ``QPBackend.solve`` under them.

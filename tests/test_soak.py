@@ -1,4 +1,4 @@
-"""The CI soak (issue 4, §5): 200 shielded episodes of the randomised train station.
+"""The CI soak: 200 shielded episodes of the randomised train station.
 
 Same code as ``benchmarks/soak.py --episodes 10000`` but smaller and coarser so that CI
 stays near a minute: 200 episodes, the full 60 s mission, at dt = 0.1 s (passes the

@@ -1,5 +1,5 @@
 """Ctrl-C during an evaluation keeps the finished episodes in a summary marked
-``"partial": true`` (issue 4, §1).
+``"partial": true``.
 
 Regression: with a worker pool (``--workers 2``) the interrupt handler read the pool's
 process table after ``shutdown()`` had cleared it, crashed with an AttributeError, and

@@ -5,7 +5,7 @@ input is held for ``dt``. ``h = eps - |p - q|`` is concave, so a held velocity w
 component ``v_perp`` across the goal direction loses ``v_perp^2 dt^2 / (2 d)`` more than
 the linear prediction (``d = |p - q|``). Riding the constraint (``b`` near 0) this settles
 at ``b* = -v_perp^2 dt / (2 d k_alpha)`` < 0, at *every* dt, while ``info["ladder"]`` stays
-0: a negative ``b`` that no reported fallback explains (issue 4 §5 counts these).
+0: a negative ``b`` that no reported fallback explains (the soak counts these).
 
 Set-up by hand: the robot 10 m west of its goal with a 12 s deadline (fixed mode: gamma
 rises at (0.1 + 10.3) / 12 = 0.87 m/s) while the reference drives 1.5 m/s due north;
