@@ -1,0 +1,119 @@
+"""Episodes as Ray tasks, on this machine or on a cluster (``--backend ray [--address ADDR]``).
+
+Each job is one Ray task (a seed, or a batch of seeds on the vector engine, as the
+caller cuts them: tasks of seconds, not microseconds). The job's function, initializer
+and its arguments are put in Ray's object store once per run; a worker process
+unpickles them and runs the initializer on its first task of the run, then keeps both
+for the run's later tasks (the env and the solver are built there, once per worker).
+Functions of a script (``__main__``) travel by value, with the module globals they
+share, so the command lines' worker functions run unchanged.
+
+Faults: a task whose worker process dies (``kill -9``, the OOM killer, a lost node) is
+rerun by Ray on another worker, up to ``MAX_RETRIES`` times; its result is taken once,
+from the run that finished, so nothing is lost or counted twice. An exception inside
+``fn`` is not retried: it reaches the caller (the command lines catch their episodes'
+errors inside ``fn`` and return them as results). Ctrl-C in the caller force-cancels
+every task still queued or running and re-raises ``KeyboardInterrupt``.
+
+Workers need the package (the same version) and the scenario files at the paths the
+command line names: on a cluster, install both on every node, or pass a ``runtime_env``
+when starting Ray (README, "Scaling out").
+"""
+from __future__ import annotations
+
+import signal
+import uuid
+from itertools import islice
+from typing import Any, Callable, Iterable, Iterator
+
+from . import WorkerLost
+
+IN_FLIGHT_PER_WORKER = 2  # tasks submitted per worker: each stays busy without queuing them all
+MAX_RETRIES = 3  # reruns of a task whose worker died
+_RUN: dict = {}  # in a worker: the current run's token, function and whether it was set up
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("backend 'ray' needs Ray: pip install 'stlcbf_gym[ray]' (Ray core and Tune)") from None
+    return ray
+
+
+def _run_job(token: str, setup: list, job):
+    """Worker side of one task: set the run up on its first task here, then ``fn(job)``.
+
+    ``setup`` is ``[ObjectRef of (fn, initializer, initargs)]``, wrapped in a list so that
+    Ray does not fetch it for the tasks of a worker that already holds it.
+    """
+    if _RUN.get("token") != token:
+        import ray
+
+        fn, initializer, initargs = ray.get(setup[0])
+        # The caller handles Ctrl-C (it force-cancels the tasks); here SIGINT would turn
+        # into an "interrupted" OSQP solve inside the running episode.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _RUN.clear()
+        if initializer is not None:
+            initializer(*initargs)
+        _RUN.update(token=token, fn=fn)
+    return _RUN["fn"](job)
+
+
+class RayBackend:
+    """Jobs as Ray tasks (module docstring).
+
+    Args:
+        address: the cluster to join (``"auto"``, ``"HOST:PORT"``, ``"ray://HOST:10001"``),
+            or None to start Ray on this machine with ``workers`` CPUs at the first run.
+            Ray is started (or joined) on first use, not here; a Ray this process already
+            started is used as it is.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None):
+        _ray()  # a clear error now if Ray is missing
+        self.address = address
+
+    def _connect(self, workers: int):
+        ray = _ray()
+        if not ray.is_initialized():
+            if self.address is None:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=self.address, log_to_driver=False)
+        return ray
+
+    def run_unordered(self, fn: Callable, jobs: Iterable, workers: int, initializer: Callable | None = None,
+                      initargs: tuple = ()) -> Iterator[Any]:
+        """Yield ``fn(job)`` for every job, in the order they finish, with up to
+        ``IN_FLIGHT_PER_WORKER * workers`` tasks submitted at a time (on a cluster, as many
+        of them run at once as it has free CPUs). Raises :class:`WorkerLost` when a task's
+        worker died more than ``MAX_RETRIES`` times."""
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        ray = self._connect(workers)
+        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_run_job)
+        token = uuid.uuid4().hex
+        setup = [ray.put((fn, initializer, initargs))]
+        jobs = iter(jobs)
+        pending = [task.remote(token, setup, job) for job in islice(jobs, IN_FLIGHT_PER_WORKER * workers)]
+        try:
+            while pending:
+                finished, pending = ray.wait(pending, num_returns=1)
+                pending += [task.remote(token, setup, job) for job in islice(jobs, len(finished))]  # refill first
+                for ref in finished:
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as err:  # fn raised: its own exception
+                        raise err.as_instanceof_cause() from None
+                    except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
+                            ray.exceptions.ObjectLostError) as err:
+                        raise WorkerLost(f"a Ray task failed {MAX_RETRIES + 1} times: {err}") from err
+                    yield result
+        except BaseException:  # Ctrl-C, an error in a job, or the consumer closing the generator
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise

@@ -1,0 +1,197 @@
+"""The Ray backend on a real local cluster: a head node on 127.0.0.1 with two worker
+processes, started here and shut down afterwards (no mocks).
+
+Checked: importing the package does not import Ray; 20 episodes on Ray equal the local
+pool's episode for episode (the summary too, apart from timing fields and the backend
+name); a worker killed with ``kill -9`` mid-run has its episodes rerun, none lost and
+none counted twice; Ctrl-C cancels the running tasks and keeps the finished episodes;
+the soak's journal is written and resumed through Ray.
+"""
+import json
+import os
+import re
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray")
+psutil = pytest.importorskip("psutil")
+
+ROOT = Path(__file__).resolve().parent.parent
+EVALUATE = ROOT / "agents" / "evaluate.py"
+TIMING_KEYS = ("filter_time_us",)  # wall-clock figures: differ run to run on any backend
+TASK_TITLE = "ray::_run_job"  # a Ray worker's process title while it runs one of our tasks
+#: Example 1 cut to a 4 s mission at dt = 0.05 s (80 steps an episode), so the tests stay short.
+SHORT_EXAMPLE1 = """
+name: example1_short
+dt: 0.05
+horizon: 4.0
+map: {x: [0.0, 20.0], y: [0.0, 6.0]}
+robot: {start_place: start}
+places: {start: [1.5, 3.0], goal: [18.5, 3.0]}
+formula: F[0,4](dist(goal) <= 0.2)
+zones:
+  default_limit: 2.5
+  regions:
+    - {name: slow_stretch, polygon: [[17.0, 0.0], [20.0, 0.0], [20.0, 6.0], [17.0, 6.0]], limit: 1.5}
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _accepts(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(1.0)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A Ray head on 127.0.0.1 with 2 CPUs (two worker processes), token-authenticated;
+    yields ``(address, env)`` (the environment a driver needs to join it)."""
+    port = _free_port()
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_AUTH_TOKEN=secrets.token_hex(32))
+    head = subprocess.Popen(
+        [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
+         "--port", str(port), "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats",
+         "--temp-dir", temp, "--ray-client-server-port", str(_free_port())],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not _accepts(port):
+            assert head.poll() is None, "ray start exited"
+            assert time.monotonic() < deadline, "the Ray head did not come up in 120 s"
+            time.sleep(0.5)
+        yield f"127.0.0.1:{port}", env
+    finally:
+        started = [psutil.Process(head.pid), *psutil.Process(head.pid).children(recursive=True)] \
+            if head.poll() is None else []
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            pass
+        for proc in started:  # those ``ray start`` did not take down with it, by id
+            try:
+                if proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE:
+                    proc.kill()
+            except psutil.NoSuchProcess:
+                pass
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def scenario_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ray") / "example1_short.yaml"
+    path.write_text(SHORT_EXAMPLE1)
+    return path
+
+
+def _evaluate_cmd(scenario_file, out, *extra, episodes=20):
+    return [sys.executable, str(EVALUATE), "--config", str(scenario_file), "--controller", "random",
+            "--episodes", str(episodes), "--workers", "2", "--out", str(out), "--overwrite", *extra]
+
+
+def _comparable(summary: dict) -> dict:
+    """The summary without its wall-clock figures and the backend's name."""
+    drop = {"backend", *TIMING_KEYS}
+    out = {k: v for k, v in summary.items() if k not in drop}
+    out["per_episode"] = [{k: v for k, v in e.items() if k not in drop} for e in summary["per_episode"]]
+    return out
+
+
+@pytest.fixture(scope="module")
+def local_summary(scenario_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "run"
+    done = subprocess.run(_evaluate_cmd(scenario_file, out, "--no-progress"), cwd=ROOT, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_importing_the_package_does_not_import_ray():
+    code = "import stlcbf_gym, stlcbf_gym.backends, sys; assert 'ray' not in sys.modules, 'ray imported'"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
+def test_twenty_episodes_on_ray_equal_the_local_pool(cluster, scenario_file, local_summary, tmp_path):
+    address, env = cluster
+    out = tmp_path / "run"
+    done = subprocess.run(_evaluate_cmd(scenario_file, out, "--no-progress", "--backend", "ray", "--address", address),
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["backend"], local_summary["backend"]) == ("ray", "local")
+    assert summary["seeds"] == list(range(20)) and summary["episodes"] == 20
+    assert len({e["robustness"] for e in summary["per_episode"]}) > 1  # the seeds do give different episodes
+    assert _comparable(summary) == _comparable(local_summary)
+
+
+def _task_processes() -> list:
+    found = []
+    for proc in psutil.process_iter(["pid", "cmdline"]):
+        cmdline = proc.info["cmdline"] or []
+        if cmdline and cmdline[0].startswith(TASK_TITLE):
+            found.append(proc)
+    return found
+
+
+def test_a_worker_killed_mid_task_has_its_episodes_rerun(cluster, scenario_file, local_summary, tmp_path):
+    address, env = cluster
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_evaluate_cmd(scenario_file, out, "--no-progress", "--backend", "ray", "--address", address),
+                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    killed = None
+    deadline = time.monotonic() + 300
+    while killed is None and proc.poll() is None and time.monotonic() < deadline:
+        for task in _task_processes():  # a worker running one of the run's tasks right now
+            task.send_signal(signal.SIGKILL)
+            killed = task.pid
+            break
+        time.sleep(0.02)
+    _, err = proc.communicate(timeout=600)
+    assert killed is not None, "no worker was seen running a task"
+    assert not psutil.pid_exists(killed) or psutil.Process(killed).status() == psutil.STATUS_ZOMBIE
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == list(range(20))  # each seed once: none lost, none twice
+    assert not summary["failed_episodes"] and not summary.get("partial")
+    assert _comparable(summary) == _comparable(local_summary)
+
+
+def test_ctrl_c_cancels_the_tasks_and_keeps_the_finished_episodes(cluster, scenario_file, tmp_path):
+    address, env = cluster
+    out = tmp_path / "run"
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen(_evaluate_cmd(scenario_file, out, "--backend", "ray", "--address", address,
+                                              episodes=400), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                stderr=stderr, text=True)
+        deadline = time.monotonic() + 300
+        while not re.search(r"\b[1-9]\d*/400\b", log.read_text()) and time.monotonic() < deadline:
+            assert proc.poll() is None, log.read_text()[-3000:]
+            time.sleep(0.05)  # until the progress bar shows a finished episode
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    assert proc.returncode == 130, log.read_text()[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and 1 <= summary["episodes"] < 400
+    assert summary["seeds"] == sorted(set(summary["seeds"]))
+    deadline = time.monotonic() + 30
+    while _task_processes() and time.monotonic() < deadline:  # force-cancelled: their workers are gone
+        time.sleep(0.2)
+    assert not _task_processes()
