@@ -19,7 +19,9 @@ Controllers:
 (``adaptive`` by default, or ``fixed``); ``--no-shield`` applies the actions directly.
 Episodes ``--seed-start`` .. ``--seed-start + --episodes - 1`` run in parallel over
 ``--workers`` processes (default: the available cores); the results do not depend on
-the worker count, and the workers die with this process.
+the worker count, and the workers die with this process. ``--backend ray [--address ADDR]``
+runs them as Ray tasks instead, on this machine or a cluster (``--workers`` tasks at a
+time; :mod:`stlcbf_gym.backends`): the same episodes, and the summary records ``backend``.
 
 Engines: ``--num-envs 1`` (default) steps one ``ShieldWrapper(StationEnv)`` per episode
 with the scenario's solver (``filter.solver``, OSQP by default). ``--num-envs N > 1``
@@ -61,7 +63,6 @@ import argparse
 import os
 import sys
 import tempfile
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -76,7 +77,7 @@ from stlcbf_gym.barrier import MODES
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.evaluation import (EpisodeRecord, RandomBatchPolicy, StatelessPolicy, episode_metrics, format_table_one,
                                    run_batched, run_episode, summarize, write_json, zero_policy)
-from stlcbf_gym.parallel import run_unordered
+from stlcbf_gym.backends import WorkerLost, add_backend_arguments, backend_from_args
 from stlcbf_gym.plotting import plot_barrier, plot_speed, plot_trajectory
 
 CONTROLLERS = ("nominal", "ppo", "random", "zero")
@@ -120,6 +121,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_backend_arguments(parser)
     args = parser.parse_args(argv)
     if args.compare is not None:
         return args
@@ -146,6 +148,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--mode {args.mode} sets the shield's barrier mode: it has no meaning with --no-shield")
     if args.shield and args.mode is None:
         args.mode = "adaptive"
+    args.runner = backend_from_args(parser, args)
     return args
 
 
@@ -346,14 +349,14 @@ def run_episodes(args, seeds: list[int]) -> Episodes:
     else:
         fn, jobs = _run_one, [(seed, seed == seeds[0]) for seed in seeds]  # the first episode's record is kept
     try:
-        for batch in run_unordered(fn, jobs, workers, _init_worker, init):
+        for batch in args.runner.run_unordered(fn, jobs, workers, _init_worker, init):
             for seed, *rest in batch:
                 results[seed] = tuple(rest)
             bar.update(len(batch))
     except KeyboardInterrupt:
         run.interrupted = True
-    except BrokenProcessPool as err:  # a worker was killed (the OOM killer, a signal)
-        run.pool_error = f"a worker process died ({err})"
+    except WorkerLost as err:  # a worker was killed (the OOM killer, a signal) and its jobs not rerun
+        run.pool_error = str(err)
     bar.close()
     if run.interrupted:
         print(f"\ninterrupted: keeping the {len(results)} finished episode(s)", file=sys.stderr)
@@ -583,7 +586,7 @@ def _evaluate(args, scenario, folder: StagedFolder) -> int:
     extra = {"model": str(args.model) if args.model else None, "seed_start": args.seed_start,
              "engine": "vector" if vector else "single",
              "solver": ("exact" if vector else scenario.filter.solver) if args.shield else None,
-             "num_envs": args.num_envs,
+             "num_envs": args.num_envs, "backend": args.backend,
              "failed_episodes": run.failed}
     times = np.concatenate(run.filter_times) if run.filter_times else np.zeros(0)
     summary = summarize(run.metrics, scenario.name, args.controller, args.mode if args.shield else None, times,
