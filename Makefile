@@ -15,7 +15,8 @@ $(VENV)/.installed: pyproject.toml setup.py
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch first: a plain `torch` requirement would pull a CUDA build of several GB.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[dev]"
+	# The ray extra too: CI runs the Ray backend's tests (tests/test_ray_backend.py, a local cluster).
+	$(PY) -m pip install --quiet -e ".[dev,ray]"
 	touch $@
 
 reproduce: $(VENV)/.installed
