@@ -138,10 +138,22 @@ class StationEnv(gym.Env):
         m, T = self.scenario.map, self.horizon
         span = float(np.hypot(m.x.high - m.x.low, m.y.high - m.y.low)) + 10.0
         v_obs = self.world.max_obstacle_speed() + 1.0
-        low = [m.x.low - 1.0, m.y.low - 1.0, -1.0, -1.0, 0.0, -span, -span, -T, 0.0, 0.0, 0.0]
-        high = [m.x.high + 1.0, m.y.high + 1.0, 1.0, 1.0, T + 1.0, span, span, T, T, self.world.highest_limit, 1.0]
-        low += [-span, -span, -v_obs, -v_obs, 0.0, 0.0] * self.k_nearest
-        high += [span, span, v_obs, v_obs, span, 1.0] * self.k_nearest
+        low, high = [0.0] * HEAD, [0.0] * HEAD  # every field's bounds, by name
+        low[POSITION], high[POSITION] = (m.x.low - 1.0, m.y.low - 1.0), (m.x.high + 1.0, m.y.high + 1.0)
+        low[HEADING], high[HEADING] = (-1.0, -1.0), (1.0, 1.0)
+        high[TIME] = T + 1.0
+        low[GOAL_OFFSET], high[GOAL_OFFSET] = (-span, -span), (span, span)
+        low[TIME_TO_END], high[TIME_TO_END] = -T, T
+        high[TIME_TO_START] = T
+        high[SPEED_LIMIT] = self.world.highest_limit
+        high[TASK_ACTIVE] = 1.0
+        slot_low, slot_high = [0.0] * SLOT, [0.0] * SLOT
+        slot_low[SLOT_OFFSET], slot_high[SLOT_OFFSET] = (-span, -span), (span, span)
+        slot_low[SLOT_VELOCITY], slot_high[SLOT_VELOCITY] = (-v_obs, -v_obs), (v_obs, v_obs)
+        slot_high[SLOT_RADIUS] = span
+        slot_high[SLOT_PRESENT] = 1.0
+        low += slot_low * self.k_nearest
+        high += slot_high * self.k_nearest
         if self.world.user is not None:
             v_user = self.scenario.user.speed_max
             low += [-span, -span, -v_user, -v_user]
