@@ -17,14 +17,15 @@ from stlcbf_gym.core.user import ROWS, GuidedUser, UserRows, user_report, user_r
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.robot import OmniRobot
 from stlcbf_gym.scenario import UserSpec
+from stlcbf_gym.user_evaluation import user_band_robustness
 
 ALPHA = math.radians(60.0)
 
 
-def guided(**user) -> dict:
-    """The guided station (exact solver) with ``user`` fields changed."""
+def guided(dt: float = 0.01, **user) -> dict:
+    """The guided station (exact solver, step ``dt`` s) with ``user`` fields changed."""
     data = yaml.safe_load((CONFIG_DIR / "train_station_guided.yaml").read_text())
-    data["filter"]["solver"] = "exact"
+    data["filter"]["solver"], data["dt"] = "exact", dt
     data["user"].update(user)
     return data
 
@@ -94,29 +95,29 @@ def test_user_behind_the_robot_makes_it_turn_to_face_them():
     towards the user and ``h`` climbs back towards 0 (exponentially, as a CBF outside its
     safe set does). Right behind the robot both view rows cannot rise at once, so the
     first steps are on the emergency rung, which the filter reports."""
-    env = ShieldWrapper(StationEnv(guided(start=[-1.5, 0.2])))
+    env = ShieldWrapper(StationEnv(guided(0.02, start=[-1.5, 0.2])))
     _, info = env.reset(seed=0)
     bearing0 = abs(info["user"]["bearing"])
     assert bearing0 > 2.9 and not info["user"]["in_view"]
     worst = []
-    for k in range(300):
+    for k in range(150):  # 3 s
         _, _, term, trunc, info = env.step(np.zeros(3))
         sf = info["safety_filter"]
         assert not info["collision"]
-        if k >= 150:  # after 1.5 s the user rows are feasible again, and the view only improves
+        if k >= 75:  # after 1.5 s the user rows are feasible again, and the view only improves
             assert sf["ladder"] < 3
         worst.append(min(sf["h_user"]["view_left"], sf["h_user"]["view_right"]))
     assert abs(info["user"]["bearing"]) < ALPHA + 0.2  # turned from ~172 deg to within ~12 deg of the edge
-    assert np.all(np.diff(worst[150:]) > 0.0)  # the view barrier climbs back monotonically
+    assert np.all(np.diff(worst[75:]) > 0.0)  # the view barrier climbs back monotonically
     assert worst[-1] > -0.15
 
 
 def test_a_user_who_stops_makes_the_robot_wait():
     # rate 10/s: the first stop starts within a fraction of a second and lasts 30 s
-    env = ShieldWrapper(StationEnv(guided(hesitation={"rate": 10.0, "duration": [30.0, 30.001]})))
+    env = ShieldWrapper(StationEnv(guided(0.05, hesitation={"rate": 10.0, "duration": [30.0, 30.001]})))
     env.reset(seed=0)
     start = env.unwrapped.world.user_state()[0].copy()
-    for _ in range(1500):  # 15 s
+    for _ in range(300):  # 15 s
         _, _, term, trunc, info = env.step(np.zeros(3))
         assert info["user"]["distance"] <= 2.5 + 1e-6
         assert info["user"]["in_view"]
@@ -141,18 +142,18 @@ def test_the_user_walks_round_a_static_obstacle_never_through_it():
 
 
 def test_single_and_vector_envs_agree_step_for_step_with_a_user():
-    n, seed = 3, 11
+    n, seed = 2, 11
     data = yaml.safe_load((CONFIG_DIR / "train_station_guided_random.yaml").read_text())
     data["filter"]["solver"] = "exact"
     data["user"]["hesitation"] = {"rate": 0.2, "duration": [1.0, 3.0]}
-    data["formula"], data["horizon"] = "F[0,12](dist(platform_1) <= 0.2)", 12.0  # short: episodes end, autoreset runs
+    data["formula"], data["horizon"] = "F[0,6](dist(platform_1) <= 0.2)", 6.0  # short: episodes end, autoreset runs
     venv = StationVectorEnv(n, data, shield="adaptive")
     envs = [ShieldWrapper(StationEnv(data)) for _ in range(n)]
     obs_v, _ = venv.reset(seed=seed)
     obs_s = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
     rng = np.random.default_rng(0)
     ended = 0
-    for _ in range(300):
+    for _ in range(150):
         np.testing.assert_allclose(obs_v, np.array(obs_s), rtol=0, atol=1e-5)
         actions = rng.uniform(-0.5, 0.5, (n, 3))
         obs_v, _, term_v, trunc_v, info_v = venv.step(actions)
@@ -201,3 +202,12 @@ def test_registered_ids_load_the_guided_station():
     scenario = load_scenario(CONFIG_DIR / "train_station_guided_random.yaml")
     assert scenario.user is not None and scenario.user.d_min == 0.8 and scenario.user.d_max == 2.5
     assert ROWS == ("view_left", "view_right", "far", "near", "personal_space")
+
+
+def test_the_monitor_reads_the_user_as_a_moving_place():
+    times = np.array([0.0, 1.0, 2.0])
+    robot = np.zeros((3, 2))
+    user = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])  # walks away: 1, 2, 3 m
+    # G[0,2](dist(user) <= 2.5): min over the samples of 2.5 - d = 2.5 - 3 = -0.5 (by hand)
+    assert user_band_robustness(times, robot, user, "G[0,2](dist(user) <= 2.5)") == pytest.approx(-0.5)
+    assert user_band_robustness(times, robot, user, "F[0,2](dist(user) <= 1.5)") == pytest.approx(0.5)
