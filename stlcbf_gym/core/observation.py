@@ -26,6 +26,9 @@ SLOT_VELOCITY = slice(2, 4)  # the obstacle's velocity, m/s
 SLOT_RADIUS = 4  # m
 SLOT_PRESENT = 5  # 1 for an obstacle, 0 for an absent slot
 SLOT = 6  # entries per obstacle slot
+# With a guided user only, the observation ends with the user's entries:
+USER_OFFSET = slice(-4, -2)  # the user minus the robot, m
+USER_VELOCITY = slice(-2, None)  # the user's velocity, m/s
 
 
 def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarray, a: np.ndarray, b: np.ndarray,

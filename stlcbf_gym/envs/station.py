@@ -68,7 +68,8 @@ import numpy as np
 
 from ..checks import finite_vector
 from ..core.observation import (GOAL_OFFSET, HEAD, HEADING, POSITION, SLOT, SLOT_OFFSET, SLOT_PRESENT, SLOT_RADIUS,
-                                SLOT_VELOCITY, SPEED_LIMIT, TASK_ACTIVE, TIME, TIME_TO_END, TIME_TO_START)
+                                SLOT_VELOCITY, SPEED_LIMIT, TASK_ACTIVE, TIME, TIME_TO_END, TIME_TO_START, USER_OFFSET,
+                                USER_VELOCITY)
 from ..core.user import user_report
 from ..metrics import disc_gaps
 from ..mission import Mission
@@ -368,8 +369,8 @@ class StationEnv(gym.Env):
             obs[HEAD:HEAD + SLOT * self.k_nearest] = block.ravel()
         if self.world.user is not None:
             q, qdot = self.world.user_state()
-            obs[-4:-2] = q - p
-            obs[-2:] = qdot
+            obs[USER_OFFSET] = q - p
+            obs[USER_VELOCITY] = qdot
         return obs.copy()
 
     def _user_info(self) -> dict:
