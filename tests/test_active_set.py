@@ -2,8 +2,8 @@
 in Fortran), hand-built geometry and the KKT conditions."""
 import numpy as np
 import pytest
-from conftest import solve_with_a_bad_argument
-from qp_helpers import TOL, assert_kkt, contradictory_batch, random_batch, reference, sliver
+from qp_helpers import (TOL, assert_kkt, contradictory_batch, random_batch, reference, sliver,
+                        solve_with_a_bad_argument)
 
 from stlcbf_gym.shield.active_set import (
     INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, solve, solve_batch,
