@@ -14,6 +14,7 @@ import yaml
 from stlcbf_gym import OmniRobot, SafetyFilter, ShieldWrapper, StationEnv, World
 from stlcbf_gym.core.stall import StallMonitor
 from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.evaluation import episode_metrics, run_batched, run_episode, summarize, zero_policy
 from stlcbf_gym.scenario import FilterSpec, ObstaclesSpec, ScenarioError, ZonesSpec, load_scenario
 
 DT = 0.01  # s, the README's step
@@ -128,3 +129,19 @@ def test_stall_parameters_are_validated_by_name(key, value, tmp_path):
     path.write_text(yaml.safe_dump({**TRAP, "filter": {key: value}}))
     with pytest.raises(ScenarioError, match=key):
         load_scenario(path)
+
+
+def test_summary_counts_the_stalled_episode_on_the_single_and_the_batched_runner():
+    """The trap without the escape, its task due at 5 s: one stalled episode, flagged at
+    the same step by both runners, counted once by the summary."""
+    trap = {**TRAP, "formula": "F[0,5](dist(goal) <= 0.2)", "horizon": 5.0, "filter": {"solver": "exact"}}
+    env = ShieldWrapper(StationEnv(trap))
+    single = episode_metrics(run_episode(env, lambda obs: np.zeros(3), seed=0), env.unwrapped)
+    venv = StationVectorEnv(1, trap, shield="adaptive")
+    [(seed, record)] = list(run_batched(venv, zero_policy(1), [0]))
+    batched = episode_metrics(record, env.unwrapped)
+    assert single["stalled"] and batched["stalled"] and not single["satisfied"]
+    assert single["stalled_at"] == batched["stalled_at"] > 1.0  # s: a stop of 1 s after the approach
+    summary = summarize([single, {**batched, "seed": 1}], "trap", "nominal", "adaptive", np.zeros(0))
+    assert summary["stalled_episodes"] == 2
+    assert summarize([{**single, "stalled": False}], "trap", "nominal", "adaptive", np.zeros(0))["stalled_episodes"] == 0
