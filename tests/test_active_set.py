@@ -258,3 +258,54 @@ def test_iteration_limit_is_reported():
 def test_bad_input_is_named(change, message):
     with pytest.raises(ValueError, match=message):
         solve_with_a_bad_argument(solve_batch, change)
+
+
+def emergency_batch(rng, N=30, k=30, m_z=40):
+    """The emergency QP's shape (see the test above): z, k weighted slacks >= 0."""
+    w = rng.uniform(10.0, 1e3, k)
+    H = np.diag(np.concatenate([2.0 * np.ones(3), 2.0 * w]))
+    f = np.concatenate([-2.0 * rng.normal(size=(N, 3)), np.broadcast_to(w, (N, k))], axis=1)
+    S = np.zeros((m_z, k))
+    S[np.arange(k), np.arange(k)] = 1.0
+    A = np.concatenate([np.concatenate([rng.normal(size=(N, m_z, 3)), np.broadcast_to(S, (N, m_z, k))], axis=2),
+                        np.concatenate([np.zeros((N, k, 3)), np.broadcast_to(np.eye(k), (N, k, k))], axis=2)], axis=1)
+    lo = np.concatenate([rng.uniform(0.5, 3.0, (N, k)), rng.uniform(-3.0, -0.5, (N, m_z - k)), np.zeros((N, k))], axis=1)
+    return H, f, A, lo, np.full((N, m_z + k), NO_BOUND)
+
+
+@pytest.mark.parametrize("kind", ["random 3x46", "random 6x52", "random 10x5", "per-problem H", "no rows",
+                                  "emergency", "contradictory"])
+def test_compiled_kernel_gives_the_array_codes_answers(kind):
+    """solve_batch(compiled=True) (the shield's slack rungs) against the array code: the same
+    status; where solved the same iterations, x to 1e-9, objectives to 1e-9 relative, the same active sets and
+    multipliers; and against quadprog (1e-6 relative) where the problems are feasible."""
+    rng = np.random.default_rng(len(kind))
+    if kind.startswith("random") or kind == "per-problem H":
+        n, m = (4, 20) if kind == "per-problem H" else map(int, kind.split()[1].split("x"))
+        H, f, A, lo, hi = random_batch(rng, 60, n, m)
+        if kind == "per-problem H":
+            H = np.stack([H * (1 + i) for i in range(60)])
+    elif kind == "no rows":
+        H, f, A, lo, hi = random_batch(rng, 20, 5, 0)
+    elif kind == "emergency":
+        H, f, A, lo, hi = emergency_batch(rng)
+    else:
+        H, f, A, lo, hi = contradictory_batch(rng)
+    array = solve_batch(H, f, A, lo, hi)
+    kernel = solve_batch(H, f, A, lo, hi, compiled=True)
+    np.testing.assert_array_equal(kernel.status, array.status)
+    assert kernel.status.dtype == np.int8 and kernel.active.dtype == np.int8
+    ok = array.status == SOLVED  # (an infeasible problem's path to its verdict may differ by rounding)
+    np.testing.assert_array_equal(kernel.iterations[ok], array.iterations[ok])
+    np.testing.assert_array_equal(kernel.active[ok], array.active[ok])
+    np.testing.assert_allclose(kernel.x[ok], array.x[ok], rtol=0, atol=1e-9)
+    assert np.all(np.isnan(kernel.x[~ok])) and np.all(np.isnan(kernel.multipliers[~ok]))
+    assert np.all(np.abs(kernel.objective[ok] - array.objective[ok]) <= 1e-9 * np.maximum(1.0, np.abs(array.objective[ok])))
+    np.testing.assert_allclose(kernel.multipliers[ok], array.multipliers[ok], rtol=1e-9, atol=1e-9)
+    if kind == "contradictory":
+        assert np.all(kernel.status == INFEASIBLE)
+    elif kind == "no rows":  # the unconstrained minimiser -H^{-1} f
+        np.testing.assert_allclose(kernel.x, -np.linalg.solve(H, f.T).T, rtol=1e-12, atol=1e-12)
+    else:
+        assert_matches_reference(H, f, A, lo, hi, kernel)
+        assert_kkt(H, f, A, lo, hi, kernel)

@@ -98,7 +98,8 @@ def solve(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) ->
     return ActiveSetResult(*(getattr(result, fld.name)[0] for fld in dataclasses.fields(result)))
 
 
-def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None,
+                compiled: bool = False) -> ActiveSetResult:
     """Solve N problems ``min 1/2 x'Hx + f'x  s.t.  lo <= A x <= hi``.
 
     Args:
@@ -110,6 +111,9 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
             (``ROUNDING |a_i L^{-T}| |L' x|``, about 2e-15 |a_i| |x| for ``H = I``),
             which matters only far out (|x| ~ 1e5 and beyond).
         max_iter: iteration limit per problem; default ``4 (n + m)``.
+        compiled: solve with the compiled kernel (:mod:`~stlcbf_gym.shield.active_set_numba`,
+            the same steps one problem at a time: far less per call on a few problems) instead
+            of this array code (the default, as the single filter has always solved).
 
     Returns:
         :class:`ActiveSetResult`. Each problem's answer is the one it gets alone.
@@ -128,6 +132,10 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
     except np.linalg.LinAlgError:
         raise ValueError("H must be positive definite (the QP strictly convex)") from None
     L_inv = np.linalg.inv(L)                                      # (n, n) or (N, n, n)
+    if compiled:
+        from . import active_set_numba  # numba compiles on first use
+
+        return ActiveSetResult(*active_set_numba.solve(L_inv, H, f, A, lo, hi, tol, max_iter))
     L_inv_t = np.swapaxes(L_inv, -1, -2)
     # (N, m, n): the rows in x~ = L' x (one (N m, n) product for a shared H: numpy's
     # broadcast matmul over a stack is ~7x slower)

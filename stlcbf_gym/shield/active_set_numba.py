@@ -1,0 +1,274 @@
+"""The CPU kernel of :func:`~stlcbf_gym.shield.active_set.solve_batch`: the same dual
+active-set method (Goldfarb & Idnani, a fresh QR of the active normals each iteration),
+compiled by numba, one problem at a time.
+
+:mod:`~stlcbf_gym.shield.active_set` is the algorithm, as array code over the batch; this
+module runs the same steps in the same order as scalar loops over the problems, with the
+same LAPACK calls (``qr``, ``solve``) on each problem's small matrices. It exists for the
+per-call cost alone: the array code takes ~50 array operations an iteration whatever the
+batch, which is most of a rung's time when a few robots fall back. The shield's slack
+rungs call it (``solve_batch(..., compiled=True)``); ``tests/test_active_set.py`` checks it
+against the array code and quadprog.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED
+
+
+def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+          tol: float, max_iter: int):
+    """Solve the N problems; arguments as ``solve_batch``'s after its checks, plus ``L_inv``
+    (n, n) or (N, n, n), the inverse of H's Cholesky factor. Returns x (N, n), status (N,)
+    int8, iterations (N,) int64, objective (N,), multipliers (N, m), active (N, m) int8."""
+    N, m, n = A.shape
+    x = np.full((N, n), np.nan)
+    status = np.full(N, MAX_ITER, dtype=np.int8)
+    iterations = np.zeros(N, dtype=np.int64)
+    objective = np.empty(N)
+    y = np.full((N, m), np.nan)
+    active = np.zeros((N, m), dtype=np.int8)
+    _kernel(np.ascontiguousarray(L_inv.reshape(-1, n, n)), np.ascontiguousarray(H.reshape(-1, n, n)),
+            np.ascontiguousarray(f), np.ascontiguousarray(A), np.ascontiguousarray(lo), np.ascontiguousarray(hi),
+            float(tol), int(max_iter), x, status, iterations, objective, y, active)
+    return x, status, iterations, objective, y, active
+
+
+@numba.njit(cache=True, nogil=True)
+def _argmin(v):
+    """``np.argmin``: the first NaN, else the first smallest."""
+    best, pick = v[0], 0
+    if best != best:
+        return 0
+    for j in range(1, v.shape[0]):
+        if v[j] != v[j]:
+            return j
+        if v[j] < best:
+            best, pick = v[j], j
+    return pick
+
+
+@numba.njit(cache=True, nogil=True)
+def _min(a, b):
+    """``np.minimum``: NaN wins."""
+    if a != a or b != b:
+        return np.nan
+    return a if a <= b else b
+
+
+@numba.njit(cache=True, nogil=True)
+def _max0(a):
+    """``np.maximum(a, 0)``: NaN stays."""
+    if a != a:
+        return a
+    return a if a >= 0.0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+    N, m, n = A.shape
+    shared = L_inv.shape[0] == 1
+    A_t = np.empty((m, n))
+    b = np.empty(2 * m)
+    present = np.empty(2 * m, dtype=np.bool_)
+    inv_scale = np.empty(2 * m)
+    rounding = np.empty(2 * m)
+    s = np.empty(2 * m)
+    score = np.empty(2 * m)
+    x0 = np.empty(n)
+    x = np.empty(n)
+    u = np.empty(n)
+    act = np.empty(n, dtype=np.int64)
+    in_set = np.empty(2 * m, dtype=np.bool_)
+    normals = np.empty((n, n))  # columns: the active normals
+    b_A = np.empty(n)
+    n_p = np.empty(n)
+    w = np.empty(n)
+    z = np.empty(n)
+    ratio = np.empty(n)
+    lam = np.zeros(2 * m)
+    for i in range(N):
+        M = L_inv[0] if shared else L_inv[i]
+        Hi = H[0] if shared else H[i]
+        for j in range(m):
+            for c in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += A[i, j, k] * M[c, k]
+                A_t[j, c] = acc
+            nrm = 0.0
+            for c in range(n):
+                nrm += A_t[j, c] * A_t[j, c]
+            nrm = math.sqrt(nrm)
+            for jj, bound in ((j, lo[i, j]), (j + m, -hi[i, j])):
+                present[jj] = abs(bound) < NO_BOUND
+                b[jj] = bound if present[jj] else 0.0
+                inv_scale[jj] = 1.0 / (nrm if nrm > 0 else 1.0)
+                rounding[jj] = ROUNDING * nrm
+        for c in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += M[c, k] * f[i, k]
+            x0[c] = -acc
+        if m == 0:
+            _back(M, x0, out_x, i)
+            out_status[i] = SOLVED
+            _objective(Hi, f, out_x, out_obj, i)
+            continue
+        act[:] = -1
+        u[:] = 0.0
+        in_set[:] = False
+        x[:] = x0
+        p, u_p, its = -1, 0.0, 0
+        while True:
+            count = 0
+            for slot in range(n):
+                if act[slot] >= 0:
+                    count += 1
+            # QR of the active normals as columns; the identity in place of empty slots in R
+            for slot in range(n):
+                for c in range(n):
+                    normals[c, slot] = _normal(A_t, act[slot], c, m) if act[slot] >= 0 else 0.0
+            Q, R = np.linalg.qr(normals)
+            for r_ in range(n):
+                for c in range(n):
+                    if not (act[r_] >= 0 and act[c] >= 0):
+                        R[r_, c] = 1.0 if r_ == c else 0.0
+            fresh = p < 0
+            if fresh:  # the minimiser on the active rows as equalities, and its multipliers
+                for slot in range(n):
+                    b_A[slot] = b[act[slot]] if act[slot] >= 0 else 0.0
+                v = np.linalg.solve(R.T.copy(), b_A)
+                for slot in range(n):
+                    if act[slot] >= 0:
+                        acc = 0.0
+                        for c in range(n):
+                            acc += Q[c, slot] * x0[c]
+                        v[slot] -= acc
+                mult = np.linalg.solve(R, v)
+                for c in range(n):
+                    acc = 0.0
+                    for k in range(n):
+                        acc += Q[c, k] * v[k]
+                    x[c] = x0[c] + acc
+                for slot in range(n):
+                    u[slot] = _max0(mult[slot])
+            xx = 0.0
+            for c in range(n):
+                xx += x[c] * x[c]
+            norm_x = math.sqrt(xx)
+            any_violated = False
+            for j in range(m):
+                ax = 0.0
+                for c in range(n):
+                    ax += A_t[j, c] * x[c]
+                for half in range(2):
+                    jj = j + half * m
+                    s[jj] = ((-ax if half else ax) - b[jj]) if present[jj] and not in_set[jj] else np.inf
+                    violated = s[jj] < -(tol + rounding[jj] * norm_x)
+                    any_violated = any_violated or violated
+                    score[jj] = s[jj] * inv_scale[jj] if violated else np.inf
+            pick = _argmin(score)
+            solved = fresh and not any_violated
+            out_of_iterations = (not solved) and its >= max_iter
+            if fresh:
+                p, u_p = pick, 0.0
+
+            for c in range(n):
+                n_p[c] = _normal(A_t, p, c, m)
+            for slot in range(n):
+                acc = 0.0
+                if act[slot] >= 0:
+                    for c in range(n):
+                        acc += Q[c, slot] * n_p[c]
+                w[slot] = acc
+            for c in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += Q[c, k] * w[k]
+                z[c] = n_p[c] - acc
+            r = np.linalg.solve(R, w)
+            zz = 0.0
+            nn = 0.0
+            for c in range(n):
+                zz += z[c] * z[c]
+                nn += n_p[c] * n_p[c]
+            dependent = zz <= (DEPENDENT ** 2) * nn
+            for slot in range(n):
+                ratio[slot] = u[slot] / r[slot] if (act[slot] >= 0 and r[slot] > 0) else np.inf
+            k_drop = _argmin(ratio)
+            t_dual = ratio[k_drop]
+            t_full = np.inf if dependent else -s[p] / zz
+            infeasible = dependent and t_dual == np.inf and not solved and not out_of_iterations
+            done = solved or out_of_iterations or infeasible
+            step = not done
+            full = step and t_full <= t_dual
+            t = _min(t_dual, t_full) if step else 0.0
+            if not dependent:
+                for c in range(n):
+                    x[c] = x[c] + t * z[c]
+            for slot in range(n):
+                u[slot] = _max0(u[slot] - t * r[slot])
+            u_p = u_p + t
+            if full:  # p goes into the first empty slot
+                in_set[p] = True
+                act[count], u[count] = p, u_p
+                p = -1
+            elif step:  # slot k_drop leaves; the slots after it move down
+                in_set[act[k_drop]] = False
+                for slot in range(k_drop, n):
+                    if slot < n - 1:
+                        act[slot], u[slot] = act[slot + 1], u[slot + 1]
+                    else:
+                        act[slot], u[slot] = -1, 0.0
+            if step:
+                its += 1
+            if done:
+                out_status[i] = SOLVED if solved else (INFEASIBLE if infeasible else MAX_ITER)
+                out_iter[i] = its
+                if solved:
+                    _back(M, x, out_x, i)
+                    lam[:] = 0.0
+                    for slot in range(n):
+                        if act[slot] >= 0:
+                            lam[act[slot]] += u[slot]
+                    for j in range(m):
+                        out_y[i, j] = lam[j] - lam[j + m]
+                        out_active[i, j] = (1 if in_set[j] else 0) - (1 if in_set[j + m] else 0)
+                break
+        _objective(Hi, f, out_x, out_obj, i)
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal(A_t, j, c, m):
+    """Component c of the one-sided constraint j's normal: ``A_t[j]`` (j < m), ``-A_t[j - m]``."""
+    return A_t[j, c] if j < m else -A_t[j - m, c]
+
+
+@numba.njit(cache=True, nogil=True)
+def _back(M, x, out_x, i):
+    """``out_x[i] = L^{-T} x``."""
+    n = x.shape[0]
+    for c in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += M[k, c] * x[k]
+        out_x[i, c] = acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _objective(Hi, f, out_x, out_obj, i):
+    """``1/2 x'Hx + f'x`` of problem i (NaN where x is)."""
+    n = f.shape[1]
+    quad, lin = 0.0, 0.0
+    for c in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += Hi[c, k] * out_x[i, k]
+        quad += out_x[i, c] * acc
+        lin += f[i, c] * out_x[i, c]
+    out_obj[i] = 0.5 * quad + lin
