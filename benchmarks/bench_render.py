@@ -6,8 +6,10 @@ a recorded episode. Only the ``render()`` calls are timed, one every ``--stride`
 (the video stride, :func:`stlcbf_gym.video.frame_stride`):
 
 * ``first_frame_ms``: the first frame, which builds the figure and draws the static map;
-* ``ms_per_frame``: the median of the following frames, over ``--repeats`` blocks of ``--frames``
-  frames each (the median of the blocks' medians), with ``p90_ms_per_frame`` beside it;
+* ``ms_per_frame``: the median wall time of the following frames, over ``--repeats`` blocks of
+  ``--frames`` frames each (the median of the blocks' medians), with ``p90_ms_per_frame`` beside it;
+* ``cpu_ms_per_frame``: the same median of this process's CPU time per frame (on a shared
+  machine less disturbed by the other processes than wall time);
 * ``frames_per_s``: 1000 / ``ms_per_frame``; ``frame_shape``: (height, width, 3).
 
 The last line is one JSON object with these keys.
@@ -25,22 +27,24 @@ import numpy as np
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
 
 
-def render_times(env, frames: int, stride: int) -> tuple[float, list[float], tuple[int, ...]]:
-    """Reset, then time ``render()`` every ``stride`` steps: (first frame s, later frames s, frame shape)."""
+def render_times(env, frames: int, stride: int) -> tuple[float, np.ndarray, np.ndarray, tuple[int, ...]]:
+    """Reset, then time ``render()`` every ``stride`` steps: the first frame's wall time (s),
+    the later frames' wall and CPU times (frames,) s, and the frame's shape."""
     env.reset(seed=0)
     tic = time.perf_counter()
     frame = env.render()
     first = time.perf_counter() - tic
-    times = []
+    wall, cpu = [], []
     for _ in range(frames):
         for _ in range(stride):
             _, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
             if terminated or truncated:
                 env.reset(seed=0)
-        tic = time.perf_counter()
+        tic, cpu_tic = time.perf_counter(), time.process_time()
         env.render()
-        times.append(time.perf_counter() - tic)
-    return first, times, frame.shape
+        wall.append(time.perf_counter() - tic)
+        cpu.append(time.process_time() - cpu_tic)
+    return first, np.array(wall), np.array(cpu), frame.shape
 
 
 def main(argv=None) -> dict:
@@ -50,21 +54,23 @@ def main(argv=None) -> dict:
     parser.add_argument("--stride", type=int, default=4, help="env steps between frames (default 4)")
     args = parser.parse_args(argv)
     env = ShieldWrapper(StationEnv(CONFIG_DIR / "train_station.yaml", render_mode="rgb_array"))
-    first, medians, p90s = None, [], []
+    first, medians, p90s, cpu_medians = None, [], [], []
     for _ in range(args.repeats):
-        block_first, times, shape = render_times(env, args.frames, args.stride)
+        block_first, wall, cpu, shape = render_times(env, args.frames, args.stride)
         first = block_first if first is None else first
-        medians.append(float(np.median(times)))
-        p90s.append(float(np.percentile(times, 90)))
+        medians.append(np.median(wall))
+        p90s.append(np.percentile(wall, 90))
+        cpu_medians.append(np.median(cpu))
     env.close()
     ms = 1e3 * float(np.median(medians))
     result = {"first_frame_ms": 1e3 * first, "ms_per_frame": ms, "p90_ms_per_frame": 1e3 * float(np.median(p90s)),
-              "frames_per_s": 1e3 / ms, "frame_shape": list(shape), "frames": args.frames,
-              "repeats": args.repeats, "stride": args.stride}
+              "cpu_ms_per_frame": 1e3 * float(np.median(cpu_medians)), "frames_per_s": 1e3 / ms,
+              "frame_shape": list(shape), "frames": args.frames, "repeats": args.repeats, "stride": args.stride}
     print(f"train station, render_mode='rgb_array', frame {shape[1]}x{shape[0]} px, every {args.stride} steps")
     print(f"first frame      {result['first_frame_ms']:8.1f} ms")
     print(f"later frames     {ms:8.1f} ms/frame (median of {args.repeats} x {args.frames}; "
           f"p90 {result['p90_ms_per_frame']:.1f} ms), {result['frames_per_s']:.0f} frames/s")
+    print(f"CPU per frame    {result['cpu_ms_per_frame']:8.1f} ms")
     print(json.dumps(result))
     return result
 

@@ -141,15 +141,17 @@ def record_gif(env: gym.Env, policy: Policy, path: str | Path, seed: int = 0, sp
     from PIL import Image
 
     path = check_path(path, "GIF path", extra_name_bytes=len(".tmp") + 10)
-    for name, value in (("speedup", speedup), ("fps", fps), ("width", width)):
+    for name, value in (("speedup", speedup), ("fps", fps)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
             raise ValueError(f"{name} must be a number > 0, got {value!r}")
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
+        raise ValueError(f"width must be an integer >= 1 (px), got {width!r}")
     stride = max(1, round(speedup / (fps * env.unwrapped.dt)))
     frames: list[Image.Image] = []
 
     def keep(frame: np.ndarray) -> None:
         image = Image.fromarray(frame)
-        image = image.resize((int(width), max(1, round(image.height * width / image.width))), Image.Resampling.LANCZOS)
+        image = image.resize((width, max(1, round(image.height * width / image.width))), Image.Resampling.LANCZOS)
         # one palette for all frames (octree: keeps the small discs' colours), without dithering,
         # so that unchanged pixels stay unchanged and the GIF stores only what moved
         if not frames:
