@@ -675,6 +675,15 @@ def _print_summary(summary: dict) -> None:
     ft = summary["filter_time_us"]
     print(f"ladder counts {summary['ladder_counts']}; first fallback at {_fmt(first['first_fallback_at'])} s; "
           f"filter time median {_fmt(ft['median'])} us, p99 {_fmt(ft['p99'])} us")
+    user = summary.get("user")
+    if user is not None:  # the guided user (stlcbf_gym.user_evaluation)
+        print(f"guided user: in view {_fmt(user['mean_fov_fraction'])} of the steps (out of view by rung "
+              f"{user['out_of_view_steps_by_rung']}), distance min/mean/max {_fmt(user['min_distance'])}/"
+              f"{_fmt(user['mean_distance'])}/{_fmt(user['max_distance'])} m, outside the band "
+              f"{_fmt(user['mean_time_outside_band_s'])} s per episode, user collisions {user['user_collisions']}")
+        reasons = [f"seed {e['seed']}: {e['failure_reason']}" for e in summary["per_episode"] if e.get("failure_reason")]
+        if reasons:
+            print("failures: " + "; ".join(reasons[:10]) + (f"; ... ({len(reasons)} in all)" if len(reasons) > 10 else ""))
 
 
 def _fmt(value, spec: str = ".4g") -> str:
