@@ -1,10 +1,13 @@
 """Env rendering: frames drawn by reused artists over a kept background show the present state."""
 from types import SimpleNamespace
 
+import gymnasium as gym
 import matplotlib.colors as mcolors
 import numpy as np
+import pytest
 
-from stlcbf_gym import CONFIG_DIR, StationEnv
+import stlcbf_gym
+from stlcbf_gym import CONFIG_DIR, StationEnv, load_scenario
 from stlcbf_gym.plotting import OBSTACLE_COLOURS, StationRenderer
 
 
@@ -81,3 +84,15 @@ def test_the_vector_env_draws_its_chosen_sub_env_as_the_single_env_draws_it():
     np.testing.assert_array_equal(venv.render(), env.render())
     venv.close()
     env.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(stlcbf_gym.ENV_IDS))
+def test_every_id_renders_at_one_frame_per_step_of_its_own_dt(env_id):
+    """render_fps = 1 / dt of the id's scenario file, for the single and the vector env."""
+    dt = load_scenario(gym.spec(env_id).kwargs["config"]).dt
+    env = gym.make(env_id, render_mode="rgb_array")
+    assert env.metadata["render_fps"] == pytest.approx(1.0 / dt)
+    venv = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", render_mode="rgb_array")
+    assert venv.metadata["render_fps"] == pytest.approx(1.0 / dt)
+    env.close()
+    venv.close()
