@@ -1,7 +1,7 @@
-"""Helpers shared by several test files (tests import these, never each other).
+"""Helpers shared by several test files (tests import these, never each other or conftest).
 
-Scenario dicts and their mutation, training-config files, task-table comparison, and
-the missions that the batched mission tests replay.
+Scenario dicts and their mutation, training-config files, task-table comparison, the
+missions that the batched mission tests replay, and a planar rotation.
 """
 import copy
 
@@ -11,6 +11,31 @@ import yaml
 
 import stlcbf_gym as sg
 from stlcbf_gym import CONFIG_DIR
+
+def minimal_dict(**overrides):
+    """A small valid scenario dict: empty 20 m x 10 m hall, one F task, no obstacles.
+
+    Keyword overrides replace top-level keys (deep-copied).
+    """
+    data = {
+        "name": "test",
+        "dt": 0.05,
+        "horizon": 60.0,
+        "map": {"x": [0.0, 20.0], "y": [0.0, 10.0]},
+        "robot": {"start_place": "start"},
+        "places": {"start": [2.0, 5.0], "goal": [7.0, 5.0]},
+        "formula": "F[0,20](dist(goal) <= 0.2)",
+        "zones": {"default_limit": 1.5},
+    }
+    data.update(copy.deepcopy(overrides))
+    return data
+
+
+def rot(theta):
+    """Planar rotation acting on (v_x, v_y), omega untouched (3x3)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
 
 #: the shipped train station's scenario file as a dict (copy it before changing it)
 BASE = yaml.safe_load((CONFIG_DIR / "train_station.yaml").read_text())

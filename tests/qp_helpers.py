@@ -87,3 +87,12 @@ def sliver(theta, lo_stl, hi_edge, box=None):
         hi += [box] * 3
     z_ref = np.array([0.0, 1.0 if box else 1.0e3, 0.0])
     return 2.0 * np.eye(3), -2.0 * z_ref, np.array(A), np.array(lo), np.array(hi)
+
+
+def solve_with_a_bad_argument(solve, change: dict) -> None:
+    """Call a batched QP solver (``solve(H, f, A, lo, hi, tol=, max_iter=)``) on a small
+    valid problem (N = 2, m = 5, n = 3) with the arguments in ``change`` replaced."""
+    args = dict(H=np.eye(3), f=np.zeros((2, 3)), A=np.zeros((2, 5, 3)), lo=np.zeros((2, 5)), hi=np.ones((2, 5)))
+    args.update(change)
+    kwargs = {k: args.pop(k) for k in ("tol", "max_iter") if k in args}
+    solve(args["H"], args["f"], args["A"], args["lo"], args["hi"], **kwargs)

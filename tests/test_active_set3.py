@@ -4,11 +4,10 @@ KKT conditions and hand-built geometry; its torch path against its numpy path.""
 import numpy as np
 import pytest
 import torch
-from qp_helpers import assert_kkt, contradictory_batch, random_batch, reference, sliver
+from qp_helpers import assert_kkt, contradictory_batch, random_batch, reference, sliver, solve_with_a_bad_argument
 
 from stlcbf_gym.shield.active_set import INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, solve_batch
 from stlcbf_gym.shield.active_set3 import solve_batch3
-from conftest import solve_with_a_bad_argument
 
 OBJECTIVE = 1e-9  # relative agreement of objectives, max(1, |objective|)
 

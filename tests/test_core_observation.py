@@ -11,7 +11,7 @@ import stlcbf_gym as sg
 from stlcbf_gym.core.observation import observe
 from stlcbf_gym.core.world import BatchWorld
 
-from conftest import minimal_dict
+from helpers import minimal_dict
 
 ONE_PERSON = minimal_dict(  # fewer obstacles (1) than observation slots (3)
     obstacles={"moving": [{"center": [5.0, 8.0], "amplitude": 1.0, "petals": 2.0, "angular_speed": 0.4,

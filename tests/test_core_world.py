@@ -7,7 +7,7 @@ from stlcbf_gym.core.world import BatchWorld, Polygon
 from stlcbf_gym.world import Polygon as SinglePolygon
 from stlcbf_gym.world import World
 
-from conftest import minimal_dict
+from helpers import minimal_dict
 
 CONFIGS = ["train_station.yaml", "train_station_random.yaml", "example1.yaml"]
 SEEDS = [3, 100000, 100017, 41, 7, 12]

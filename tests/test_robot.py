@@ -4,7 +4,7 @@ import pytest
 
 from stlcbf_gym.robot import OmniRobot
 
-from conftest import rot
+from helpers import rot
 
 SQ3 = np.sqrt(3.0)
 

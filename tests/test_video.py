@@ -9,7 +9,7 @@ from stlcbf_gym import Scenario, ShieldWrapper, StationEnv
 from stlcbf_gym.atomic import OutputError
 from stlcbf_gym.video import frame_stride, record_video
 
-from conftest import minimal_dict
+from helpers import minimal_dict
 
 imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the video extra is not installed")
 

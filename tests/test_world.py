@@ -5,7 +5,7 @@ import pytest
 import stlcbf_gym as sg
 from stlcbf_gym.world import Polygon, World
 
-from conftest import minimal_dict
+from helpers import minimal_dict
 
 # ------------------------------------------------------------------- rhodonea
 

@@ -13,7 +13,7 @@ import pytest
 import stlcbf_gym as sg
 from stlcbf_gym.robot import OmniRobot
 
-from conftest import minimal_dict  # noqa: E402
+from helpers import minimal_dict  # noqa: E402
 
 GOAL = (10.0, 5.0)
 SLOW = 0.75  # m/s, the zone from x = 6 m on; 1.5 m/s (the default) before it

@@ -8,7 +8,7 @@ import pytest
 
 import stlcbf_gym as sg
 
-from conftest import minimal_dict  # noqa: E402
+from helpers import minimal_dict  # noqa: E402
 
 
 def test_robot_0p1_m_from_an_obstacle_disc_collides_at_that_step():

@@ -8,7 +8,7 @@ import yaml
 from stlcbf_gym import CONFIG_DIR, ScenarioError, load_scenario
 from stlcbf_gym.names import MAX_NAME_LENGTH
 
-from conftest import minimal_dict  # noqa: E402  (tests/ is on sys.path)
+from helpers import minimal_dict  # noqa: E402  (tests/ is on sys.path)
 
 
 def _load(tmp_path, name):

@@ -10,7 +10,7 @@ import pytest
 
 import stlcbf_gym as sg
 
-from conftest import minimal_dict  # noqa: E402
+from helpers import minimal_dict  # noqa: E402
 
 # a corridor like the train station's (configs/train_station.yaml): a polygon zone with
 # limit 3 m/s inside, 1.5 m/s (the default) outside; here its top edge is y = 4 m

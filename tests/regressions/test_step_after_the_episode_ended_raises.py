@@ -8,7 +8,7 @@ import pytest
 
 import stlcbf_gym as sg
 
-from conftest import minimal_dict  # noqa: E402
+from helpers import minimal_dict  # noqa: E402
 
 AFTER_END = r"step\(\) was called after the episode {} at t = {} s; call reset\(seed=\.\.\.\) to start a new episode"
 

@@ -14,7 +14,7 @@ import pytest
 import stlcbf_gym as sg
 from stlcbf_gym.robot import OmniRobot
 
-from conftest import minimal_dict  # noqa: E402
+from helpers import minimal_dict  # noqa: E402
 
 GOAL = np.array([12.0, 5.0])
 EPS, B0, T = 0.2, 0.5, 8.0  # tolerance m, build margin m, window end s (fixed mode: t* = 8 s)
