@@ -5,7 +5,7 @@ action (the minimum-norm nominal controller), so the robot moves and its trail g
 a recorded episode. Only the ``render()`` calls are timed, one every ``--stride`` steps
 (the video stride, :func:`stlcbf_gym.video.frame_stride`):
 
-* ``first_frame_ms``: the first frame, which builds the figure and draws the static map;
+* ``first_frame_ms``: the first frame, which imports matplotlib, builds the figure and draws the static map;
 * ``ms_per_frame``: the median wall time of the following frames, over ``--repeats`` blocks of
   ``--frames`` frames each (the median of the blocks' medians), with ``p90_ms_per_frame`` beside it;
 * ``cpu_ms_per_frame``: the same median of this process's CPU time per frame (on a shared
