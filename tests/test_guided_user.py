@@ -211,3 +211,44 @@ def test_the_monitor_reads_the_user_as_a_moving_place():
     # G[0,2](dist(user) <= 2.5): min over the samples of 2.5 - d = 2.5 - 3 = -0.5 (by hand)
     assert user_band_robustness(times, robot, user, "G[0,2](dist(user) <= 2.5)") == pytest.approx(-0.5)
     assert user_band_robustness(times, robot, user, "F[0,2](dist(user) <= 1.5)") == pytest.approx(0.5)
+
+
+def test_without_view_and_band_rows_the_user_only_counts_as_an_obstacle():
+    env = ShieldWrapper(StationEnv(guided(0.05, start=[-1.5, 0.2], view_and_band_rows=False)))
+    env.reset(seed=0)
+    for _ in range(40):  # 2 s
+        _, _, _, _, info = env.step(np.zeros(3))
+        assert info["safety_filter"]["ladder"] < 3  # no user row conflicts: nothing asks to turn
+    assert not info["user"]["in_view"]  # the user stays behind: nothing made the robot turn
+    cons = env.filter.cons
+    assert np.all(cons.lower[cons.user][:4] <= -1e29) and np.all(cons.A[cons.user][:4] == 0.0)
+    assert cons.lower[cons.user][4] > -1e29  # the personal-space row stays
+
+
+def test_evaluation_reports_the_user_alike_from_single_and_vector_runs():
+    from stlcbf_gym.evaluation import run_batched, run_episode, episode_metrics, summarize, zero_policy
+
+    data = yaml.safe_load((CONFIG_DIR / "train_station_guided_random.yaml").read_text())
+    data["filter"]["solver"] = "exact"
+    data["formula"], data["horizon"] = "F[0,5](dist(platform_1) <= 0.2)", 5.0  # 100 steps; missed
+    data["user"]["hesitation"] = {"rate": 1.0, "duration": [1.0, 2.0]}
+    seeds = [100000, 100001]
+    single = []
+    for seed in seeds:
+        env = ShieldWrapper(StationEnv(data))
+        single.append(episode_metrics(run_episode(env, lambda obs: np.zeros(3), seed), env.unwrapped))
+    venv = StationVectorEnv(2, data, shield="adaptive")
+    batched = {seed: record for seed, record in run_batched(venv, zero_policy(2), seeds)}
+    for metrics in single:
+        env = StationEnv(data)
+        env.reset(seed=metrics["seed"])
+        other = episode_metrics(batched[metrics["seed"]], env)
+        assert metrics["user"]["fov_fraction"] == other["user"]["fov_fraction"]
+        assert metrics["user"]["distance"] == pytest.approx(other["user"]["distance"], abs=1e-9)
+        assert metrics["failure_reason"] == other["failure_reason"]
+        assert not metrics["satisfied"] and metrics["user"]["hesitated_s"] > 0.0
+        assert metrics["failure_reason"].startswith("missed phi_1 while waiting")
+        d = metrics["user"]["distance"]
+        assert 0.0 <= d["min"] <= d["mean"] <= d["max"] <= 2.5 + 1e-9
+    summary = summarize(single, "guided", "nominal", "adaptive", np.array([np.nan]))
+    assert summary["user"]["episodes_with_hesitation"] == 2 and summary["user"]["user_collisions"] == 0
