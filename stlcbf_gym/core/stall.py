@@ -82,6 +82,7 @@ class StallMonitor:
         self.stalled = np.zeros(n, dtype=bool)
         self.escaping = np.zeros(n, dtype=bool)
         self._since = np.full(n, np.nan)      # time of the first step of the current stop, s
+        self._stopping = False                # whether any robot is in a stop
         self._slack = np.zeros(n)             # the previous step's STL slack, m/s
         self._sense = np.ones(n)              # +1: counter-clockwise about the obstacle
         self._goal = np.zeros((n, 2))         # the goal the escape was started for, m
@@ -92,6 +93,7 @@ class StallMonitor:
         self.escaping[index] = False
         self._since[index] = np.nan
         self._slack[index] = 0.0
+        self._stopping = bool(np.isfinite(self._since).any())
 
     def goal(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each robot's active goal (N, 2) m and whether it has one (N,), from the
@@ -145,10 +147,16 @@ class StallMonitor:
             slack: (N,) m/s, the STL slack. active: (N, T) bool, the active tasks.
             p: (N, 2) m. obstacles: (N, K, 2) m and radii: (N, K) m, at time t.
         """
+        slack, previous = np.array(slack, dtype=float), self._slack  # a copy, for the next step's test
+        self._slack = slack
+        slow = (speed < self.stall_speed) & (slack > 0.0)
+        if not (self._stopping or slow.any()):  # no robot stopped: the usual case
+            self.stalled = np.zeros(self.n, dtype=bool)
+            return self.stalled.copy()
         goal, has = self.goal(active)
-        stopped = has & (speed < self.stall_speed) & (slack > 0.0) & (slack >= self._slack - SLACK_TOL)
-        self._slack = np.asarray(slack, dtype=float).copy()
+        stopped = has & slow & (slack >= previous - SLACK_TOL)
         self._since = np.where(stopped, np.where(np.isnan(self._since), t, self._since), np.nan)
+        self._stopping = bool(stopped.any())
         stalled = stopped & (t - self._since >= self.stall_time - TIME_TOL)
         self.stalled = stalled
         if self.escape and stalled.any() and obstacles.shape[1]:

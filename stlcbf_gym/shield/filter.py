@@ -149,7 +149,8 @@ class SafetyFilter:
         self._setup_qps(np.eye(3) if Q is None else self._matrix(Q))
         self.stall = StallMonitor(1, reach_goals(self.mission.tasks), params.stall_time, params.stall_speed,
                                   params.stall_escape, params.escape_speed, robot.body_radius + params.obstacle_margin)
-        self._active = np.zeros((1, len(self.mission.tasks)), dtype=bool)
+        self._active = np.zeros((1, len(self.mission.tasks)), dtype=bool)  # the active tasks, as a mask
+        self._active_indices: list[int] = []
         self.reset()
 
     @classmethod
@@ -235,8 +236,11 @@ class SafetyFilter:
         if self._last_v_max is not None and v_max != self._last_v_max:
             self.barrier.rebuild_adaptive(active, t, p, v_max)
         self._last_v_max = v_max
-        self._active[:] = False
-        self._active[0, [task.index for task in active]] = True
+        indices = [task.index for task in active]
+        if indices != self._active_indices:
+            self._active_indices = indices
+            self._active[:] = False
+            self._active[0, indices] = True
         u_target = u_ref
         if self.stall.escaping[0]:  # the escape's bias joins the reference (its omega is 0)
             pos, _, radii = world.obstacles(t)
