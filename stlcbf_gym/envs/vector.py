@@ -20,7 +20,7 @@ Info: a dict of arrays with a leading N (Gymnasium's convention): the single env
 (N, 3), each pose at the end of the step (before an autoreset), and with the
 shield ``info["safety_filter"]``, the batched filter report (``ladder``,
 ``solver_status``, ``b``, ``v_max``, ``P_c``, ``stl_slack``, ``intervention_norm``,
-``intervened``, ``u_ref``, ``u_safe``). With a guided user, ``info["user"]``: the single
+``intervened``, ``u_ref``, ``u_safe``, ``stalled``, ``escaping``). With a guided user, ``info["user"]``: the single
 env's keys as arrays (positions (N, 2)), and the observation's last 4 entries as the
 single env's. ``info["tasks"]`` (an object array, masked by
 ``info["_tasks"]``) holds the per-task table of the sub-envs whose episode ended.
