@@ -14,11 +14,11 @@ import pytest
 
 from stlcbf_gym import CONFIG_DIR, stress
 from stlcbf_gym.cli import soak as soak_cli
+from stlcbf_gym.cli import train as train_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "agents"))
 import evaluate  # noqa: E402
-import train_ppo  # noqa: E402
 
 STATION = CONFIG_DIR / "train_station.yaml"
 
@@ -54,14 +54,14 @@ def test_compare_bad_summaries(tmp_path, capsys, content, message):
 @pytest.mark.parametrize("name", [".", "..", "../elsewhere", "a/b"])
 def test_train_run_name_must_be_a_plain_folder_name(capsys, name):
     with pytest.raises(SystemExit) as exc:
-        train_ppo.parse_args(["--config", str(CONFIG_DIR / "ppo.yaml"), "--name", name])
+        train_cli.parse_args(["--config", str(CONFIG_DIR / "ppo.yaml"), "--name", name])
     assert exc.value.code == 2 and "--name must name a folder inside the runs folder" in capsys.readouterr().err
 
 
 def test_train_runs_dir_that_is_a_file(tmp_path, capsys):
     target = tmp_path / "runs"
     target.write_text("mine\n")
-    assert train_ppo.main(["--config", str(CONFIG_DIR / "ppo.yaml"), "--runs-dir", str(target), "--no-progress"]) == 2
+    assert train_cli.main(["--config", str(CONFIG_DIR / "ppo.yaml"), "--runs-dir", str(target), "--no-progress"]) == 2
     assert "is not a folder" in capsys.readouterr().err and target.read_text() == "mine\n"
 
 

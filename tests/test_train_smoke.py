@@ -1,7 +1,6 @@
 """agents/train_ppo.py end to end: a few thousand steps with 2 envs, checkpoints, the config
 copy, a loadable model, --resume, seeding, atomic checkpoints and argument errors."""
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +9,8 @@ import yaml
 
 from stlcbf_gym import CONFIG_DIR
 from stlcbf_gym.rl import AtomicCheckpointCallback, latest_checkpoint, read_scalars
+from stlcbf_gym.cli import train as train_cli
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "agents"))
-import train_ppo  # noqa: E402
 
 SMALL = {"n_envs": 2, "total_timesteps": 2048, "checkpoint_every": 1024,
          "ppo": {"n_steps": 256, "batch_size": 128, "n_epochs": 2, "net_arch": [16, 16]}}
@@ -33,7 +30,7 @@ def _config(tmp_path, name="smoke", **changes) -> Path:
 
 
 def _train(tmp_path, *argv):
-    return train_ppo.main(["--runs-dir", str(tmp_path / "runs"), "--no-progress", *argv])
+    return train_cli.main(["--runs-dir", str(tmp_path / "runs"), "--no-progress", *argv])
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +146,7 @@ def test_checkpoint_is_whole_or_absent(tmp_path, monkeypatch):
 ])
 def test_bad_training_arguments(tmp_path, capsys, argv, match):
     with pytest.raises(SystemExit) as exc:
-        train_ppo.parse_args(["--config", str(_config(tmp_path)), *argv])
+        train_cli.parse_args(["--config", str(_config(tmp_path)), *argv])
     assert exc.value.code == 2 and match in capsys.readouterr().err
 
 

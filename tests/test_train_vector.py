@@ -2,8 +2,6 @@
 process path's (DummyVecEnv of the single-env chain) step for step, seeds included; PPO
 learns on it under VecNormalize; train_ppo.py's ``--num-envs`` trains, checkpoints and resumes."""
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,10 +9,8 @@ from helpers import exact_scenario, same_rows, write_train_config
 
 from stlcbf_gym.rl import ConfigError, MissionStatsCallback, TrainConfig, load_train_config, make_vec
 from stlcbf_gym.scenario import Scenario
+from stlcbf_gym.cli import train as train_cli
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "agents"))
-import train_ppo  # noqa: E402
 
 SEEDS = (0, 1000)
 OFFSET = 5
@@ -82,12 +78,12 @@ def test_num_envs_trains_checkpoints_and_resumes(tmp_path):
         "ppo.n_steps": 32, "ppo.batch_size": 64, "ppo.n_epochs": 1, "ppo.net_arch": [8]})
     runs = tmp_path / "runs"
     argv = ["--runs-dir", str(runs), "--no-progress"]
-    assert train_ppo.main([*argv, "--config", str(path), "--num-envs", "4"]) == 0
+    assert train_cli.main([*argv, "--config", str(path), "--num-envs", "4"]) == 0
     run = runs / "vec"
     saved, _ = load_train_config(run / "config.yaml")
     assert (saved.vec_env, saved.n_envs) == ("vector", 4)
     assert json.loads((run / "checkpoints" / "latest.json").read_text())["num_timesteps"] == 256
-    assert train_ppo.main([*argv, "--config", str(path), "--resume", "--total-timesteps", "384"]) == 0
+    assert train_cli.main([*argv, "--config", str(path), "--resume", "--total-timesteps", "384"]) == 0
     stats = json.loads((run / "train_stats.json").read_text())
     assert (stats["vec_env"], stats["n_envs"], stats["num_timesteps"]) == ("vector", 4, 384)
     assert [s["end_steps"] for s in stats["segments"]] == [256, 384]
@@ -101,7 +97,7 @@ def test_num_envs_trains_checkpoints_and_resumes(tmp_path):
 ])
 def test_num_envs_argument_errors(flags, message, capsys):
     with pytest.raises(SystemExit):
-        train_ppo.parse_args(["--config", "c.yaml", *flags])
+        train_cli.parse_args(["--config", "c.yaml", *flags])
     assert message in capsys.readouterr().err
 
 

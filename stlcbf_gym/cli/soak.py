@@ -28,6 +28,7 @@ from pathlib import Path
 from ..policies import POLICIES
 from ..scenario import ScenarioError
 from .. import stress
+from ..barrier import MODES
 from ..stress import DEFAULT_POLICIES, DEFAULT_SEED_START, SOAK_DT, engine_of, solver_of
 
 MAX_NUM_ENVS = 65_536
@@ -41,9 +42,9 @@ def _policy_list(text: str) -> tuple[str, ...]:
     return names
 
 
-def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
-    """The soak's command line (``prog``: the name in its messages; default the script's)."""
-    parser = argparse.ArgumentParser(prog=prog, description="Safety soak: many shielded episodes on the randomised "
+def build_parser() -> argparse.ArgumentParser:
+    """The soak's command line."""
+    parser = argparse.ArgumentParser(description="Safety soak: many shielded episodes on the randomised "
                                      "train station, counted by the plant.")
     parser.add_argument("--episodes", type=int, default=10_000, help="number of episodes (>= 1)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (>= 1)")
@@ -52,7 +53,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
                         help="scale the mission's windows and horizon (1 = 60 s; 0.5 = 30 s)")
     parser.add_argument("--policies", type=_policy_list, default=DEFAULT_POLICIES,
                         help=f"comma-separated, round-robin (default {','.join(DEFAULT_POLICIES)})")
-    parser.add_argument("--mode", choices=("adaptive", "fixed"), default="adaptive")
+    parser.add_argument("--mode", choices=MODES, default="adaptive", help="the shield's barrier mode")
     parser.add_argument("--seed-start", type=int, default=DEFAULT_SEED_START,
                         help=f"seed of episode 0 (default {DEFAULT_SEED_START}, disjoint from the tests' seeds)")
     parser.add_argument("--fast-people", action="store_true",
@@ -136,9 +137,9 @@ def print_result(args: argparse.Namespace, result: dict) -> None:
     print(json.dumps(summary))
 
 
-def main(argv: list[str] | None = None, prog: str | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Run the soak command line; returns the exit status (module docstring)."""
-    parser = build_parser(prog)
+    parser = build_parser()
     args = parser.parse_args(argv)
     check_args(parser, args)
     try:

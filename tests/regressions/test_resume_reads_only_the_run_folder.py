@@ -8,17 +8,14 @@ every field of ``latest.json`` is validated, and each damage is a named error (e
 """
 import pickle
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
 
 from stlcbf_gym import CONFIG_DIR
+from stlcbf_gym.cli import train as train_cli
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "agents"))
-import train_ppo  # noqa: E402
 
 SCENARIO = CONFIG_DIR / "train_station_random.yaml"
 
@@ -47,7 +44,7 @@ def _run_folder(tmp_path: Path) -> Path:
 
 
 def _resume(tmp_path: Path, capsys) -> tuple[int, str]:
-    rc = train_ppo.main(["--runs-dir", str(tmp_path / "runs"), "--no-progress", "--resume", "--name", "r"])
+    rc = train_cli.main(["--runs-dir", str(tmp_path / "runs"), "--no-progress", "--resume", "--name", "r"])
     return rc, capsys.readouterr().err
 
 
