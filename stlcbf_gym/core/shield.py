@@ -7,7 +7,8 @@ acceptance checks and the same ladder, which each robot climbs on its own:
 
 0. the plain QP (or ``u_ref`` itself where it satisfies the tightened rows);
 1. adaptive mode, robots with an active ``F`` task: ``P_c += 1``, rebuild, plain QP again;
-2. robots with an active task: the STL row relaxed by a slack;
+2. robots with an active task: the STL row relaxed by a slack (dropped for the robots
+   escaping a stall, :mod:`~stlcbf_gym.core.stall`);
 3. the emergency QP (speed, obstacle and wall rows relaxed, STL row off); should even
    that fail, the robot brakes (``u = 0``).
 

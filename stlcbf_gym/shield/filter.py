@@ -31,7 +31,9 @@ The ladder, when a rung fails (each reported in ``info["ladder"]``):
 1. adaptive mode only: ``P_c += 1`` (kept above the floor), rebuild the active tasks'
    barriers at the current state, solve again;
 2. relax only the STL constraint with a slack ``s >= 0`` weighted ``slack_weight`` (linear
-   and quadratic); speed, obstacle, wall and wheel constraints stay hard;
+   and quadratic); speed, obstacle, wall and wheel constraints stay hard. While the
+   robot escapes a stall (``params.stall_escape``, below) the STL row is dropped here
+   instead, so that its pull into the obstacle cannot hold the robot;
 3. emergency: minimise the violation of speed, obstacle and wall constraints (slacks
    weighted 100x ``slack_weight``) with the wheel bounds hard. Should even that solve
    fail (a solver fault), the filter brakes (``u = 0``) and says so in ``solver_status``.
