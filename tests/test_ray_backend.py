@@ -5,8 +5,11 @@ Checked: importing the package does not import Ray; 20 episodes on Ray equal the
 pool's episode for episode (the summary too, apart from timing fields and the backend
 name); a worker killed with ``kill -9`` mid-run has its episodes rerun, none lost and
 none counted twice; Ctrl-C cancels the running tasks and keeps the finished episodes;
-the soak's journal is written and resumed through Ray.
+the soak's journal is written and resumed through Ray; a sweep on Ray Tune matches evaluate
+and resumes without rerunning its finished trials.
 """
+import csv
+import io
 import json
 import os
 import re
@@ -195,3 +198,68 @@ def test_ctrl_c_cancels_the_tasks_and_keeps_the_finished_episodes(cluster, scena
     while _task_processes() and time.monotonic() < deadline:  # force-cancelled: their workers are gone
         time.sleep(0.2)
     assert not _task_processes()
+
+
+def test_the_soak_journal_is_written_and_resumed_through_ray(cluster, tmp_path, monkeypatch):
+    from stlcbf_gym import stress
+    from stlcbf_gym.backends import make_backend
+
+    address, env = cluster
+    monkeypatch.setenv("RAY_AUTH_TOKEN", env["RAY_AUTH_TOKEN"])
+    settings = dict(dt=0.05, horizon_scale=0.1, policies=("random", "ram"), seed_start=500)
+    journal = tmp_path / "journal.jsonl"
+    ray_runner = make_backend("ray", address).run_unordered
+    try:
+        first = stress.soak(4, workers=2, journal=journal, runner=ray_runner, **settings)
+        resumed = stress.soak(8, workers=2, journal=journal, runner=ray_runner, **settings)
+    finally:
+        ray.shutdown()
+    local = stress.soak(8, workers=1, **settings)  # in this process, no journal
+    assert first["episodes"] == 4 and not first["partial"]
+    lines = [json.loads(line) for line in journal.read_text().splitlines()[1:]]
+    assert sorted(e["seed"] for e in lines) == list(range(500, 508))  # each episode journalled once
+    assert sorted({e["run"] for e in lines}) == [1, 2]  # the second run added only the last four
+    assert [{k: e[k] for k in r} for e, r in zip(resumed["episode_results"], local["episode_results"])] \
+        == local["episode_results"]
+    assert {k: resumed[k] for k in ("collisions", "steps", "ladder_counts", "per_policy")} \
+        == {k: local[k] for k in ("collisions", "steps", "ladder_counts", "per_policy")}
+
+
+#: A sweep scenario whose goal the nominal controller reaches (6 m within 4 s): mission times exist.
+REACHABLE = SHORT_EXAMPLE1.replace("goal: [18.5, 3.0]", "goal: [7.5, 3.0]").replace("name: example1_short",
+                                                                                  "name: reach_short")
+
+
+def test_a_sweep_on_the_cluster_matches_evaluate_and_resumes(cluster, tmp_path):
+    address, env = cluster
+    (tmp_path / "reach.yaml").write_text(REACHABLE)
+    (tmp_path / "sweep.yaml").write_text("name: tiny\nscenario: reach.yaml\nepisodes: 2\nseed_start: 0\n"
+                                         "checkpoint_every: 1\nsearch:\n  filter.b0: {grid: [0.3, 0.6]}\n")
+    cmd = [sys.executable, str(ROOT / "agents" / "sweep.py"), "--config", str(tmp_path / "sweep.yaml"),
+           "--out", str(tmp_path / "out"), "--address", address]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    table = (tmp_path / "out" / "results.csv").read_text()
+    rows = list(csv.DictReader(io.StringIO(table)))
+    assert [float(r["filter.b0"]) for r in rows] == [0.3, 0.6]
+    assert (tmp_path / "out" / "mission_time_vs_satisfaction.png").stat().st_size > 0
+    # the first trial, independently: evaluate on the scenario file with b0 = 0.3
+    (tmp_path / "reach03.yaml").write_text(REACHABLE + "filter: {b0: 0.3}\n")
+    done = subprocess.run([sys.executable, str(EVALUATE), "--config", str(tmp_path / "reach03.yaml"), "--episodes",
+                           "2", "--workers", "1", "--out", str(tmp_path / "eval"), "--no-progress"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
+    assert summary["mean_mission_time"] is not None
+    for key in ("satisfaction_rate", "mean_mission_time", "intervention_fraction", "collision_rate"):
+        assert float(rows[0][key]) == pytest.approx(summary[key], rel=1e-5), key  # the table prints 6 digits
+    for k in (1, 2, 3):
+        assert float(rows[0][f"rung{k}_share"]) == pytest.approx(summary["ladder_counts"][str(k)] / summary["steps"],
+                                                                 rel=1e-5, abs=1e-12)
+    # the same command again resumes: the finished trials are kept, nothing reruns
+    reports = sorted((tmp_path / "out" / "tune").rglob("result.json"))
+    before = [p.read_text() for p in reports]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert [p.read_text() for p in reports] == before
+    assert (tmp_path / "out" / "results.csv").read_text() == table
