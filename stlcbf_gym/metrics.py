@@ -5,7 +5,9 @@
   and ``j_k = (a_{k+1} - a_k) / dt``, ``|j_k|`` needs the four positions ``p_k .. p_{k+3}``.
   It grows as ``1/dt^2`` for a step change of velocity: compare runs at one ``dt`` only.
 * :func:`disc_gaps`: the gap between the robot's disc and obstacle discs (centre distance
-  minus both radii), negative where they overlap.
+  minus both radii), negative where they overlap; the centre distance is ``np.hypot`` of
+  the offsets, as the batched world (:mod:`stlcbf_gym.core.world`) forms it, so that both
+  give the same floats.
 """
 from __future__ import annotations
 
@@ -33,4 +35,4 @@ def disc_gaps(position: np.ndarray, centres: np.ndarray, radii: np.ndarray, body
     ``body_radius`` m) and M discs (``centres`` (..., M, 2) m, ``radii`` (..., M) m): centre
     distance minus both radii, < 0 where the discs overlap."""
     offset = np.asarray(centres, dtype=float) - np.asarray(position, dtype=float)[..., None, :]
-    return np.linalg.norm(offset, axis=-1) - radii - body_radius
+    return np.hypot(offset[..., 0], offset[..., 1]) - radii - body_radius
