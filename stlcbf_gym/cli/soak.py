@@ -5,11 +5,14 @@ station, counted by the plant (:mod:`stlcbf_gym.stress`).
         [--policies random,chase_person,ram,flip,extremes] [--mode adaptive]
         [--seed-start 1000000] [--fast-people] [--progress] [--journal results/soak/journal.jsonl]
         [--num-envs 1] [--solver osqp|exact] [--report [--replay N]] [--plot soak.png]
+        [--backend local|ray [--address ADDR]]
 
 With ``--journal`` every finished episode is recorded at once, and the same command run
 again resumes where an interrupt (Ctrl-C, a lost session) left off; the 10,000-episode
 soak at dt = 0.01 takes about 4 h on two cores. Ctrl-C prints the summary of the finished
-episodes with ``"partial": true`` and exits with 130.
+episodes with ``"partial": true`` and exits with 130. ``--backend ray`` runs the episodes as
+Ray tasks (:mod:`stlcbf_gym.backends`), here or on the cluster at ``--address``: the same
+counts, the same journal, resumable from either backend.
 
 The last line printed is one JSON object with the keys ``episodes``, ``collisions``,
 ``speed_violations``, ``uncovered_negative_b_steps``, ``ladder_counts``, ``exceptions``
@@ -28,6 +31,7 @@ from pathlib import Path
 from ..policies import POLICIES
 from ..scenario import ScenarioError
 from .. import stress
+from ..backends import add_backend_arguments, backend_from_args
 from ..barrier import MODES
 from ..stress import DEFAULT_POLICIES, DEFAULT_SEED_START, SOAK_DT, engine_of, solver_of
 
@@ -64,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--solver", choices=("osqp", "exact"), default=None,
                         help="the filter's QP solver (default: osqp with --num-envs 1; --num-envs N > 1 is exact)")
     parser.add_argument("--progress", action="store_true", help="a progress bar on stderr")
+    add_backend_arguments(parser)
     parser.add_argument("--journal", type=Path, default=None,
                         help="record each finished episode in this JSON-lines file and skip, on a re-run with the "
                              "same arguments and code, those already recorded (a long soak survives Ctrl-C)")
@@ -142,11 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     check_args(parser, args)
+    backend = backend_from_args(parser, args)
     try:
         result = stress.soak(args.episodes, workers=args.workers, dt=args.dt, horizon_scale=args.horizon_scale,
                              policies=args.policies, mode=args.mode, seed_start=args.seed_start,
                              fast_people=args.fast_people, progress=args.progress, journal=args.journal,
-                             report_only=args.report, num_envs=args.num_envs, solver=args.solver)
+                             report_only=args.report, num_envs=args.num_envs, solver=args.solver,
+                             runner=backend.run_unordered)
         if args.report and result["journal_code"] != (code := stress.code_fingerprint()):
             print(f"note: the journal was written by code {result['journal_code']}; this code is {code}",
                   file=sys.stderr)
