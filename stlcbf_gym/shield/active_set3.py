@@ -46,10 +46,10 @@ numpy arrays (or lists) in give numpy arrays out, torch tensors (CPU or CUDA) in
 tensors on the same device out, by the same algorithm step for step. On the CPU, numpy
 inputs go by default to :mod:`~stlcbf_gym.shield.active_set3_numba`, the same steps
 compiled as loops over problems and rows (``compiled=False`` runs this array code on
-them): on the shield's own QPs (m = 46, N = 1024, a shared 2-core machine) it is 4-20
-times faster, since the array code pays ~200 array operations an iteration and a dozen
-(N, m) temporaries. At N = 1 the array code's operations cost ~0.7 ms a solve: small
-batches pay for Python, not for the maths.
+them): the array code pays for about 200 array operations an iteration and a dozen
+(N, m) temporaries, the compiled loops for the arithmetic only, and small batches pay for
+Python, not for the maths (``benchmarks/bench_vector.py``'s ``compiled_over_array_code``
+measures what the compiled loops buy).
 """
 from __future__ import annotations
 
