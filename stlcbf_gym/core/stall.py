@@ -30,8 +30,13 @@ chosen when the robot stalls, towards the goal's side (counter-clockwise about t
 obstacles on a tie, the goal straight behind them), and kept. The escape ends when the
 straight segment from the robot to the goal clears the keep-out disc of every obstacle
 near, when no obstacle is near any more, or when the goal is no longer active; a new
-stall starts a new one. The filter's QP still decides: the bias is a reference, never a
-bypass of the hard rows. A stall with no obstacle near (against a wall) has no escape.
+stall starts a new one. While a robot escapes, the filters' rung 2 drops the STL row
+instead of weighting its slack (in a notch the weighted slack outweighs the bias and
+holds the robot); the speed, obstacle, wall and wheel rows stay hard, so the bias is a
+reference, never a bypass. A stall with no obstacle near (against a wall) has no escape.
+
+The parameters are :class:`~stlcbf_gym.scenario.FilterSpec`'s ``stall_time``,
+``stall_speed``, ``stall_escape`` and ``escape_speed`` (the scenario's ``filter:``).
 """
 from __future__ import annotations
 
