@@ -4,7 +4,10 @@ A formula is an immutable tree of frozen dataclasses.  Predicates compare the
 distance between the robot position ``p`` (metres, shape (2,)) and a named
 place ``q`` with a threshold ``c`` (metres); their predicate function is
 ``h = c - ||p - q||`` for ``dist(q) <= c`` and ``h = ||p - q|| - c`` for
-``dist(q) >= c`` (strict ``<`` / ``>`` give the same ``h``).
+``dist(q) >= c`` (strict ``<`` / ``>`` give the same ``h``). A *literal* is a predicate or
+its negation, ``h = s (c - ||p - q||)`` with a sign ``s`` (:func:`literal`); its value,
+gradient and supremum (:func:`literal_value`, :func:`literal_slope`, :func:`literal_sup`)
+are defined here once, for the predicates and for the mission's conjunctions alike.
 
 The control synthesis (paper eq. (9), METHOD.md section 2) handles only the
 fragment::
