@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from stlcbf_gym import CONFIG_DIR, OmniRobot, SafetyFilter, StationEnv, World
 from stlcbf_gym.envs.vector import StationVectorEnv
-from stlcbf_gym.evaluation import episode_metrics, run_batched, summarize, zero_policy
+from stlcbf_gym.evaluation import HELD_OUT_SEEDS, episode_metrics, run_batched, summarize, zero_policy
 from stlcbf_gym.scenario import FilterSpec, ObstaclesSpec, ZonesSpec
 
 
@@ -86,7 +86,7 @@ def _seconds(t: float | None) -> str:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=200, help="episodes on the random station (default 200)")
-    ap.add_argument("--seed-start", type=int, default=100000, help="first seed (default: the held-out range)")
+    ap.add_argument("--seed-start", type=int, default=HELD_OUT_SEEDS[0], help="first seed (default: the held-out range)")
     ap.add_argument("--num-envs", type=int, default=200, help="sub-envs of the vector env (default 200)")
     ap.add_argument("--workload", choices=("readme", "random", "both"), default="both")
     args = ap.parse_args(argv)

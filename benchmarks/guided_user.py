@@ -20,10 +20,8 @@ import yaml
 
 from stlcbf_gym import CONFIG_DIR
 from stlcbf_gym.envs.vector import StationVectorEnv
-from stlcbf_gym.evaluation import EpisodeRecorder, run_batched, zero_policy
+from stlcbf_gym.evaluation import HELD_OUT_SEEDS, EpisodeRecorder, run_batched, zero_policy
 from stlcbf_gym.user_evaluation import failure_reason, summarize_user, user_metrics
-
-HELD_OUT = 100_000
 
 
 class GuidedRecorder(EpisodeRecorder):
@@ -45,7 +43,7 @@ def measure(rate: float, episodes: int, envs: int) -> dict:
     data = yaml.safe_load((CONFIG_DIR / "train_station_guided_random.yaml").read_text())
     data["user"]["hesitation"]["rate"] = rate
     venv = StationVectorEnv(envs, data, shield="adaptive")
-    seeds = range(HELD_OUT, HELD_OUT + episodes)
+    seeds = range(HELD_OUT_SEEDS[0], HELD_OUT_SEEDS[0] + episodes)
     tic = time.perf_counter()
     results = sorted((r for _, r in run_batched(venv, zero_policy(envs), seeds, GuidedRecorder(venv))),
                      key=lambda r: r["seed"])

@@ -57,6 +57,9 @@ from .user_evaluation import failure_reason, summarize_user, user_metrics
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
+#: ``[low, high)``: the held-out evaluation seeds (README's tables); training never uses them.
+HELD_OUT_SEEDS = (100_000, 100_200)
+
 
 @dataclass
 class EpisodeRecord:

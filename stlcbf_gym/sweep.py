@@ -52,6 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from .atomic import atomic_write, write_json
 from .barrier import MODES
 from .config_files import format_validation_errors
+from .evaluation import HELD_OUT_SEEDS
 from .names import NAME_RULE, is_safe_name
 from .scenario import Scenario, ScenarioError
 
@@ -129,7 +130,7 @@ class SweepConfig(BaseModel):
     controller: Literal["nominal", "ppo"] = "nominal"
     mode: Literal[MODES] = MODES[0]
     episodes: Annotated[int, Field(ge=1, le=1_000_000)] = 20
-    seed_start: Annotated[int, Field(ge=0)] = 100_000
+    seed_start: Annotated[int, Field(ge=0)] = HELD_OUT_SEEDS[0]
     samples: Annotated[int, Field(ge=1, le=10_000)] = 1
     checkpoint_every: Annotated[int, Field(ge=1)] = 10
     search: dict[str, Distribution] = Field(min_length=1)

@@ -12,10 +12,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ..barrier import MODES
 from ..config_files import format_validation_errors, read_yaml_mapping
+from ..evaluation import HELD_OUT_SEEDS
 from ..names import NAME_RULE, is_safe_name
 from ..scenario import ScenarioError, load_scenario
 
-HELD_OUT_SEEDS = (100_000, 100_200)  # [low, high): the evaluation's held-out seeds (README)
 MAX_PROCESS_ENVS = 64  # n_envs of the subproc/dummy vec envs (one env object, or process, each)
 MAX_VECTOR_ENVS = 8192  # n_envs of the batched vector env
 RUN_NAME_RULE = f"must name a folder inside the runs folder: {NAME_RULE}"
