@@ -494,12 +494,17 @@ def _check_user_start(sc: "Scenario") -> None:
     if distance <= need:
         raise ValueError(f"field 'user.start' = {list(u.start)} m is {distance:.4g} m from the robot: it must be "
                          f"> robot.body_radius + user.personal_space = {need:.4g} m")
-    obstacles = [(o.center, o.radius) for o in sc.obstacles.static]
-    obstacles += [(o.center, o.radius + o.amplitude) for o in sc.obstacles.moving]
-    for i, (c, reach) in enumerate(obstacles):
+    keep_out = need + sc.filter.obstacle_margin
+    if u.comfort_distance <= keep_out:
+        raise ValueError(f"field 'user.comfort_distance' = {u.comfort_distance} m must be > robot.body_radius + "
+                         f"user.personal_space + filter.obstacle_margin = {keep_out:.4g} m (else the user walks "
+                         f"into the robot's keep-out)")
+    obstacles = [(f"obstacles.static[{i}]", o.center, o.radius) for i, o in enumerate(sc.obstacles.static)]
+    obstacles += [(f"obstacles.moving[{i}]", o.center, o.radius + o.amplitude) for i, o in enumerate(sc.obstacles.moving)]
+    for name, c, reach in obstacles:
         gap = float(box_distance(c, centre[None], np.array([half]))[0]) - reach - r
         if gap <= 0.0:
-            raise ValueError(f"field 'user.start' = {list(u.start)} m can put the user on obstacle {i} "
+            raise ValueError(f"field 'user.start' = {list(u.start)} m can put the user on '{name}' "
                              f"(centre {list(c)}, reach {reach:.3g} m): worst-case gap {gap:.3g} m, must be > 0")
 
 

@@ -252,3 +252,12 @@ def test_evaluation_reports_the_user_alike_from_single_and_vector_runs():
         assert 0.0 <= d["min"] <= d["mean"] <= d["max"] <= 2.5 + 1e-9
     summary = summarize(single, "guided", "nominal", "adaptive", np.array([np.nan]))
     assert summary["user"]["episodes_with_hesitation"] == 2 and summary["user"]["user_collisions"] == 0
+
+
+def test_a_user_start_on_an_obstacle_or_a_comfort_point_inside_the_keep_out_is_named():
+    data = guided()
+    data["obstacles"]["static"][0] = {"center": [2.5, 10.6], "radius": 0.5}  # 0.6 m from the user's start (2.5, 10)
+    with pytest.raises(ScenarioError, match=r"user\.start.*obstacles\.static\[0\]"):
+        StationEnv(data)
+    with pytest.raises(ScenarioError, match=r"user\.comfort_distance.*0\.65"):
+        StationEnv(guided(comfort_distance=0.6, d_min=0.5))
