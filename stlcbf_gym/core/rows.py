@@ -7,6 +7,7 @@ wheels (3), in physical units (m/s; wheel rows rad/s).
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ..robot import OmniRobot
@@ -92,8 +93,32 @@ class BatchRows:
             user_rows(self.user_rows, p, theta, user_position, user_velocity, v_max, A_user, low_user, h_user)
             self.A[robots, self.user], self.lower[robots, self.user], self.h_user[robots] = A_user, low_user, h_user
 
-    def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:
-        """Largest violation (k,) (>= 0) of the hard bounds over ``rows`` by u (k, 3)."""
-        Au = (self.A[robots, rows] @ u[..., None])[..., 0]
-        over = np.maximum(self.lower[robots, rows] - Au, Au - self.upper[robots, rows])
-        return np.maximum(over.max(axis=1), 0.0)
+    def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice, tightening: float = 0.0) -> np.ndarray:
+        """Largest violation (k,) (>= 0; NaN where ``A u`` is) of the bounds over ``rows``
+        (a contiguous slice), narrowed by ``tightening`` on each side, by u (k, 3) of the
+        robots ``robots`` (k,): ``max(lower + tightening - a u, a u - (upper - tightening))``.
+        One compiled pass over the rows in place (no (k, m, 3) copy)."""
+        start, stop, stride = rows.indices(self.m)
+        if stride != 1:
+            raise ValueError(f"rows must be a contiguous slice, got {rows!r}")
+        out = np.empty(len(robots))
+        _max_violation(self.A, self.lower, self.upper, np.asarray(robots, dtype=np.int64),
+                       np.ascontiguousarray(u, dtype=float), start, stop, float(tightening), out)
+        return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _max_violation(A, lower, upper, robots, u, start, stop, tightening, out):
+    """``out[i]``: robot ``robots[i]``'s largest violation over rows [start, stop) by ``u[i]``
+    (see :meth:`BatchRows.violation`); NaN propagates as in ``np.maximum``."""
+    for i in range(robots.shape[0]):
+        r = robots[i]
+        worst = 0.0
+        for j in range(start, stop):
+            au = A[r, j, 0] * u[i, 0] + A[r, j, 1] * u[i, 1] + A[r, j, 2] * u[i, 2]
+            below, above = (lower[r, j] + tightening) - au, au - (upper[r, j] - tightening)
+            if below != below or above != above or worst != worst:
+                worst = np.nan
+            else:
+                worst = max(worst, below, above)
+        out[i] = worst

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 
 from ..scenario import Scenario
@@ -37,7 +38,8 @@ from .world import BatchWorld
 REFERENCE_FEASIBLE, BRAKE = -1, -2
 STATUS_NAMES = {REFERENCE_FEASIBLE: "reference_feasible", BRAKE: "brake",
                 **dict(enumerate(active_set.STATUS_NAMES))}
-#: Robots per solver call: bounds the solver's temporaries (about 10 kB per robot).
+#: Robots per rung call: bounds a rung's temporaries (its rows in z, the solver's
+#: outputs: about 3 kB per robot), formed per chunk rather than kept for all N.
 CHUNK = 16_384
 
 
@@ -74,9 +76,7 @@ class BatchShield:
         self.rows = BatchRows(self.n, self.robot, p.polygon_sides, c.n_obstacles, (m.x.low, m.x.high, m.y.low, m.y.high),
                               p.k_alpha, p.k_obstacle, p.k_wall, p.obstacle_margin, c.user_rows)
         self._row_scale = tpl._row_scale
-        self._Az = np.repeat(tpl._Az[None], self.n, axis=0)       # (N, m, 3) rows in z = u / u_max
-        self._l_qp = np.zeros((self.n, c.m))
-        self._u_qp = np.zeros((self.n, c.m))
+        self._Az_wheels = tpl._Az[self.rows.wheel.start:]  # the fixed wheel rows in z = u / u_max
         self._has_F = np.array([task.kind == "F" for task in mission.tasks])
         self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
         self.stall = StallMonitor(self.n, reach_goals(mission.tasks), p.stall_time, p.stall_speed, p.stall_escape,
@@ -173,8 +173,7 @@ class BatchShield:
         return u, report
 
     def _assemble(self, robots: np.ndarray, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
-        """Barrier and rows of the robots of the bool mask (N,); also their tightened rows in
-        z. Returns their b (k,) m."""
+        """Barrier and rows of the robots of the bool mask (N,). Returns their b (k,) m."""
         idx = np.flatnonzero(robots)
         rows_of = slice(None) if len(idx) == self.n else idx  # all robots: in place
         step = v_max * self.dt
@@ -183,11 +182,16 @@ class BatchShield:
         rows = self.rows
         rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],
                     vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
-        self._Az[rows_of, : rows.wheel.start] = rows.A[rows_of, : rows.wheel.start] * self.robot.u_max
-        tight = self.params.tightening
-        self._l_qp[rows_of] = (rows.lower[rows_of] + tight) * self._row_scale
-        self._u_qp[rows_of] = (rows.upper[rows_of] - tight) * self._row_scale
         return b
+
+    def _qp_rows(self, sub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The tightened rows of robots ``sub`` (k,) in z = u / u_max, formed as the single
+        filter forms them: A (k, m, 3), lo, hi (k, m)."""
+        rows, k = self.rows, len(sub)
+        Az, lo, hi = np.empty((k, rows.m, 3)), np.empty((k, rows.m)), np.empty((k, rows.m))
+        _gather_qp_rows(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
+                        self.robot.u_max, self._Az_wheels, self.params.tightening, self._row_scale, Az, lo, hi)
+        return Az, lo, hi
 
     def _user_state(self, rows_of) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The users' positions and velocities (k, 2) of robots ``rows_of`` (None, None without a user)."""
@@ -198,20 +202,25 @@ class BatchShield:
 
     def _rung(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
               stl_off: bool = False) -> np.ndarray:
-        """Solve ``qp`` for robots ``sub`` (k,); write accepted inputs into ``u`` (and
-        ``status``, ``iterations``). Returns the robots of ``sub`` that failed."""
+        """Solve ``qp`` for robots ``sub`` (k,), :data:`CHUNK` robots at a time; write
+        accepted inputs into ``u`` (and ``status``, ``iterations``). Returns the robots of
+        ``sub`` that failed."""
+        return np.concatenate([self._rung_chunk(qp, sub[i:i + CHUNK], u_ref, u, status, iterations, checked_from, stl_off)
+                               for i in range(0, len(sub), CHUNK)] or [sub])
+
+    def _rung_chunk(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
+                    stl_off: bool) -> np.ndarray:
+        """:meth:`_rung` for at most :data:`CHUNK` robots."""
         rows, tight = self.rows, self.params.tightening
         if qp.n_s == 0:  # u_ref inside the tightened rows (the checked ones) is its own minimiser
-            Au = (rows.A[sub] @ u_ref[sub][..., None])[..., 0]
-            inside = np.all(((Au >= rows.lower[sub] + tight) & (Au <= rows.upper[sub] - tight))[:, checked_from:], axis=1)
+            inside = rows.violation(sub, u_ref[sub], slice(checked_from, rows.m), tight) <= 0.0
             u[sub[inside]] = u_ref[sub[inside]]
             status[sub[inside]] = REFERENCE_FEASIBLE
             sub = sub[~inside]
             if not sub.size:
                 return sub
-        Az, lo, hi = self._Az[sub], self._l_qp[sub], self._u_qp[sub]
+        Az, lo, hi = self._qp_rows(sub)
         if stl_off:
-            lo = lo.copy()
             lo[:, rows.stl] = -NO_BOUND
         z_ref = u_ref[sub] / self.robot.u_max
         f = np.concatenate([-(z_ref @ qp._two_Q.T), np.broadcast_to(qp._q[3:], (len(sub), qp.n_s))], axis=1)
@@ -242,21 +251,15 @@ class BatchShield:
         return sub[~ok]
 
     def _solve(self, qp: SlackQP, f, A, lo, hi) -> active_set.ActiveSetResult:
-        """The rung's QPs (k of them), in chunks of at most :data:`CHUNK` robots (the
-        solver's temporaries grow with k): 3 unknowns by the closed forms, on numpy or
-        ``self.device``; slack rungs by the general solver."""
-        H, k = qp.certifier._H, len(f)
+        """The rung's QPs: 3 unknowns by the closed forms (numpy: the compiled kernel; or
+        on ``self.device``); slack rungs by the general solver's compiled kernel (its cost
+        per call, not per robot, is what a few falling-back robots add)."""
+        H = qp.certifier._H
         if qp.n_s:
-            solve = active_set.solve_batch
-        elif self.device is None:
-            solve = active_set3.solve_batch3
-        else:
-            solve = self._solve_on_device
-        if k <= CHUNK:
-            return solve(H, f, A, lo, hi)
-        parts = [solve(H, f[i:i + CHUNK], A[i:i + CHUNK], lo[i:i + CHUNK], hi[i:i + CHUNK]) for i in range(0, k, CHUNK)]
-        return active_set.ActiveSetResult(*(np.concatenate([getattr(r, field.name) for r in parts])
-                                            for field in dataclasses.fields(parts[0])))
+            return active_set.solve_batch(H, f, A, lo, hi, compiled=True)
+        if self.device is None:
+            return active_set3.solve_batch3(H, f, A, lo, hi)
+        return self._solve_on_device(H, f, A, lo, hi)
 
     def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
         """solve_batch3 on torch tensors on ``self.device``; the result back in numpy."""
@@ -265,3 +268,17 @@ class BatchShield:
                                             for v in (H, f, A, lo, hi)))
         return active_set.ActiveSetResult(*(getattr(result, field.name).cpu().numpy()
                                             for field in dataclasses.fields(result)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, Az, lo, hi):
+    """Robot ``sub[i]``'s tightened rows in z into ``Az[i], lo[i], hi[i]``: rows before
+    ``scaled`` are ``A u_max``, the rest ``A_fixed``; bounds ``(lower + tight) row_scale``
+    and ``(upper - tight) row_scale`` (one pass, no fancy-indexed copies)."""
+    for i in range(sub.shape[0]):
+        r = sub[i]
+        for j in range(A.shape[1]):
+            for c in range(3):
+                Az[i, j, c] = A[r, j, c] * u_max if j < scaled else A_fixed[j - scaled, c]
+            lo[i, j] = (lower[r, j] + tight) * row_scale[j]
+            hi[i, j] = (upper[r, j] - tight) * row_scale[j]
