@@ -55,12 +55,11 @@ def main(argv=None) -> int:
     for name in ("episodes", "workers", "repeats", "tasks"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
-    import ray
+    from stlcbf_gym.backends.ray import connect
 
     local, on_ray = make_backend("local"), make_backend("ray", args.address)
     tic = time.perf_counter()
-    ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False) if args.address is None \
-        else ray.init(address=args.address, log_to_driver=False)
+    ray = connect(args.address, args.workers)
     ray_start = time.perf_counter() - tic
     soak = dict(dt=args.dt, horizon_scale=args.horizon_scale, seed_start=2_000_000)
     walls = {"serial": [], "local": [], "ray": []}

@@ -300,8 +300,9 @@ def run_sweep(config_path: str | Path, out: str | Path, workers: int = 2, addres
     ``address``: the Ray cluster to join (None: start Ray here with ``workers`` CPUs).
     At most ``workers`` trials run at once.
     """
-    import ray
     from ray import tune
+
+    from .backends.ray import connect
 
     config, settings = load_sweep(config_path)
     out = Path(out).resolve()
@@ -311,11 +312,7 @@ def run_sweep(config_path: str | Path, out: str | Path, workers: int = 2, addres
         raise SweepError(f"--out {out} holds a sweep started with other settings ({started}); resume it with "
                          f"those, or choose another folder")
     write_json(settings, started)
-    if not ray.is_initialized():
-        if address is None:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
+    connect(address, workers)
     trainable = tune.with_resources(tune.with_parameters(run_trial, settings=settings), {"cpu": 1})
     state = out / "tune" / config.name
     if tune.Tuner.can_restore(str(state)):

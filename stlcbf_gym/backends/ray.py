@@ -61,6 +61,18 @@ def _run_job(token: str, setup: list, job):
     return _RUN["fn"](job)
 
 
+def connect(address: str | None, workers: int):
+    """Ray, started (``address`` None: on this machine with ``workers`` CPUs) or joined
+    (``address``) unless this process already did; returns the ``ray`` module."""
+    ray = _ray()
+    if not ray.is_initialized():
+        if address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    return ray
+
+
 class RayBackend:
     """Jobs as Ray tasks (module docstring).
 
@@ -77,15 +89,6 @@ class RayBackend:
         _ray()  # a clear error now if Ray is missing
         self.address = address
 
-    def _connect(self, workers: int):
-        ray = _ray()
-        if not ray.is_initialized():
-            if self.address is None:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-            else:
-                ray.init(address=self.address, log_to_driver=False)
-        return ray
-
     def run_unordered(self, fn: Callable, jobs: Iterable, workers: int, initializer: Callable | None = None,
                       initargs: tuple = ()) -> Iterator[Any]:
         """Yield ``fn(job)`` for every job, in the order they finish, with up to
@@ -94,7 +97,7 @@ class RayBackend:
         worker died more than ``MAX_RETRIES`` times."""
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
-        ray = self._connect(workers)
+        ray = connect(self.address, workers)
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_run_job)
         token = uuid.uuid4().hex
         setup = [ray.put((fn, initializer, initargs))]
