@@ -31,7 +31,7 @@ class GuidedRecorder(EpisodeRecorder):
         record = super().finish(i, seed, info)
         u = record.user
         user = user_metrics(self.venv.scenario.user, record.times, record.states[:, :2], u["positions"], u["in_view"],
-                            record.ladder, u["collision"], u["hesitating"], self.venv.dt)
+                            record.ladder, u["collision"], u["hesitating"], u["rows_violated"], self.venv.dt)
         satisfied = bool(info["final_info"]["mission_satisfied"][i])
         collision = bool(np.any(record.cost > 0.0)) or user["user_collision"]  # cost > 0: a collision or speeding
         return {"seed": seed, "satisfied": satisfied, "collision": collision, "user": user,

@@ -76,7 +76,8 @@ class EpisodeRecord:
         cost: (N,) the env's ``info["cost"]`` per step.
         stalled: (N,) bool, the shield's stall flag per step (all False unshielded).
         user: with a guided user, ``positions`` (N+1, 2) m and ``in_view``, ``collision``,
-            ``hesitating`` (N,) bool from ``info["user"]``; None without one.
+            ``hesitating`` (N,) bool from ``info["user"]``, ``rows_violated`` (N,) bool (the
+            filter's ``user_rows_violation`` above ``feasibility_tol``); None without one.
     """
 
     seed: int
@@ -106,7 +107,8 @@ def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] 
     base: StationEnv = env.unwrapped
     times, states = [base.time], [base.state.copy()]
     user = None if "user" not in reset_info else {"positions": [reset_info["user"]["position"]], "in_view": [],
-                                                  "collision": [], "hesitating": []}
+                                                  "collision": [], "hesitating": [], "rows_violated": []}
+    tolerance = base.scenario.filter.feasibility_tol
     speed, vmax, b, ladder, ftime, interv, flags, cost, stalled = [], [], [], [], [], [], [], [], []
     mode = None
     info: dict = {}
@@ -122,6 +124,8 @@ def run_episode(env, policy: Policy, seed: int, on_step: Callable[[dict], None] 
             user["positions"].append(info["user"]["position"])
             for key in ("in_view", "collision", "hesitating"):
                 user[key].append(info["user"][key])
+            violation = info["safety_filter"]["user_rows_violation"] if "safety_filter" in info else 0.0
+            user["rows_violated"].append(violation > tolerance)
         sf = info.get("safety_filter")
         if sf is not None:
             mode = sf["mode"]
@@ -267,7 +271,7 @@ class EpisodeRecorder:
         self.stalled = np.zeros((n, k), dtype=bool)
         self.user = None if venv.world.user is None else {
             "positions": np.zeros((n, k, 2)), **{key: np.zeros((n, k), dtype=bool)
-                                                 for key in ("in_view", "collision", "hesitating")}}
+                                                 for key in ("in_view", "collision", "hesitating", "rows_violated")}}
 
     def start(self, index: np.ndarray) -> None:
         """Sub-envs ``index`` (k,) start an episode at the vector env's current state."""
@@ -292,6 +296,8 @@ class EpisodeRecorder:
             self.user["positions"][rows, j + 1] = info["user"]["position"]
             for key in ("in_view", "collision", "hesitating"):
                 self.user[key][rows, j] = info["user"][key]
+            if sf is not None:
+                self.user["rows_violated"][rows, j] = sf["user_rows_violation"] > self.venv.scenario.filter.feasibility_tol
         self.steps += 1
 
     def finish(self, i: int, seed: int, info: dict) -> EpisodeRecord:
@@ -400,7 +406,7 @@ def episode_metrics(record: EpisodeRecord, env: StationEnv) -> dict:
     if record.user is not None:  # the guided user: view, band, safety (stlcbf_gym.user_evaluation)
         u = record.user
         metrics["user"] = user_metrics(sc.user, record.times, p, u["positions"], u["in_view"], record.ladder,
-                                       u["collision"], u["hesitating"], env.dt)
+                                       u["collision"], u["hesitating"], u["rows_violated"], env.dt)
         metrics["collision"] = metrics["collision"] or metrics["user"]["user_collision"]
         metrics["failure_reason"] = failure_reason(metrics["satisfied"], metrics["collision"], metrics["user"], tasks)
     return metrics

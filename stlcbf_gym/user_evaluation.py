@@ -21,28 +21,34 @@ def user_band_robustness(times: np.ndarray, robot: np.ndarray, user: np.ndarray,
 
 
 def user_metrics(spec: UserSpec, times: np.ndarray, robot: np.ndarray, user: np.ndarray, in_view: np.ndarray,
-                 ladder: np.ndarray, user_collision: np.ndarray, hesitating: np.ndarray, dt: float) -> dict:
+                 ladder: np.ndarray, user_collision: np.ndarray, hesitating: np.ndarray, rows_violated: np.ndarray,
+                 dt: float) -> dict:
     """The user's metrics of one episode, JSON-ready.
 
     Args:
         times (T,) s; robot (T, 2) m and user (T, 2) m: positions at the samples (the
         start included). in_view, user_collision, hesitating: (T - 1,) bool at the end of
-        each step. ladder: (T - 1,) the shield's rung of each step (-1 unshielded). dt: s.
+        each step. ladder: (T - 1,) the shield's rung of each step (-1 unshielded).
+        rows_violated: (T - 1,) bool, the step's input violated a user row (only on the
+        emergency rung, where the rows are relaxed). dt: s.
 
     Returns ``fov_fraction`` (steps with the user in view), ``out_of_view_by_rung``
     (steps out of view, keyed by the rung of the step that led there: the rows were
-    feasible on rungs 0-2), ``distance`` (min, mean, max over the samples, m),
+    feasible on rungs 0-2), ``rows_violated_by_rung`` (steps whose input broke a user row,
+    by rung), ``distance`` (min, mean, max over the samples, m),
     ``time_outside_band_s``, ``user_collision``, ``hesitated_s`` and ``band_robustness``
     (the monitor's ``G[0, T](dist(user) <= d_max)``, m).
     """
     distance = np.hypot(*(user - robot).T)
     outside = (distance[1:] < spec.d_min) | (distance[1:] > spec.d_max)
     out_of_view = ~np.asarray(in_view, dtype=bool)
-    rungs = {str(k): int(np.sum(out_of_view & (ladder == k))) for k in sorted(set(np.asarray(ladder).tolist()))}
+    rungs = sorted(set(np.asarray(ladder).tolist()))
+    violated = np.asarray(rows_violated, dtype=bool)
     horizon = float(times[-1])
     return {
         "fov_fraction": float(np.mean(in_view)) if len(in_view) else None,
-        "out_of_view_by_rung": {k: v for k, v in rungs.items() if v},
+        "out_of_view_by_rung": _by_rung(out_of_view, ladder, rungs),
+        "rows_violated_by_rung": _by_rung(violated, ladder, rungs),
         "distance": {"min": float(distance.min()), "mean": float(distance.mean()), "max": float(distance.max())},
         "time_outside_band_s": float(np.sum(outside) * dt),
         "user_collision": bool(np.any(user_collision)),
@@ -50,6 +56,12 @@ def user_metrics(spec: UserSpec, times: np.ndarray, robot: np.ndarray, user: np.
         "band_robustness": user_band_robustness(times, robot, user, f"G[0,{horizon:g}](dist(user) <= {spec.d_max:g})")
         if horizon > 0 else None,
     }
+
+
+def _by_rung(flags: np.ndarray, ladder: np.ndarray, rungs: list[int]) -> dict[str, int]:
+    """How many steps (T - 1,) are flagged, keyed by their rung (rungs with none left out)."""
+    counts = {str(k): int(np.sum(flags & (ladder == k))) for k in rungs}
+    return {k: v for k, v in counts.items() if v}
 
 
 def failure_reason(satisfied: bool, collision: bool, user: dict, tasks: list[dict]) -> str | None:
@@ -68,13 +80,15 @@ def failure_reason(satisfied: bool, collision: bool, user: dict, tasks: list[dic
 def summarize_user(episodes: list[dict]) -> dict:
     """Pool the episodes' ``user`` metrics (each episode dict holds ``user`` and ``satisfied``)."""
     users = [e["user"] for e in episodes]
-    steps_out = {}
+    pooled = {key: {} for key in ("out_of_view_by_rung", "rows_violated_by_rung")}
     for u in users:
-        for k, v in u["out_of_view_by_rung"].items():
-            steps_out[k] = steps_out.get(k, 0) + v
+        for key, counts in pooled.items():
+            for k, v in u[key].items():
+                counts[k] = counts.get(k, 0) + v
     return {
         "mean_fov_fraction": float(np.mean([u["fov_fraction"] for u in users])) if users else None,
-        "out_of_view_steps_by_rung": steps_out,
+        "out_of_view_steps_by_rung": pooled["out_of_view_by_rung"],
+        "rows_violated_steps_by_rung": pooled["rows_violated_by_rung"],
         "min_distance": min((u["distance"]["min"] for u in users), default=None),
         "mean_distance": float(np.mean([u["distance"]["mean"] for u in users])) if users else None,
         "max_distance": max((u["distance"]["max"] for u in users), default=None),
