@@ -1,4 +1,5 @@
-"""Adversarial (and random) policies for stress-testing the shield.
+"""The policies that act on the station: the registry :data:`POLICIES` (random, zero and
+the adversarial ones that stress-test the shield) and a trained PPO model (:class:`PPOPolicy`).
 
 Every policy is a callable ``policy(obs) -> action`` with ``action`` a float32 array of
 shape (3,) in the env's action space (a normalised world twist, see
@@ -15,6 +16,8 @@ default), far above every speed limit, before the env scales it to the wheel bou
 name                      behaviour
 ========================  ==========================================================
 ``random``                uniform in ``[-1, 1]^3`` every step
+``zero``                  the zero action (under the shield: the paper's nominal
+                          controller, the filter applied to ``u_ref = 0``)
 ``extremes``              a uniformly drawn corner of ``[-1, 1]^3`` every step
 ``chase_person``          full speed at the nearest *moving* obstacle (a person)
 ``ram``                   full speed into the nearest wall, then the nearest obstacle,
@@ -29,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ADVERSARIAL", "POLICIES", "Policy", "make_policy"]
+__all__ = ["ADVERSARIAL", "POLICIES", "PPOPolicy", "Policy", "make_policy"]
 
 
 def _full_speed(direction: np.ndarray, omega: float = 0.0) -> np.ndarray:
@@ -117,6 +120,15 @@ class RandomPolicy(Policy):
         return self.rng.uniform(-1.0, 1.0, size=3).astype(np.float32)
 
 
+class ZeroPolicy(Policy):
+    """The zero action every step."""
+
+    name = "zero"
+
+    def act(self, obs):
+        return np.zeros(3, dtype=np.float32)
+
+
 class ExtremesPolicy(Policy):
     """A uniformly drawn corner of the action box every step."""
 
@@ -202,9 +214,10 @@ ADVERSARIAL = {
     "extremes": ExtremesPolicy,
 }
 
-#: Every policy, by name (the adversarial ones, their single-target variants, random).
+#: Every policy, by name (random, zero, the adversarial ones and their single-target variants).
 POLICIES = {
     "random": RandomPolicy,
+    "zero": ZeroPolicy,
     **ADVERSARIAL,
     "ram_wall": _ram("wall"),
     "ram_obstacle": _ram("obstacle"),
@@ -217,3 +230,36 @@ def make_policy(name: str, env, seed: int = 0) -> Policy:
     if name not in POLICIES:
         raise ValueError(f"policy must be one of {sorted(POLICIES)}, got {name!r}")
     return POLICIES[name](env, seed)
+
+
+class PPOPolicy:
+    """Deterministic actions (3,) of a stable-baselines3 PPO model, on observations
+    normalised with its VecNormalize statistics.
+
+    Args:
+        model_path: the PPO zip. stats_path: its VecNormalize pickle, or None for a model
+            trained without one (raw observations). scenario: the scenario it acts on (the
+            observation shapes must match; ValueError otherwise).
+
+    A model zip (and the pickle) can run code when loaded: load only files you trust.
+    """
+
+    def __init__(self, model_path, stats_path, scenario):
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+        from .envs import StationEnv
+
+        self.model = PPO.load(model_path, device="cpu")
+        space = StationEnv(scenario).observation_space
+        if self.model.observation_space.shape != space.shape:
+            raise ValueError(f"the model expects observations of shape {self.model.observation_space.shape}, "
+                             f"scenario {scenario.name!r} gives {space.shape}")
+        self.norm = None
+        if stats_path is not None:
+            self.norm = VecNormalize.load(str(stats_path), DummyVecEnv([lambda: StationEnv(scenario)]))
+            self.norm.training, self.norm.norm_reward = False, False
+
+    def __call__(self, obs):
+        action, _ = self.model.predict(obs if self.norm is None else self.norm.normalize_obs(obs), deterministic=True)
+        return action

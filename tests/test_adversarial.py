@@ -2,14 +2,19 @@
 
 The policies are first shown to be adversarial: without the shield they collide or
 speed. Then each runs whole episodes under the shield, on the shipped station and on
-the randomised one of the soak (:mod:`stlcbf_gym.stress`); the plant (the env) counts collisions and
-speed violations, the filter's ladder is tallied per policy (reported, not asserted).
+the randomised one of the soak (:mod:`stlcbf_gym.stress`); the plant (the env) counts
+collisions and speed violations, the filter's ladder is tallied per policy (reported,
+not asserted). The registry is also evaluate's list of controllers.
 """
+import json
+
 import numpy as np
 import pytest
 
 import stlcbf_gym as sg
 from stlcbf_gym import stress
+from stlcbf_gym.cli import evaluate
+from stlcbf_gym.evaluation import RandomBatchPolicy
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES, RamPolicy, make_policy
 
 pytestmark = pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")
@@ -27,6 +32,31 @@ def test_policy_names():
         make_policy("nope", sg.StationEnv(STATION))
     with pytest.raises(ValueError, match=r"target must be one of .*got 'moon'"):
         RamPolicy(sg.StationEnv(STATION), target="moon")
+
+
+def test_zero_and_random_are_the_definitions():
+    """zero: the zero action. random: the seeded stream ``default_rng(seed).uniform(-1, 1)``,
+    three numbers a step, which the vector engine's RandomBatchPolicy draws for the batch
+    at once: the two engines' random controllers act alike."""
+    env = sg.StationEnv(STATION)
+    obs, _ = env.reset(seed=0)
+    assert np.array_equal(make_policy("zero", env)(obs), np.zeros(3, dtype=np.float32))
+    steps, seed = 25, 11
+    expected = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(steps, 3)).astype(np.float32)
+    single = make_policy("random", env, seed)
+    np.testing.assert_array_equal(np.array([single(obs) for _ in range(steps)]), expected)
+    batch = RandomBatchPolicy(2, steps)
+    batch.reset(np.array([0, 1]), np.array([seed, seed + 1]))
+    np.testing.assert_array_equal(np.array([batch(None)[0] for _ in range(steps)]), expected)
+
+
+def test_evaluate_takes_its_controllers_from_the_registry(tmp_path):
+    assert evaluate.CONTROLLERS == ("nominal", "ppo", *POLICIES)
+    out = tmp_path / "ram"
+    code = evaluate.main(["--config", str(sg.CONFIG_DIR / "example1.yaml"), "--controller", "ram", "--episodes", "1",
+                          "--workers", "1", "--no-progress", "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 0 and summary["controller"] == "ram" and summary["collision_rate"] == 0.0
 
 
 @pytest.mark.parametrize("name", sorted(POLICIES))

@@ -7,18 +7,14 @@ The worst was ``agents/train_ppo.py --name ..`` (or ``name: ..`` in the config) 
 ``tests/regressions/test_run_name_cannot_point_outside_the_runs_folder.py``).
 """
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
 from stlcbf_gym import CONFIG_DIR, stress
+from stlcbf_gym.cli import evaluate
 from stlcbf_gym.cli import soak as soak_cli
 from stlcbf_gym.cli import train as train_cli
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 STATION = CONFIG_DIR / "train_station.yaml"
 
@@ -40,7 +36,7 @@ def test_evaluate_episodes_beyond_the_limit(capsys):
 
 @pytest.mark.parametrize("content,message", [
     (b"\xff\xfe junk", "cannot read summary"),
-    (b"[1, 2, 3]", "is not a summary.json of agents/evaluate.py"),
+    (b"[1, 2, 3]", "is not a summary.json of stlcbf-evaluate"),
     (b'{"scenario": "x"}', "missing ['controller'"),
 ])
 def test_compare_bad_summaries(tmp_path, capsys, content, message):

@@ -9,21 +9,17 @@ episodes end.
 """
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-import stlcbf_gym
 from stlcbf_gym import CONFIG_DIR, Scenario, ShieldWrapper, StationEnv
+from stlcbf_gym.cli import evaluate
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.evaluation import RandomBatchPolicy, run_batched, run_episode, zero_policy
 
-ROOT = Path(stlcbf_gym.__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 SHORT = "F[0,6](dist(home_pose) <= 0.2) & F[3,10](dist(platform_1) <= 0.2)"
 

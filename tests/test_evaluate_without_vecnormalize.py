@@ -1,17 +1,13 @@
 """A PPO model trained without VecNormalize is evaluated with --no-vecnormalize; an empty
 --vecnormalize is a named error, not the current folder."""
 import json
-import sys
-from pathlib import Path
 
 import pytest
 from stable_baselines3 import PPO
 
-import stlcbf_gym
 from stlcbf_gym import CONFIG_DIR, StationEnv
+from stlcbf_gym.cli import evaluate
 
-sys.path.insert(0, str(Path(stlcbf_gym.__file__).resolve().parent.parent / "agents"))
-import evaluate  # noqa: E402
 
 CONFIG = CONFIG_DIR / "example1.yaml"
 

@@ -11,6 +11,7 @@ import pytest
 from helpers import write_train_config
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
+from stlcbf_gym.cli import evaluate
 from stlcbf_gym.core.observation import GOAL_OFFSET
 from stlcbf_gym.evaluation import episode_metrics, mean_jerk, run_episode, summarize, wilson_interval
 from stlcbf_gym.rl import (HELD_OUT_SEEDS, ConfigError, RewardSpec, RLRewardWrapper, TrainingSeeds,
@@ -19,11 +20,6 @@ from stlcbf_gym.rl import (HELD_OUT_SEEDS, ConfigError, RewardSpec, RLRewardWrap
 ROOT = Path(__file__).resolve().parent.parent
 RANDOM = CONFIG_DIR / "train_station_random.yaml"
 MODEL = ROOT / "models" / "ppo_train_station.zip"
-
-import sys  # noqa: E402
-
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 
 # ------------------------------------------------------------------ metrics

@@ -1,14 +1,12 @@
 """Paths that no OS call can take are refused by name, not with a raw traceback: a
 300-character ``--out`` name (``File name too long``) and a NUL character in
 ``--out`` or a ``--compare`` path (``embedded null byte``)."""
-import sys
 from pathlib import Path
 
 import stlcbf_gym
+from stlcbf_gym.cli import evaluate
 
 ROOT = Path(stlcbf_gym.__file__).resolve().parent.parent  # the checkout whose package is imported
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 ARGS = ["--config", str(ROOT / "configs" / "example1.yaml"), "--controller", "zero", "--no-shield",
         "--episodes", "1", "--workers", "1", "--no-progress"]

@@ -12,10 +12,9 @@ from pathlib import Path
 import pytest
 
 import stlcbf_gym
+from stlcbf_gym.cli import evaluate
 
 ROOT = Path(stlcbf_gym.__file__).resolve().parent.parent  # the checkout whose package is imported
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 TASK = {"name": "phi_1", "formula": "F[0,10](dist(goal) <= 0.2)", "window": [0, 10], "activated_at": 0.0,
         "satisfied_at": None, "duration": None}

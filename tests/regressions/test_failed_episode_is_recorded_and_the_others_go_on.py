@@ -3,18 +3,13 @@ is recorded in summary.json with its error, the other episodes run, and the exit
 status is non-zero with the count printed; with a worker pool as well (no
 ``BrokenProcessPool``). Which seeds fail is found independently, by resetting the env."""
 import json
-import sys
-from pathlib import Path
 
 import pytest
 import yaml
 
-import stlcbf_gym
 from stlcbf_gym import StationEnv, load_scenario
+from stlcbf_gym.cli import evaluate
 
-ROOT = Path(stlcbf_gym.__file__).resolve().parent.parent  # the checkout whose package is imported
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 # Two discs of radius 0.3-0.9 m in a 1 m x 1 m box, far from the places: whether the
 # second one fits depends on the first one's draw.

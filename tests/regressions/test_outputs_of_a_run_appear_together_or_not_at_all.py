@@ -13,10 +13,9 @@ ROOT = Path(stlcbf_gym.__file__).resolve().parent.parent  # the checkout whose p
 
 KILLED_WHILE_WRITING = textwrap.dedent("""
     import os, signal, sys
-    sys.path.insert(0, sys.argv[1])
-    import evaluate
+    from stlcbf_gym.cli import evaluate
     evaluate.plot_speed = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL)  # after summary.json, trajectory.png
-    sys.exit(evaluate.main(sys.argv[2:]))
+    sys.exit(evaluate.main(sys.argv[1:]))
 """)
 
 
@@ -24,7 +23,7 @@ def _evaluate(out: Path, seed: int, killed: bool = False) -> subprocess.Complete
     args = ["--config", str(ROOT / "configs" / "example1.yaml"), "--controller", "zero", "--no-shield",
             "--episodes", "1", "--workers", "1", "--seed-start", str(seed), "--no-progress", "--overwrite",
             "--out", str(out)]
-    cmd = ([sys.executable, "-c", KILLED_WHILE_WRITING, str(ROOT / "agents"), *args] if killed
+    cmd = ([sys.executable, "-c", KILLED_WHILE_WRITING, *args] if killed
            else [sys.executable, str(ROOT / "agents" / "evaluate.py"), *args])
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
 

@@ -7,17 +7,15 @@ import json
 import os
 import re
 import shutil
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 import stlcbf_gym
+from stlcbf_gym.cli import evaluate
 
 ROOT = Path(stlcbf_gym.__file__).resolve().parent.parent  # the checkout whose package is imported
-sys.path.insert(0, str(ROOT / "agents"))
-import evaluate  # noqa: E402
 
 ARGS = ["--config", str(ROOT / "configs" / "example1.yaml"), "--controller", "zero", "--no-shield",
         "--episodes", "2", "--workers", "1", "--no-progress"]
