@@ -261,3 +261,29 @@ def test_a_user_start_on_an_obstacle_or_a_comfort_point_inside_the_keep_out_is_n
         StationEnv(data)
     with pytest.raises(ScenarioError, match=r"user\.comfort_distance.*0\.65"):
         StationEnv(guided(comfort_distance=0.6, d_min=0.5))
+
+
+def test_the_user_comfort_term_by_hand_and_alike_in_both_paths():
+    from stlcbf_gym.reward import user_discomfort
+    from stlcbf_gym.rl import RewardSpec, RLRewardWrapper
+
+    spec = UserSpec()  # alpha 60 deg, comfort 1.5 m, band 0.8-2.5 m
+    # 45 deg: 45/60 - 1/2 = 0.25; 2 m: |2 - 1.5| / 1.7; in the middle of the view at the comfort distance: 0
+    np.testing.assert_allclose(user_discomfort(spec, np.array([2.0, 1.5]), np.radians([45.0, 10.0])),
+                               [0.25 + 0.5 / 1.7, 0.0], atol=1e-12)
+    data = guided(0.05)
+    n, steps = 2, 30
+    venv = StationVectorEnv(n, data, shield="adaptive", reward=RewardSpec(user=2.0))
+    envs = [RLRewardWrapper(ShieldWrapper(StationEnv(data)), RewardSpec(user=2.0)) for _ in range(n)]
+    venv.reset(seed=3)
+    for i, env in enumerate(envs):
+        env.reset(seed=3 + i)
+    actions = np.random.default_rng(1).uniform(-0.3, 0.3, (steps, n, 3))
+    for k in range(steps):
+        _, reward_v, _, _, info_v = venv.step(actions[k])
+        for i, env in enumerate(envs):
+            _, reward, _, _, info = env.step(actions[k, i])
+            expected = -2.0 * 0.05 * user_discomfort(spec, info["user"]["distance"], info["user"]["bearing"])
+            assert info["reward_terms"]["user"] == pytest.approx(expected, abs=1e-12)
+            assert info_v["reward_terms"]["user"][i] == pytest.approx(expected, abs=1e-9)
+            assert reward_v[i] == pytest.approx(reward, abs=1e-9)

@@ -95,7 +95,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self.mission = BatchMission(sc.stl, self.template.places, sc.filter.eta, n)
         self.filter = BatchShield(sc, self.world, self.mission, mode=shield, device=device) if shield else None
         self.reward_terms = None if reward is None else RewardTerms(
-            reward, n, sc.dt, self.robot.wheel_radius, self.robot.body_radius, sc.filter.obstacle_margin)
+            reward, n, sc.dt, self.robot.wheel_radius, self.robot.body_radius, sc.filter.obstacle_margin, sc.user)
         tasks = self.mission.tasks
         #: per task: the first reach goal (T, 2) m (NaN without one) and the window (T,) s
         self._task_goal = np.array([t.literals.q[t.literals.reach][0] if t.literals.reach.any() else (np.nan, np.nan)
@@ -208,7 +208,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
             holding = (current >= 0) & ~was_active & (current == after) & ~now_active
             norm = None if report is None else report["intervention_norm"]
             terms = self.reward_terms(reward, cost, p, goal_distance(obs), was_active, holding, norm,
-                                      pos[:, people], radii[:, people])
+                                      pos[:, people], radii[:, people], user)
             info["reward_terms"] = terms
             reward = sum(terms.values())
         done = terminated | truncated

@@ -43,6 +43,7 @@ class RewardSpec(StrictModel):
     jerk: NonNegative = 5e-4          # per (m/s^3) s
     comfort: NonNegative = 1.0        # per s, summed over people
     comfort_distance: Annotated[float, Field(gt=0)] = 1.0  # m beyond the hard margin
+    user: NonNegative = 1.0           # per s, the guided user's discomfort (view angle, distance)
     cost: NonNegative = 1.0           # per cost step, on top of the env's -1
 
 

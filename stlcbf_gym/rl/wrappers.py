@@ -11,6 +11,7 @@ The RL reward (:class:`RLRewardWrapper`), per step of ``dt`` seconds::
         - jerk         * dt * |j|                            (m/s^3, from the applied motion)
         - comfort      * dt * sum_people max(0, 1 - s / comfort_distance)
         - cost         * info["cost"]                        (collisions, speed violations)
+        - user         * dt * discomfort                     (a guided user only)
 
 * ``holding``: the env rewards progress only while a task is active; between tasks the
   robot may already head for the next goal (the next formula's window has not opened,
@@ -24,6 +25,10 @@ The RL reward (:class:`RLRewardWrapper`), per step of ``dt`` seconds::
 * ``s`` is the gap (m, :func:`stlcbf_gym.metrics.disc_gaps`) between the robot's disc and
   a person's disc beyond the hard margin (``obstacle_margin``): inside ``comfort_distance`` of that margin the robot pays,
   linearly more the closer it gets. People are the moving obstacles.
+* ``discomfort`` (:func:`stlcbf_gym.reward.user_discomfort`): the guided user's view
+  angle beyond half the camera's half-angle, over the half-angle, plus their distance
+  from the comfort distance, over the band's width; the term ``user`` exists only with a
+  user (the filter keeps view and band hard; this asks the policy for comfort inside them).
 * ``cost`` adds to the env's own ``- info["cost"]`` and ``- 10`` per collision: it matters
   when the shield is off (with it on, the costs are 0).
 
@@ -62,7 +67,7 @@ class RLRewardWrapper(gym.Wrapper):
         if not isinstance(base, StationEnv):
             raise TypeError(f"RLRewardWrapper needs a StationEnv underneath, got {type(base).__name__}")
         self.terms = RewardTerms(self.weights, 1, base.dt, base.robot.wheel_radius, base.robot.body_radius,
-                                 base.scenario.filter.obstacle_margin)
+                                 base.scenario.filter.obstacle_margin, base.scenario.user)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -81,7 +86,9 @@ class RLRewardWrapper(gym.Wrapper):
         terms = self.terms(np.array([reward]), np.array([info["cost"]]), base.state[None, :2], goal_distance(obs[None]),
                            np.array([active]), np.array([holding]),
                            None if sf is None else np.array([sf["intervention_norm"]]), pos[None, people],
-                           radii[None, people])
+                           radii[None, people],
+                           None if "user" not in info else {key: np.array([info["user"][key]])
+                                                             for key in ("distance", "bearing")})
         info["reward_terms"] = {k: float(v[0]) for k, v in terms.items()}
         return obs, float(sum(info["reward_terms"].values())), terminated, truncated, info
 
