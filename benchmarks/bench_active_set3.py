@@ -5,7 +5,9 @@ H = 2I, the filter's own 46 rows at random states). For each N the table gives, 
 backend, N / (median wall time of one whole-batch solve over ``--repeats``), the
 fraction of problems that need more than one iteration, the largest iteration count, and
 the worst objective difference to ``active_set.solve_batch`` (relative, max(1, |obj|)).
-torch runs the same code on tensors made from the numpy arrays without a copy
+``numpy`` is the default path for numpy arrays, the compiled kernel
+(``active_set3_numba``); ``numpy array code`` the same algorithm as array code on numpy
+(``compiled=False``), what torch runs. torch runs it on tensors made from the numpy arrays without a copy
 (``torch.from_numpy``), with ``--threads`` intra-op threads; ``cuda`` rows appear where a
 GPU is present (timed after ``torch.cuda.synchronize``).
 
@@ -50,12 +52,13 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     H, f, A, lo, hi = filter_like_problems(max(args.sizes))
 
-    backends = {"numpy": (lambda v: v, lambda: None), "torch_cpu": (torch.from_numpy, lambda: None)}
+    backends = {"numpy": (lambda v: v, lambda: None), "numpy array code": (lambda v: v, lambda: None),
+                "torch_cpu": (torch.from_numpy, lambda: None)}
     if torch.cuda.is_available():
         backends["cuda"] = (lambda v: torch.from_numpy(v).cuda(), torch.cuda.synchronize)
     print(f"filter-like QPs: n = 3, m = {A.shape[1]}; medians over {args.repeats} repeats; "
           f"torch threads {args.threads}")
-    print(f"{'solver':<22}{'N':>7}{'solves/s':>12}{'us/solve':>10}{'>1 iter':>9}{'iters max':>10}{'|dobj| rel':>12}")
+    print(f"{'solver':<30}{'N':>7}{'solves/s':>12}{'us/solve':>10}{'>1 iter':>9}{'iters max':>10}{'|dobj| rel':>12}")
     for N in args.sizes:
         batch = tuple(np.ascontiguousarray(v) for v in (H, f[:N], A[:N], lo[:N], hi[:N]))
         generic = solve_batch(*batch)
@@ -64,15 +67,16 @@ def main() -> None:
             rows.append(("active_set.solve_batch", median_time(lambda: solve_batch(*batch), args.repeats), generic))
         for name, (convert, sync) in backends.items():
             data = tuple(convert(v) for v in batch)
-            t = median_time(lambda: solve_batch3(*data), args.repeats, sync)
-            rows.append((f"solve_batch3 {name}", t, solve_batch3(*data)))
+            options = {"compiled": False} if name == "numpy array code" else {}
+            t = median_time(lambda: solve_batch3(*data, **options), args.repeats, sync)
+            rows.append((f"solve_batch3 {name}", t, solve_batch3(*data, **options)))
         for name, t, result in rows:
             status, iterations, objective = (to_numpy(getattr(result, k))
                                              for k in ("status", "iterations", "objective"))
             ok = (status == SOLVED) & (generic.status == SOLVED)
             worst = np.max(np.abs(objective[ok] - generic.objective[ok]) /
                            np.maximum(1.0, np.abs(generic.objective[ok])), initial=0.0)
-            print(f"{name:<22}{N:>7}{N / t:>12.0f}{1e6 * t / N:>10.2f}{np.mean(iterations > 1):>9.1%}"
+            print(f"{name:<30}{N:>7}{N / t:>12.0f}{1e6 * t / N:>10.2f}{np.mean(iterations > 1):>9.1%}"
                   f"{int(iterations.max()):>10}{worst:>12.1e}", flush=True)
 
 

@@ -1,7 +1,8 @@
 """Benchmark the batched engine against the single-robot path (prints figures; not a test).
 
 Everything is measured side by side in one run, as steps per second of the whole env
-step (median over ``--repeats`` timed blocks, after a warm-up), on one of two workloads:
+step (median over ``--repeats`` timed blocks, after a warm-up; at each N the backends'
+and the unshielded env's blocks alternate), on one of two workloads:
 ``--workload random`` (default), the randomised station (``configs/train_station_random.yaml``)
 with uniformly random actions, or ``--workload nominal``, the paper's train station
 (``configs/train_station.yaml``) with the zero action (the minimum-norm controller):
@@ -9,13 +10,19 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
 * ``single_osqp_steps_per_s``: ``ShieldWrapper(StationEnv)``, OSQP with the exact certifier
   (today's single path); ``single_exact_steps_per_s``: the same with ``filter.solver: exact``;
 * ``batch_steps_per_s[N][backend]``: ``StationVectorEnv(N, shield="adaptive")`` with the QPs on
-  numpy, torch CPU and CUDA (where present); ``unshielded_batch_steps_per_s[N]``;
+  numpy (the compiled kernel), torch CPU and CUDA (where present); ``unshielded_batch_steps_per_s[N]``;
+* ``compiled_over_array_code``: at N = 1024, shielded steps/s with numpy's default solver (the
+  numba kernel) over the same with ``solve_batch3(compiled=False)`` (the array code on
+  numpy), measured in alternating blocks: what numba buys;
 * ``shielded_batch_over_single_osqp`` and ``shielded_over_unshielded`` at N = 1024 (numpy);
 * ``fallback_cost_1pct``: the shield's time per call at N = 1024 with 1 % of the robots
   put at an obstacle's centre (every rung fails up to the emergency one) over the same
   batch without them;
-* ``bytes_per_robot``: the peak memory traced (``tracemalloc``) over building, resetting and
-  stepping a shielded vector env of N = 8192, per robot; ``robots_in_4GB`` follows;
+* ``bytes_per_robot``: what one more robot adds to the peak memory traced (``tracemalloc``, numpy's
+  buffers included) over building, resetting and stepping a shielded vector env: the slope of
+  that peak between N = 8192 and N = 65,536 (a rung's temporaries are bounded by its chunk of
+  ``CHUNK`` robots, so the per-robot peak at small N overstates a large batch);
+  ``bytes_at_1e6_robots``, the peak at N = 10^6 on that line, and ``robots_in_4GB`` follow;
 * ``ppo_fps_vector`` and ``ppo_fps_subproc`` (``--ppo-steps`` > 0): SB3 PPO's env steps/s under the
   shield with the same rollout size, on the vector env and on today's SubprocVecEnv path.
 
@@ -26,6 +33,7 @@ The last line is one JSON object with these keys.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import sys
@@ -38,6 +46,7 @@ import yaml
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
 from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.shield import active_set3
 
 WORKLOADS = {"random": CONFIG_DIR / "train_station_random.yaml", "nominal": CONFIG_DIR / "train_station.yaml"}
 CONFIG = WORKLOADS["random"]
@@ -67,20 +76,47 @@ def single_rate(solver: str, steps: int, repeats: int) -> float:
     return float(np.median(rates))
 
 
-def batch_rate(n: int, shield: str | None, device: str | None, steps: int, repeats: int) -> float:
-    """Vector-env steps/s (robot steps: N per call), median of ``repeats`` blocks."""
-    venv = StationVectorEnv(n, CONFIG, shield=shield, device=device)
-    venv.reset(seed=0)
-    rng = np.random.default_rng(0)
-    actions = ACTION_SCALE * rng.uniform(-1.0, 1.0, (steps, n, 3))
-    rates = []
+def batch_rates(n: int, setups: dict[str, tuple[str | None, str | None]], steps: int, repeats: int) -> dict:
+    """Vector-env steps/s (robot steps: N per call) of each setup ``name: (shield, device)``,
+    median of ``repeats`` blocks; the setups' blocks alternate, so that a shared machine's
+    load falls on all of them alike."""
+    envs = {name: StationVectorEnv(n, CONFIG, shield=shield, device=device) for name, (shield, device) in setups.items()}
+    for venv in envs.values():
+        venv.reset(seed=0)
+    actions = ACTION_SCALE * np.random.default_rng(0).uniform(-1.0, 1.0, (steps, n, 3))
+    rates: dict[str, list[float]] = {name: [] for name in envs}
     for block in range(repeats + 1):
-        tic = time.perf_counter()
-        for k in range(steps):
-            venv.step(actions[k])
-        if block:
-            rates.append(n * steps / (time.perf_counter() - tic))
-    return float(np.median(rates))
+        for name, venv in envs.items():
+            tic = time.perf_counter()
+            for k in range(steps):
+                venv.step(actions[k])
+            if block:  # the first block warms up
+                rates[name].append(n * steps / (time.perf_counter() - tic))
+    return {name: float(np.median(r)) for name, r in rates.items()}
+
+
+def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
+    """Shielded steps/s at N with the compiled kernel over the same with the array code
+    on numpy, the two in alternating blocks on twin envs (same seed, same actions)."""
+    twins = [StationVectorEnv(n, CONFIG, shield="adaptive") for _ in range(2)]
+    for venv in twins:
+        venv.reset(seed=0)
+    actions = ACTION_SCALE * np.random.default_rng(0).uniform(-1.0, 1.0, (steps, n, 3))
+    kernel = active_set3.solve_batch3
+    array_code = functools.partial(kernel, compiled=False)
+    rates: dict[str, list[float]] = {"compiled": [], "array": []}
+    try:
+        for block in range(repeats + 1):
+            for (name, solve), venv in zip((("compiled", kernel), ("array", array_code)), twins):
+                active_set3.solve_batch3 = solve  # the shield looks it up at each call
+                tic = time.perf_counter()
+                for k in range(steps):
+                    venv.step(actions[k])
+                if block:
+                    rates[name].append(n * steps / (time.perf_counter() - tic))
+    finally:
+        active_set3.solve_batch3 = kernel
+    return float(np.median(rates["compiled"]) / np.median(rates["array"]))
 
 
 def fallback_cost(n: int, repeats: int) -> dict:
@@ -109,15 +145,29 @@ def fallback_cost(n: int, repeats: int) -> dict:
             "rungs_1pct": rungs["1pct"]}
 
 
-def bytes_per_robot(n: int) -> float:
+def peak_bytes(n: int) -> int:
+    """Peak traced memory (bytes) over building, resetting and stepping (twice) a shielded
+    vector env of N robots."""
     tracemalloc.start()
     venv = StationVectorEnv(n, CONFIG, shield="adaptive")
     venv.reset(seed=0)
-    venv.step(np.zeros((n, 3)))
+    for _ in range(2):
+        venv.step(np.zeros((n, 3)))
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     del venv
-    return peak / n
+    return peak
+
+
+def memory(small: int = 8192, large: int = 65_536) -> dict:
+    """Bytes per robot as the slope of the peak between two sizes, and its line's figures
+    (after a first, untimed build: imports and one-off caches are no robot's)."""
+    peak_bytes(small)
+    low, high = peak_bytes(small), peak_bytes(large)
+    slope = (high - low) / (large - small)
+    base = low - slope * small
+    return {"bytes_per_robot": slope, "bytes_at_1e6_robots": base + slope * 1e6,
+            "robots_in_4GB": int((4e9 - base) / slope), "peak_bytes": {small: low, large: high}}
 
 
 def devices() -> list[tuple[str, str | None]]:
@@ -149,18 +199,19 @@ def main() -> None:
     result["batch_steps_per_s"], result["unshielded_batch_steps_per_s"] = {}, {}
     for n in args.sizes:
         steps = max(5, min(200, 20_000 // n))
-        result["batch_steps_per_s"][n] = {name: batch_rate(n, "adaptive", dev, steps, args.repeats)
-                                          for name, dev in devices()}
-        result["unshielded_batch_steps_per_s"][n] = batch_rate(n, None, None, steps, args.repeats)
+        rates = batch_rates(n, {**{name: ("adaptive", dev) for name, dev in devices()}, "unshielded": (None, None)},
+                            steps, args.repeats)
+        result["unshielded_batch_steps_per_s"][n] = rates.pop("unshielded")
+        result["batch_steps_per_s"][n] = rates
         print(f"N = {n}: {result['batch_steps_per_s'][n]}, unshielded {result['unshielded_batch_steps_per_s'][n]:.0f}",
               file=sys.stderr)
     if 1024 in result["batch_steps_per_s"]:
         shielded = result["batch_steps_per_s"][1024]["numpy"]
         result["shielded_batch_over_single_osqp"] = shielded / result["single_osqp_steps_per_s"]
         result["shielded_over_unshielded"] = shielded / result["unshielded_batch_steps_per_s"][1024]
+        result["compiled_over_array_code"] = compiled_over_array_code(1024, 20, args.repeats)
         result["fallback_cost_1pct"] = fallback_cost(1024, args.repeats)
-    result["bytes_per_robot"] = bytes_per_robot(8192)
-    result["robots_in_4GB"] = int(4e9 / result["bytes_per_robot"])
+    result.update(memory())
     if args.ppo_steps:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from ppo_fps import measure
@@ -174,8 +225,9 @@ def main() -> None:
     for n, rates in result["batch_steps_per_s"].items():
         cells = "".join(f"{rates[k]:>12,.0f}" if k in rates else f"{'-':>12}" for k in ("numpy", "torch_cpu", "cuda"))
         print(f"{'vector env, shielded':<28}{n:>7}{cells}{result['unshielded_batch_steps_per_s'][n]:>12,.0f}")
-    for key in ("shielded_batch_over_single_osqp", "shielded_over_unshielded", "fallback_cost_1pct",
-                "bytes_per_robot", "robots_in_4GB", "ppo_fps_vector", "ppo_fps_subproc"):
+    for key in ("shielded_batch_over_single_osqp", "shielded_over_unshielded", "compiled_over_array_code",
+                "fallback_cost_1pct", "bytes_per_robot", "bytes_at_1e6_robots", "robots_in_4GB", "peak_bytes",
+                "ppo_fps_vector", "ppo_fps_subproc"):
         if key in result:
             print(f"{key}: {result[key]}")
     print(json.dumps(result))
