@@ -55,6 +55,11 @@ Exit status: 0 every episode finished; 1 some episode failed (their count is pri
 or a worker died; 2 bad input, or the results could not be written to ``--out``;
 130 interrupted (after writing the finished episodes).
 
+``--video PATH.mp4`` also writes the first episode as an mp4 that plays in simulated time
+(:func:`stlcbf_gym.video.record_video`; needs the ``video`` extra): after the run, that
+episode (its seed, the same controller, shield and solver) is run once more in one env
+that renders, and the file is written all or nothing. The path is checked before the run.
+
 ``--compare A.json B.json ...`` prints one row per summary (validated, at most
 ``MAX_SUMMARY_BYTES`` each; text escaped; partial runs and failed episodes marked), with
 its engine and solver ("-" where a summary does not record them).
@@ -85,6 +90,7 @@ from ..evaluation import (EpisodeRecord, PerEnvPolicies, RandomBatchPolicy, Stat
                           format_table_one, run_batched, run_episode, summarize, write_json, zero_policy)
 from ..plotting import plot_barrier, plot_speed, plot_trajectory
 from ..policies import POLICIES, PPOPolicy, make_policy
+from ..video import check_video_path, record_video
 
 #: ``nominal`` (the zero reference through the filter), ``ppo`` (a model) and every policy of the registry.
 CONTROLLERS = ("nominal", "ppo", *POLICIES)
@@ -129,6 +135,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--video", type=Path, default=None, metavar="PATH.mp4",
+                        help="also write the first episode as an mp4 in simulated time (needs the video extra)")
     add_backend_arguments(parser)
     args = parser.parse_args(argv)
     if args.compare is not None:
@@ -544,6 +552,8 @@ def main(argv=None) -> int:
                 _make_vector_env(scenario, 1, args.shield, args.mode)
         except Exception as err:
             problem = f"--config {args.config}: cannot build its environment: {type(err).__name__}: {err}"
+    if problem is None and args.video is not None:
+        problem = _check_video(args.video)
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return 2
@@ -556,7 +566,45 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     with folder:
-        return _evaluate(args, scenario, folder)
+        status = _evaluate(args, scenario, folder)
+    if args.video is None or status == 130:
+        return status
+    return _write_video(args) or status
+
+
+def _check_video(path: Path) -> str | None:
+    """Whether ``--video`` can be written (the extra installed, an mp4 path); an error message or None."""
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        return '--video needs the video extra: pip install "stlcbf_gym[video]"'
+    try:
+        check_video_path(path, "--video")
+    except OutputError as err:
+        return str(err)
+    return None
+
+
+def _write_video(args) -> int:
+    """Run the first episode again in an env that renders and write it to ``--video``; 0, or the exit status."""
+    seed = args.seed_start
+    _init_worker(args.config, args.controller, args.shield, args.mode, str(args.model) if args.model else None,
+                 str(args.vecnormalize) if args.vecnormalize else None, args.num_envs)
+    env = StationEnv(_WORKER["scenario"], render_mode="rgb_array")
+    _WORKER["env"] = env = ShieldWrapper(env, mode=args.mode) if args.shield else env
+    try:
+        record_video(env, _single_policy(seed), args.video, seed=seed, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted while recording the video: {args.video} is as it was", file=sys.stderr)
+        return 130
+    except Exception as err:
+        print(f"error: --video {args.video}: the first episode (seed {seed}) could not be recorded: "
+              f"{type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    finally:
+        env.close()
+    print(f"wrote {args.video} (the first episode, seed {seed})")
+    return 0
 
 
 def _evaluate(args, scenario, folder: StagedFolder) -> int:
