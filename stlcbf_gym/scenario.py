@@ -441,6 +441,10 @@ class Scenario(_Model):
         """Position of a named place, shape (2,), m."""
         return np.asarray(self.places[name], dtype=float)
 
+    def with_solver(self, solver: Literal["osqp", "exact"]) -> "Scenario":
+        """This scenario with the filter's QP solver ``solver`` (everything else the same)."""
+        return self.model_copy(update={"filter": self.filter.model_copy(update={"solver": solver})})
+
     @classmethod
     def from_dict(cls, data: dict, source: str = "<dict>") -> "Scenario":
         """Validate a plain dict (as read from YAML); raise :class:`ScenarioError`."""

@@ -267,7 +267,7 @@ def run_episodes_vector(scenario: Scenario, jobs: list[tuple[str, int]], mode: s
             done.add(seed)
             yield episode
     except Exception:
-        exact = scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
+        exact = scenario.with_solver("exact")
         for name, seed in jobs:
             if seed not in done:
                 yield run_episode(exact, name, seed, mode)

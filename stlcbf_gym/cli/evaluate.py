@@ -207,11 +207,6 @@ def _make_env(scenario, shield: bool, mode: str | None):
     return ShieldWrapper(env, mode=mode, timing=True) if shield else env  # the summary reports filter times
 
 
-def _exact(scenario):
-    """``scenario`` with the exact active-set solver (the vector env's)."""
-    return scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
-
-
 def _make_vector_env(scenario, n: int, shield: bool, mode: str | None) -> StationVectorEnv:
     return StationVectorEnv(n, scenario, shield=mode if shield else None)
 
@@ -224,7 +219,7 @@ def _init_worker(config: str, controller: str, shield: bool, mode: str | None, m
     scenario = load_scenario(config)
     policy = PPOPolicy(Path(model), Path(stats) if stats else None, scenario) if controller == "ppo" else None
     if num_envs > 1:  # episodes the vector env could not run go to the single path with its solver
-        scenario = _exact(scenario)
+        scenario = scenario.with_solver("exact")
     _WORKER.update(env=_make_env(scenario, shield, mode), controller=controller, policy=policy, scenario=scenario,
                    shield=shield, mode=mode, num_envs=num_envs, venvs={})
 

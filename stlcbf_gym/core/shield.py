@@ -59,7 +59,7 @@ class BatchShield:
 
     def __init__(self, scenario: Scenario, world: BatchWorld, mission: BatchMission, mode: str = "adaptive",
                  device: str | None = None):
-        exact = scenario.model_copy(update={"filter": scenario.filter.model_copy(update={"solver": "exact"})})
+        exact = scenario.with_solver("exact")
         self.template = tpl = SafetyFilter.from_scenario(exact, mode=mode, world=world.world(0), timing=False)
         self.n, self.mode, self.dt = world.n, mode, scenario.dt
         self.device = None
