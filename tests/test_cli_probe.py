@@ -11,10 +11,10 @@ import json
 import pytest
 
 from stlcbf_gym import CONFIG_DIR, stress
-from stlcbf_gym.cli import evaluate
+from stlcbf_gym.__main__ import main as module_main
+from stlcbf_gym.cli import COMMANDS, bench, evaluate
 from stlcbf_gym.cli import soak as soak_cli
 from stlcbf_gym.cli import train as train_cli
-
 
 STATION = CONFIG_DIR / "train_station.yaml"
 
@@ -93,3 +93,28 @@ def test_soak_journal_that_cannot_be_used(tmp_path, capsys, kind):
         expected = "line 2 is not an episode record"
     code = soak_cli.main(["--episodes", "1", "--dt", "0.2", "--horizon-scale", "0.3", "--journal", str(journal)])
     assert code == 2 and expected in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ bench
+@pytest.mark.parametrize("argv,message", [
+    (["--repeats", "0"], "--repeats must be >= 1, got 0"),
+    (["--config", "/nonexistent/station.yaml"], "--config: scenario file '/nonexistent/station.yaml' does not exist"),
+])
+def test_bench_arguments(capsys, argv, message):
+    with pytest.raises(SystemExit) as exc:
+        bench.main(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ python -m stlcbf_gym
+def test_module_lists_and_dispatches_the_commands(capsys, monkeypatch):
+    assert module_main(["--help"]) == 0
+    listing = capsys.readouterr().out
+    assert all(f"  {name} " in listing and f"stlcbf-{name}" in listing for name in COMMANDS)
+    assert module_main([]) == 2 and "error: a command is required" in capsys.readouterr().err
+    assert module_main(["nope"]) == 2 and "unknown command 'nope'; choose from evaluate" in capsys.readouterr().err
+    monkeypatch.setattr("sys.argv", ["__main__.py"])
+    with pytest.raises(SystemExit) as exc:  # the command's own checks, under the command's name
+        module_main(["soak", "--episodes", "0"])
+    assert exc.value.code == 2
+    assert "python -m stlcbf_gym soak: error: --episodes must be >= 1, got 0" in capsys.readouterr().err
