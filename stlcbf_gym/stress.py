@@ -66,8 +66,8 @@ from .scenario import Scenario
 from .stl import Always, Eventually, Formula, Until, parse
 from .wrappers import ShieldWrapper
 
-__all__ = ["Chunk", "Counts", "DEFAULT_POLICIES", "DEFAULT_SEED_START", "Journal", "SOAK_DT", "aggregate",
-           "code_fingerprint", "engine_of", "parse_episode", "plot_soak", "randomised_station", "replay",
+__all__ = ["Chunk", "Counts", "DEFAULT_POLICIES", "DEFAULT_SEED_START", "Journal", "JournalEpisode", "SOAK_DT",
+           "aggregate", "code_fingerprint", "engine_of", "parse_episode", "plot_soak", "randomised_station", "replay",
            "run_chunk", "run_episode", "run_episodes_vector", "scale_times", "soak", "solver_of"]
 
 DEFAULT_POLICIES = ("random",) + tuple(ADVERSARIAL)
