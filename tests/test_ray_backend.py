@@ -4,7 +4,8 @@ processes, started here and shut down afterwards (no mocks).
 Checked: importing the package does not import Ray; 20 episodes on Ray equal the local
 pool's episode for episode (the summary too, apart from timing fields and the backend
 name); a worker killed with ``kill -9`` mid-run has its episodes rerun, none lost and
-none counted twice; Ctrl-C cancels the running tasks and keeps the finished episodes;
+none counted twice (evaluate, and the soak, whose journal would show an episode twice);
+Ctrl-C cancels the running tasks and keeps the finished episodes;
 the soak's journal is written and resumed through Ray; a sweep on Ray Tune matches evaluate
 and resumes without rerunning its finished trials.
 """
@@ -156,8 +157,8 @@ def _task_processes() -> list:
 def test_a_worker_killed_mid_task_has_its_episodes_rerun(cluster, scenario_file, local_summary, tmp_path):
     address, env = cluster
     out = tmp_path / "run"
-    proc = subprocess.Popen(_evaluate_cmd(scenario_file, out, "--no-progress", "--backend", "ray", "--address", address),
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    cmd = _evaluate_cmd(scenario_file, out, "--no-progress", "--backend", "ray", "--address", address)
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     killed = None
     deadline = time.monotonic() + 300
     while killed is None and proc.poll() is None and time.monotonic() < deadline:
@@ -263,3 +264,42 @@ def test_a_sweep_on_the_cluster_matches_evaluate_and_resumes(cluster, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert [p.read_text() for p in reports] == before
     assert (tmp_path / "out" / "results.csv").read_text() == table
+
+
+def test_a_killed_worker_s_soak_episodes_are_journalled_once(cluster, tmp_path, monkeypatch):
+    """The soak keeps every result the backend yields (a list and the journal), so an
+    episode yielded twice would show here (evaluate keys its results by seed)."""
+    import threading
+
+    from stlcbf_gym import stress
+    from stlcbf_gym.backends import make_backend
+
+    address, env = cluster
+    monkeypatch.setenv("RAY_AUTH_TOKEN", env["RAY_AUTH_TOKEN"])
+    settings = dict(dt=0.05, horizon_scale=0.2, policies=("random", "flip"), seed_start=700)
+    killed, stop = [], threading.Event()
+
+    def kill_one_running_task():
+        while not stop.is_set() and not killed:
+            for task in _task_processes():
+                task.send_signal(signal.SIGKILL)
+                killed.append(task.pid)
+                break
+            time.sleep(0.02)
+
+    killer = threading.Thread(target=kill_one_running_task)
+    killer.start()
+    try:
+        result = stress.soak(20, workers=2, journal=tmp_path / "journal.jsonl",
+                             runner=make_backend("ray", address).run_unordered, **settings)
+    finally:
+        stop.set()
+        killer.join()
+        ray.shutdown()
+    assert killed, "no worker was seen running a task"
+    seeds = [e["seed"] for e in result["episode_results"]]
+    journalled = [json.loads(line)["seed"] for line in (tmp_path / "journal.jsonl").read_text().splitlines()[1:]]
+    assert sorted(seeds) == sorted(journalled) == list(range(700, 720))
+    local = stress.soak(20, workers=1, **settings)
+    assert [{k: e[k] for k in r} for e, r in zip(result["episode_results"], local["episode_results"])] \
+        == local["episode_results"]
