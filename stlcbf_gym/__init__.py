@@ -19,10 +19,20 @@ from .shield import SafetyFilter
 from .world import World
 from .wrappers import ShieldWrapper
 
-#: The folder of the shipped scenario and training files: the checkout's ``configs/`` in an
-#: editable install, the installed package ``stlcbf_gym.configs`` otherwise (pip unpacks
-#: wheels, so it is always a folder on disk).
-CONFIG_DIR = Path(str(resources.files(f"{__name__}.configs")))
+
+def _config_dir() -> Path:
+    """The folder of the shipped scenario and training files: the installed package
+    ``stlcbf_gym.configs`` (pip unpacks wheels, so a folder on disk), which an editable
+    install maps to the checkout's ``configs/``; a checkout put on ``sys.path`` without
+    installing has no such package, and its ``configs/`` is used directly."""
+    try:
+        return Path(str(resources.files(f"{__name__}.configs")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "configs"
+
+
+#: The shipped scenario and training files (:func:`_config_dir`).
+CONFIG_DIR = _config_dir()
 
 ENV_IDS = {
     "stlcbf_gym/TrainStation-v0": "train_station.yaml",
