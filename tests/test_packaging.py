@@ -129,3 +129,15 @@ def test_console_script_help(install):
     out = _run([install["bin"] / "stlcbf-soak", "--help"], cwd=install["elsewhere"])
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.startswith("usage: stlcbf-soak") and "--journal" in out.stdout
+
+
+def test_a_checkout_on_the_path_without_installing_reads_its_configs(tmp_path):
+    """No install at all (``-S``: no site hooks, so no editable finder): the checkout's
+    ``configs/`` is the config folder, and the ids make their envs."""
+    code = ("import sys; sys.path[:0] = sys.argv[1:]; import gymnasium as gym, stlcbf_gym; "
+            "[gym.make(i) for i in stlcbf_gym.ENV_IDS]; print(stlcbf_gym.__file__); print(stlcbf_gym.CONFIG_DIR)")
+    out = _run([sys.executable, "-S", "-c", code, REPO, *site.getsitepackages()], cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    package, config_dir = out.stdout.strip().splitlines()[-2:]
+    assert Path(package).resolve() == REPO / "stlcbf_gym" / "__init__.py"
+    assert Path(config_dir).resolve() == REPO / "configs"
