@@ -17,7 +17,7 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
 * ``shielded_batch_over_single_osqp`` and ``shielded_over_unshielded`` at N = 1024 (numpy);
 * ``fallback_cost_1pct``: the shield's time per call at N = 1024 with 1 % of the robots
   put at an obstacle's centre (every rung fails up to the emergency one) over the same
-  batch without them;
+  batch without them (the two calls alternate);
 * ``bytes_per_robot``: what one more robot adds to the peak memory traced (``tracemalloc``, numpy's
   buffers included) over building, resetting and stepping a shielded vector env: the slope of
   that peak between N = 8192 and N = 65,536 (a rung's temporaries are bounded by its chunk of
@@ -132,15 +132,16 @@ def fallback_cost(n: int, repeats: int) -> dict:
     falling = state.copy()
     some = rng.choice(n, max(1, n // 100), replace=False)
     falling[some, :2] = venv.world.obstacles(t)[0][some, 0]  # at the centre of their first obstacle
-    times, rungs = {}, {}
-    for name, s in (("none", state), ("1pct", falling)):
-        samples = []
-        for _ in range(repeats + 1):
+    samples: dict[str, list[float]] = {"none": [], "1pct": []}
+    rungs = {}
+    for call in range(repeats + 1):  # the two batches alternate; the first call of each warms up
+        for name, s in (("none", state), ("1pct", falling)):
             tic = time.perf_counter()
             _, report = shield(s, t, u_ref, activated)
-            samples.append(time.perf_counter() - tic)
-        times[name] = float(np.median(samples[1:]))
-        rungs[name] = np.bincount(report["ladder"], minlength=4).tolist()
+            if call:
+                samples[name].append(time.perf_counter() - tic)
+            rungs[name] = np.bincount(report["ladder"], minlength=4).tolist()
+    times = {name: float(np.median(v)) for name, v in samples.items()}
     return {"ratio": times["1pct"] / times["none"], "ms_none": times["none"] * 1e3, "ms_1pct": times["1pct"] * 1e3,
             "rungs_1pct": rungs["1pct"]}
 
