@@ -8,7 +8,8 @@ Writes ``results.csv``, ``results.md`` and ``mission_time_vs_satisfaction.png`` 
 interrupted sweep from Tune's state there. ``--address`` joins a running Ray cluster
 (``auto``, ``HOST:PORT``); without it Ray starts on this machine with ``--workers`` CPUs.
 At most ``--workers`` trials run at once. Needs the ray extra (``pip install
-'stlcbf_gym[ray]'``). Exit status: 0 done, 2 bad input, 130 interrupted (rerun to resume).
+'stlcbf_gym[ray]'``). Exit status: 0 done, 1 a trial failed, 2 bad input, 130
+interrupted (rerun to resume).
 """
 from __future__ import annotations
 
@@ -43,6 +44,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted: run the same command to resume from {out}", file=sys.stderr)
         return 130
+    except SweepError as err:  # a folder holding another sweep
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:  # a trial failed: its error, Tune's state kept for a resume
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     print((out / "results.md").read_text(), end="")
     print(f"{len(rows)} trials; wrote {out / 'results.csv'}, {out / 'results.md'}, "
           f"{out / 'mission_time_vs_satisfaction.png'}")

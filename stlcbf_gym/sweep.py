@@ -15,7 +15,10 @@ scenario's :class:`~stlcbf_gym.scenario.FilterSpec`), ``dt`` (s), and with
 ``controller: ppo`` also ``seed``, ``total_timesteps`` and ``ppo.<field>`` of the training
 config's :class:`~stlcbf_gym.rl.config.PPOSpec`. Every grid or choice value and both ends
 of a range are validated against the scenario and the training config before anything
-runs, so a bad value is one error naming the key.
+runs, so a bad value is one error naming the key. Each value is checked with the other
+keys at the files' values: a rule that ties two swept keys together (PPO's
+``batch_size <= n_steps``) is checked when the trial builds its config, and a trial that
+fails stops the sweep with its error (resumable once fixed).
 
 Each trial (:func:`run_trial`, one CPU) builds the scenario with its parameters, trains a
 PPO model first for ``controller: ppo`` (the training config's settings, one in-process
