@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED
+from .active_set3_numba import _min  # np.minimum's NaN rule, shared by both kernels
 
 
 def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -50,14 +51,6 @@ def _argmin(v):
         if v[j] < best:
             best, pick = v[j], j
     return pick
-
-
-@numba.njit(cache=True, nogil=True)
-def _min(a, b):
-    """``np.minimum``: NaN wins."""
-    if a != a or b != b:
-        return np.nan
-    return a if a <= b else b
 
 
 @numba.njit(cache=True, nogil=True)
