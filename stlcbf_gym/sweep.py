@@ -301,7 +301,9 @@ def run_sweep(config_path: str | Path, out: str | Path, workers: int = 2, addres
     return the rows (parameters, then metrics), sorted by parameters.
 
     ``address``: the Ray cluster to join (None: start Ray here with ``workers`` CPUs).
-    At most ``workers`` trials run at once.
+    At most ``workers`` trials run at once. Raises ``KeyboardInterrupt`` (after Tune has
+    saved its state) when a trial did not finish, e.g. on Ctrl-C: nothing is written then,
+    and the same call resumes.
     """
     from ray import tune
 
@@ -324,11 +326,13 @@ def run_sweep(config_path: str | Path, out: str | Path, workers: int = 2, addres
         tuner = tune.Tuner(trainable, param_space={k: d.to_tune() for k, d in config.search.items()},
                            tune_config=tune.TuneConfig(num_samples=config.samples, max_concurrent_trials=workers),
                            run_config=tune.RunConfig(name=config.name, storage_path=str(out / "tune"), verbose=0))
-    grid = tuner.fit()
+    grid = tuner.fit()  # on Ctrl-C Tune stops the trials at their last checkpoint and returns
     rows = []
     for result in grid:
-        if result.error is not None or not result.metrics or "satisfaction_rate" not in result.metrics:
+        if result.error is not None:
             raise RuntimeError(f"sweep {config.name}: trial {result.path} failed: {result.error}")
+        if (result.metrics or {}).get("episodes", 0) < config.episodes:
+            raise KeyboardInterrupt(f"sweep {config.name}: trial {result.path} did not finish")
         rows.append({**{k: result.config[k] for k in config.search}, **{k: result.metrics[k] for k in METRICS},
                      "episodes": result.metrics["episodes"]})
     rows.sort(key=lambda r: [r[k] for k in config.search])
