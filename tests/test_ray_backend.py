@@ -6,8 +6,8 @@ pool's episode for episode (the summary too, apart from timing fields and the ba
 name); a worker killed with ``kill -9`` mid-run has its episodes rerun, none lost and
 none counted twice (evaluate, and the soak, whose journal would show an episode twice);
 Ctrl-C cancels the running tasks and keeps the finished episodes;
-the soak's journal is written and resumed through Ray; a sweep on Ray Tune matches evaluate
-and resumes without rerunning its finished trials.
+the soak's journal is written and resumed through Ray; a sweep on Ray Tune resumes after
+Ctrl-C from its trials' checkpoints, matches evaluate, and reruns nothing once finished.
 """
 import csv
 import io
@@ -231,15 +231,38 @@ REACHABLE = SHORT_EXAMPLE1.replace("goal: [18.5, 3.0]", "goal: [7.5, 3.0]").repl
                                                                                   "name: reach_short")
 
 
-def test_a_sweep_on_the_cluster_matches_evaluate_and_resumes(cluster, tmp_path):
+def test_a_sweep_on_the_cluster_resumes_after_ctrl_c_and_matches_evaluate(cluster, tmp_path):
     address, env = cluster
+    episodes = 20  # enough that a trial is still running when Ctrl-C arrives
     (tmp_path / "reach.yaml").write_text(REACHABLE)
-    (tmp_path / "sweep.yaml").write_text("name: tiny\nscenario: reach.yaml\nepisodes: 2\nseed_start: 0\n"
+    (tmp_path / "sweep.yaml").write_text(f"name: tiny\nscenario: reach.yaml\nepisodes: {episodes}\nseed_start: 0\n"
                                          "checkpoint_every: 1\nsearch:\n  filter.b0: {grid: [0.3, 0.6]}\n")
     cmd = [sys.executable, str(ROOT / "agents" / "sweep.py"), "--config", str(tmp_path / "sweep.yaml"),
            "--out", str(tmp_path / "out"), "--address", address]
+    # Ctrl-C once a trial has checkpointed its first episode: exit 130, no table
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not list((tmp_path / "out").rglob("checkpoint_000000")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-3000:]
+    assert not (tmp_path / "out" / "results.csv").exists()
+    # the same command resumes each trial from a checkpoint it had reported (Tune may not
+    # have recorded the very last one when Ctrl-C came: that episode then runs again)
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
+    reports = sorted((tmp_path / "out" / "tune").rglob("result.json"))
+    assert len(reports) == 2
+    for path in reports:  # episodes reported: 1..k before Ctrl-C, then j+1..20 from checkpoint j <= k
+        counts = [json.loads(line)["episodes"] for line in path.read_text().splitlines()]
+        k = next((i for i in range(1, len(counts)) if counts[i] <= counts[i - 1]), len(counts))
+        before, after = counts[:k], counts[k:]
+        assert before == list(range(1, k + 1)), counts
+        if after:
+            assert after == list(range(after[0], episodes + 1)) and after[0] <= k + 1, counts
+        assert counts[-1] == episodes
     table = (tmp_path / "out" / "results.csv").read_text()
     rows = list(csv.DictReader(io.StringIO(table)))
     assert [float(r["filter.b0"]) for r in rows] == [0.3, 0.6]
@@ -247,7 +270,7 @@ def test_a_sweep_on_the_cluster_matches_evaluate_and_resumes(cluster, tmp_path):
     # the first trial, independently: evaluate on the scenario file with b0 = 0.3
     (tmp_path / "reach03.yaml").write_text(REACHABLE + "filter: {b0: 0.3}\n")
     done = subprocess.run([sys.executable, str(EVALUATE), "--config", str(tmp_path / "reach03.yaml"), "--episodes",
-                           "2", "--workers", "1", "--out", str(tmp_path / "eval"), "--no-progress"], cwd=ROOT,
+                           str(episodes), "--workers", "1", "--out", str(tmp_path / "eval"), "--no-progress"], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads((tmp_path / "eval" / "summary.json").read_text())
@@ -257,8 +280,7 @@ def test_a_sweep_on_the_cluster_matches_evaluate_and_resumes(cluster, tmp_path):
     for k in (1, 2, 3):
         assert float(rows[0][f"rung{k}_share"]) == pytest.approx(summary["ladder_counts"][str(k)] / summary["steps"],
                                                                  rel=1e-5, abs=1e-12)
-    # the same command again resumes: the finished trials are kept, nothing reruns
-    reports = sorted((tmp_path / "out" / "tune").rglob("result.json"))
+    # once more: the finished trials are kept, nothing reruns
     before = [p.read_text() for p in reports]
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
