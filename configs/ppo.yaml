@@ -1,7 +1,7 @@
 # PPO under the CBF-STL shield on the randomised train station (issue 3).
 #   python agents/train_ppo.py --config configs/ppo.yaml            # -> runs/ppo_train_station/
 #   python agents/train_ppo.py --config configs/ppo.yaml --no-shield  # -> runs/ppo_train_station_noshield/
-# Fields and ranges: TrainConfig, RewardSpec, PPOSpec in stlcbf_gym/rl.py. Relative paths
+# Fields and ranges: TrainConfig, RewardSpec, PPOSpec in stlcbf_gym/rl/config.py. Relative paths
 # are relative to this file.
 name: ppo_train_station
 scenario: train_station_random.yaml
@@ -13,7 +13,7 @@ n_envs: 2
 vec_env: subproc           # subproc (SB3 SubprocVecEnv) | dummy (one process)
 train_seeds: [0, 100000]   # [low, high) of the reset seeds; held out for evaluation: 100000-100199
 checkpoint_every: 50000    # env steps
-reward:                    # the RL reward's weights (stlcbf_gym/rl.py docstring), all >= 0
+reward:                    # the RL reward's weights (stlcbf_gym/rl/config.py, RewardSpec), all >= 0
   holding: 1.0             # per m of progress toward the next goal while waiting for its window
   time: 0.2                # per s while a task is active
   intervention: 1.0        # per (m/s of wheel rim speed changed by the shield) s

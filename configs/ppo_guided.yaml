@@ -2,7 +2,7 @@
 # batched vector env: configs/ppo_vector.yaml's rollout, normalisation and PPO, and its
 # reward plus the guided user's comfort term (reward.user).
 #   python agents/train_ppo.py --config configs/ppo_guided.yaml     # -> runs/ppo_guided/
-# Fields and ranges: TrainConfig, RewardSpec, PPOSpec in stlcbf_gym/rl.py. Relative paths
+# Fields and ranges: TrainConfig, RewardSpec, PPOSpec in stlcbf_gym/rl/config.py. Relative paths
 # are relative to this file.
 name: ppo_guided
 scenario: train_station_guided_random.yaml
@@ -14,7 +14,7 @@ n_envs: 64
 vec_env: vector            # vector (one batched env) | subproc (SB3 SubprocVecEnv) | dummy (one process)
 train_seeds: [0, 100000]   # [low, high) of the reset seeds; held out for evaluation: 100000-100199
 checkpoint_every: 50000    # env steps
-reward:                    # the RL reward's weights (stlcbf_gym/rl.py docstring), all >= 0
+reward:                    # the RL reward's weights (stlcbf_gym/rl/config.py, RewardSpec), all >= 0
   holding: 1.0             # per m of progress toward the next goal while waiting for its window
   time: 0.2                # per s while a task is active
   intervention: 1.0        # per (m/s of wheel rim speed changed by the shield) s
