@@ -705,7 +705,8 @@ def _print_summary(summary: dict) -> None:
           f"filter time median {_fmt(ft['median'])} us, p99 {_fmt(ft['p99'])} us")
     user = summary.get("user")
     if user is not None:  # the guided user (stlcbf_gym.user_evaluation)
-        print(f"guided user: in view {_fmt(user['mean_fov_fraction'])} of the steps (out of view by rung "
+        fov = user["mean_fov_fraction"]
+        print(f"guided user: in view on {_fmt(None if fov is None else 100 * fov)} % of the steps (out of view by rung "
               f"{user['out_of_view_steps_by_rung']}), distance min/mean/max {_fmt(user['min_distance'])}/"
               f"{_fmt(user['mean_distance'])}/{_fmt(user['max_distance'])} m, outside the band "
               f"{_fmt(user['mean_time_outside_band_s'])} s per episode, user collisions {user['user_collisions']}")
