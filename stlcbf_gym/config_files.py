@@ -17,12 +17,14 @@ a top level that is not a mapping.
 """
 from __future__ import annotations
 
+import difflib
 import os
 import reprlib
+import typing
 from pathlib import Path
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 MAX_ERRORS = 20  # lines of one message
 _REPR = reprlib.Repr()  # values in messages are shortened (a YAML alias bomb expands to GBs)
@@ -176,8 +178,36 @@ def field_path(loc) -> str:
     return path
 
 
-def format_validation_errors(err: ValidationError) -> str:
-    """One line per pydantic error: the field, the value given (shortened) and what is allowed."""
+def _models_in(annotation) -> list[type[BaseModel]]:
+    """The pydantic models an annotation can hold (through Optional, Union, list, dict, Annotated)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for arg in typing.get_args(annotation) for m in _models_in(arg)]
+
+
+def _fields_at(model: type[BaseModel], loc: tuple) -> list[str]:
+    """The field names of the section that ``loc`` (a pydantic error location without its
+    last part) points into, starting from ``model``; [] where that cannot be told."""
+    models = [model]
+    for part in loc:
+        if isinstance(part, int):
+            continue  # a list index: the same models
+        found = [m for m in models if part in m.model_fields]
+        if not found:
+            found = [m for m in models if part == m.__name__]  # a union member's tag in the location
+            if found:
+                models = found
+                continue
+            return []
+        models = [sub for m in found for sub in _models_in(m.model_fields[part].annotation)]
+    return sorted({name for m in models for name in m.model_fields})
+
+
+def format_validation_errors(err: ValidationError, model: type[BaseModel] | None = None) -> str:
+    """One line per pydantic error: the field, the value given (shortened) and what is allowed.
+
+    With ``model`` (the class that was validated), an unknown key also names the closest
+    allowed keys of its section (``did you mean 'stall_escape'?``) or lists them."""
     lines = []
     errors = err.errors()
     for e in errors[:MAX_ERRORS]:
@@ -188,6 +218,9 @@ def format_validation_errors(err: ValidationError) -> str:
         elif e["loc"][-1:] == ("[key]",):  # a bad mapping key: pydantic's loc holds it mangled
             parent = field_path(e["loc"][:-2])
             lines.append(f"  field '{parent}' has key {_REPR.repr(e['input'])}: {msg}{_yaml_bool_hint(e)}")
+        elif field and e["type"] == "extra_forbidden" and model is not None:
+            lines.append(f"  field '{field}' = {_REPR.repr(e['input'])}: {msg}"
+                         f"{_unknown_key_hint(model, e['loc'])}")
         elif field:
             lines.append(f"  field '{field}' = {_REPR.repr(e['input'])}: {msg}")
         else:
@@ -195,3 +228,14 @@ def format_validation_errors(err: ValidationError) -> str:
     if len(errors) > MAX_ERRORS:
         lines.append(f"  ... and {len(errors) - MAX_ERRORS} more")
     return "\n".join(lines)
+
+
+def _unknown_key_hint(model: type[BaseModel], loc: tuple) -> str:
+    """`` (did you mean 'x'?)`` for an unknown key at ``loc``, or the allowed keys."""
+    allowed = _fields_at(model, tuple(loc[:-1]))
+    if not allowed:
+        return ""
+    close = difflib.get_close_matches(str(loc[-1]), allowed, n=1, cutoff=0.6)
+    if close:
+        return f" (did you mean '{close[0]}'?)"
+    return " (allowed: " + ", ".join(allowed) + ")"

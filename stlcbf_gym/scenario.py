@@ -453,7 +453,7 @@ class Scenario(_Model):
         try:
             return cls.model_validate(data)
         except ValidationError as err:
-            raise ScenarioError(f"scenario {source}:\n" + format_validation_errors(err)) from None
+            raise ScenarioError(f"scenario {source}:\n" + format_validation_errors(err, cls)) from None
 
 
 def place_boxes(places: dict[str, Point], start_place: str | None, start_perturbation: float):

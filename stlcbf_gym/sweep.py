@@ -171,7 +171,7 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, dict]:
     try:
         config = SweepConfig.model_validate(data)
     except ValidationError as err:
-        raise SweepError(f"sweep config {str(path)!r}:\n" + format_validation_errors(err)) from None
+        raise SweepError(f"sweep config {str(path)!r}:\n" + format_validation_errors(err, SweepConfig)) from None
     settings = config.model_dump(mode="json")
     settings["scenario"] = str((path.parent / config.scenario).resolve())
     if config.ppo_config is not None:

@@ -254,3 +254,17 @@ def test_no_stray_files_from_bad_input(tmp_path):
     with pytest.raises(sg.ScenarioError):
         sg.load_scenario(path)
     assert os.listdir(tmp_path) == ["bad.yaml"]
+
+
+@pytest.mark.parametrize("path, hint", [
+    (("filter", "stall_escap"), "did you mean 'stall_escape'?"),          # a typo in a section
+    (("zonez",), "did you mean 'zones'?"),                                  # at the top level
+    (("obstacles", "static", 0, "radiu"), "did you mean 'radius'?"),       # inside a list item
+    (("robot", "zzzz"), "(allowed: "),                                      # nothing close: the section's keys
+])
+def test_an_unknown_key_names_the_closest_allowed_one(path, hint):
+    message = broken(lambda d: set_path(d, path, 1))
+    assert hint in message
+    if hint == "(allowed: ":  # the list is the robot section's own fields, exactly
+        listed = message.split("(allowed: ")[1].split(")")[0].split(", ")
+        assert set(listed) == set(sg.Scenario.model_fields["robot"].annotation.model_fields)

@@ -42,3 +42,16 @@ def test_an_empty_vecnormalize_is_a_named_error(raw_model, capsys):
         evaluate.parse_args(["--controller", "ppo", "--model", str(raw_model), "--vecnormalize", ""])
     assert exit_info.value.code == 2
     assert "--vecnormalize: must be a file path, got an empty string" in capsys.readouterr().err
+
+
+def test_no_vecnormalize_warns_when_statistics_sit_beside_the_model(raw_model, tmp_path, capsys):
+    """The statistics are there but ignored: the run goes on, with a warning naming the file."""
+    model = tmp_path / "m.zip"
+    model.write_bytes(raw_model.read_bytes())
+    beside = tmp_path / "m_vecnormalize.pkl"
+    beside.write_bytes(b"statistics")
+    code = evaluate.main(["--config", str(CONFIG), "--controller", "ppo", "--model", str(model),
+                          "--no-vecnormalize", "--episodes", "1", "--workers", "1", "--out", str(tmp_path / "out"),
+                          "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 0 and "warning" in err and str(beside) in err

@@ -186,6 +186,10 @@ def check_model(args) -> str | None:
     if not args.model.is_file():
         return f"--model {args.model} does not exist"
     if args.no_vecnormalize:
+        beside = vecnormalize_path(args.model)
+        if beside.is_file():
+            print(f"warning: --no-vecnormalize ignores {beside} beside the model: a model trained with "
+                  f"VecNormalize sees unnormalised observations and its results mean little", file=sys.stderr)
         return None
     if args.vecnormalize is None:
         args.vecnormalize = vecnormalize_path(args.model)

@@ -143,7 +143,7 @@ def load_train_config(path: str | Path, **overrides) -> tuple[TrainConfig, Path]
     try:
         config = TrainConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(f"training config {str(path)!r}:\n" + format_validation_errors(err)) from None
+        raise ConfigError(f"training config {str(path)!r}:\n" + format_validation_errors(err, TrainConfig)) from None
     scenario_path = Path(config.scenario)
     if not scenario_path.is_absolute():
         scenario_path = (path.parent / scenario_path).resolve()
