@@ -33,10 +33,10 @@ from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from ..core.generators import RobotGenerators
 from ..core.mission import BatchMission
 from ..core.observation import observe
 from ..core.robot import action_to_wheels_batch, step_batch, twist_batch
@@ -105,7 +105,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         self._entry_main = np.array([entry.main for entry in self.mission.entries])
         self.state = np.zeros((n, 3))
         self.step_index = np.zeros(n, dtype=np.int64)
-        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
+        self._generators = RobotGenerators(n)  # sub-env i's StationEnv.np_random, kept as its state
         self.episode_seeds = episode_seeds
         self._episodes = np.zeros(n, dtype=np.int64)  # episodes started, per sub-env
         self._activated = np.zeros((n, self.mission.T), dtype=bool)
@@ -132,9 +132,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
             seeds = list(seed)
             if len(seeds) != n:
                 raise ValueError(f"seed must be an int, None or a list of {n} seeds, got {len(seeds)}")
-        for i, s in enumerate(seeds):
-            if s is not None or not self._started:
-                self._rngs[i] = seeding.np_random(s)[0]
+        fresh = [i for i, s in enumerate(seeds) if s is not None or not self._started]
+        self._generators.seed(fresh, [seeds[i] for i in fresh])
         self._started = True
         self._reset(np.arange(n))
         obs = self._observe()
@@ -233,14 +232,13 @@ class StationVectorEnv(gym.vector.VectorEnv):
         """Start new episodes for sub-envs ``index`` (k,), drawing from their generators
         in the single env's order: the layout, then the start perturbation."""
         if self.episode_seeds is not None:
-            for i in index:
-                self._rngs[i] = seeding.np_random(int(self.episode_seeds(int(i), int(self._episodes[i]))))[0]
+            self._generators.seed(index, [int(self.episode_seeds(int(i), int(self._episodes[i]))) for i in index])
         self._episodes[index] += 1
-        rngs = [self._rngs[i] for i in index]
-        self.world.reset(index, rngs)
-        self.state[index] = self.world.start_states(index, rngs)
-        if self.world.user is not None:
-            self.world.user.reset(index, self.state[index], rngs)
+        for chunk, rngs in self._generators.drawing(index):
+            self.world.reset(chunk, rngs)
+            self.state[chunk] = self.world.start_states(chunk, rngs)
+            if self.world.user is not None:
+                self.world.user.reset(chunk, self.state[chunk], rngs)
         self.step_index[index] = 0
         if self.render_mode is not None and self.render_index in index:
             self._trail = [self.state[self.render_index, :2].copy()]
