@@ -3,13 +3,17 @@ import numpy as np
 import pytest
 
 from stlcbf_gym import OmniRobot
+from stlcbf_gym.core import rows as rows_module
 from stlcbf_gym.core.rows import BatchRows
 from stlcbf_gym.shield.constraints import ConstraintSet
 
 ARGS = (OmniRobot(), 32, 5, (0.0, 20.0, 0.0, 10.0), 1.0, 2.0, 2.0, 0.05)
 
 
-def test_rows_of_every_robot_equal_the_single_robot_rows():
+@pytest.mark.parametrize("chunk, order", [(None, "indices"), (5, "indices"), (5, "all"), (5, "shuffled")])
+def test_rows_of_every_robot_equal_the_single_robot_rows(chunk, order, monkeypatch):
+    if chunk is not None:  # rows formed over several chunks, the last one short
+        monkeypatch.setattr(rows_module, "CHUNK", chunk)
     rng = np.random.default_rng(0)
     n, M = 64, ARGS[2]
     rows, single = BatchRows(n, *ARGS), ConstraintSet(*ARGS)
@@ -22,8 +26,9 @@ def test_rows_of_every_robot_equal_the_single_robot_rows():
     pos[3, 2] = p[3]  # a robot at an obstacle's centre
     vel, radius = rng.normal(size=(n, M, 2)), rng.uniform(0.2, 0.5, (n, M))
     keep_out2 = (ARGS[0].body_radius + radius + ARGS[7]) ** 2
-    every = np.arange(n)
-    rows.update(every, p, theta, b, db_dp, db_dt, v_max, pos, vel, keep_out2, margin)
+    robots = {"indices": np.arange(n), "all": slice(None), "shuffled": rng.permutation(n)}[order]
+    j = np.arange(n)[robots]  # robot j[i] gets the i-th entry of each array
+    rows.update(robots, p[j], theta[j], b[j], db_dp[j], db_dt[j], v_max[j], pos[j], vel[j], keep_out2[j], margin[j])
     for i in range(n):
         single.update(p[i], theta[i], b[i], db_dp[i], db_dt[i], v_max[i], pos[i], vel[i], radius[i], stl_margin=margin[i])
         np.testing.assert_allclose(rows.A[i], single.A, rtol=0, atol=1e-13)

@@ -15,12 +15,17 @@ from ..shield.constraints import NO_BOUND, ConstraintSet
 from .user import UserRows, user_rows
 
 
+#: robots whose rows are formed at once (the normals and g(theta) that form ``A`` live per chunk)
+CHUNK = 4096
+
+
 class BatchRows:
     """Preallocated ``A`` (N, m, 3) and hard bounds ``lower, upper`` (N, m) of N robots.
 
     The layout (``stl``, ``speed``, ``obstacle``, ``wall``, ``wheel`` slices), the fixed
     normals and the speed scale are those of a :class:`ConstraintSet` built with the same
-    arguments (it is kept as ``template``).
+    arguments (it is kept as ``template``). The row normals and g(theta), needed only to
+    form ``A``, are not kept: :meth:`update` forms them for :data:`CHUNK` robots at a time.
 
     Args:
         n: robots. The rest as :class:`ConstraintSet`.
@@ -34,11 +39,12 @@ class BatchRows:
         self.stl, self.speed, self.obstacle, self.wall, self.wheel = t.stl, t.speed, t.obstacle, t.wall, t.wheel
         self.user, self.user_rows = t.user, user
         self.n_planar, self.m = t.n_planar, t.m
-        self.N = np.repeat(t.N[None], n, axis=0)          # (N, n_planar, 2) row normals
         self.A = np.repeat(t.A[None], n, axis=0)          # (N, m, 3)
         self.lower = np.repeat(t.lower[None], n, axis=0)  # (N, m)
         self.upper = np.repeat(t.upper[None], n, axis=0)
-        self.G = np.repeat(t.G[None], n, axis=0)          # (N, 2, 3) planar rows of g(theta)
+        # scratch for one chunk: the planar rows' normals (k, n_planar, 2) and g(theta)'s planar rows (k, 2, 3)
+        self._N = np.repeat(t.N[None], min(n, CHUNK), axis=0)
+        self._G = np.empty((min(n, CHUNK), 2, 3))
         self.h_obstacles = np.zeros((n, n_obstacles))     # (N, M) m^2
         self.h_user = np.zeros((n, t.user.stop - t.user.start))  # (N, 5) m, m^2 (no user: (N, 0))
         self._G0 = t._G0
@@ -55,13 +61,27 @@ class BatchRows:
         keep_out2 (k, M) = (L + r_o + margin)^2 m^2, stl_margin (k,) m/s; with user rows
         the users' user_position (k, 2) m and user_velocity (k, 2) m/s.
         """
+        k = len(p)
+        if isinstance(robots, slice) and k != self.n:
+            robots = np.arange(self.n)[robots]
+        for start in range(0, k, CHUNK):
+            part = slice(start, min(start + CHUNK, k))
+            rows = part if isinstance(robots, slice) else robots[part]
+            user = (None, None) if user_position is None else (user_position[part], user_velocity[part])
+            self._update_chunk(rows, p[part], theta[part], b[part], db_dp[part], db_dt[part], v_max[part],
+                               obs_pos[part], obs_vel[part], keep_out2[part], stl_margin[part], *user)
+
+    def _update_chunk(self, robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_out2, stl_margin,
+                      user_position, user_velocity) -> None:
+        """:meth:`update` for at most :data:`CHUNK` robots ``robots`` (a slice or indices)."""
         t = self.template
         c, s = np.cos(theta), np.sin(theta)
-        G = self.G[robots]  # (k, 2, 3): G(theta) = Rot(theta) G(0), row by row
+        G = self._G[: len(p)]  # (k, 2, 3): G(theta) = Rot(theta) G(0), row by row
         g0x, g0y = self._G0
         np.subtract(c[:, None] * g0x, s[:, None] * g0y, out=G[:, 0])
         np.add(s[:, None] * g0x, c[:, None] * g0y, out=G[:, 1])
-        N, lower = self.N[robots], self.lower[robots]  # views for a slice, copies for indices
+        N = self._N[: len(p)]  # the fixed normals stay; the STL and obstacle rows' are written below
+        lower = self.lower[robots]  # a view for a slice, a copy for indices
         on = b < np.inf
         N[:, 0] = np.where(on[:, None], db_dp, 0.0)
         lower[:, 0] = np.where(on, -t.k_alpha * np.where(on, b, 0.0) - db_dt + stl_margin, -NO_BOUND)
@@ -85,7 +105,7 @@ class BatchRows:
         walls = lower[:, t.wall]
         walls[:, 0], walls[:, 1], walls[:, 2], walls[:, 3] = k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y)
         if not isinstance(robots, slice):
-            self.G[robots], self.N[robots], self.lower[robots] = G, N, lower
+            self.lower[robots] = lower
         self.A[robots, : self.n_planar] = N @ G
         if self.user_rows is not None:
             k, m_user = len(p), self.user.stop - self.user.start
