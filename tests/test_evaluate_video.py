@@ -6,7 +6,7 @@ import yaml
 
 from stlcbf_gym.cli import evaluate
 
-from conftest import minimal_dict
+from helpers import minimal_dict
 
 imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the video extra is not installed")
 
