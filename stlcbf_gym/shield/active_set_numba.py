@@ -1,12 +1,14 @@
-"""The CPU kernel of :func:`~stlcbf_gym.shield.active_set.solve_batch`: the same dual
-active-set method (Goldfarb & Idnani, a fresh QR of the active normals each iteration),
+"""The CPU kernel of :func:`~stlcbf_gym.shield.active_set.solve_batch`: the same
+dual active-set method (Goldfarb & Idnani, a fresh QR of the active normals each iteration),
 compiled by numba, one problem at a time.
 
 :mod:`~stlcbf_gym.shield.active_set` is the algorithm, as array code over the batch; this
-module runs the same steps in the same order as scalar loops over the problems, with the
-same LAPACK calls (``qr``, ``solve``) on each problem's small matrices. It exists for the
-per-call cost alone: the array code takes ~50 array operations an iteration whatever the
-batch, which is most of a rung's time when a few robots fall back. The shield's slack
+module runs the same steps in the same order as scalar loops over the problems. The QR
+(Householder, LAPACK's convention) and the triangular solves are loops on the active
+columns alone, not LAPACK calls: on n <= ~12 unknowns a call costs more than its flops, and
+the array code's padded (n, n) factors give the same Q_1, R_1 to rounding. It exists for
+the per-call cost alone: the array code takes ~50 array operations an iteration whatever
+the batch, which is most of a rung's time when a few robots fall back. The shield's slack
 rungs call it (``solve_batch(..., compiled=True)``); ``tests/test_active_set.py`` checks it
 against the array code and quadprog.
 """
@@ -77,7 +79,12 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
     u = np.empty(n)
     act = np.empty(n, dtype=np.int64)
     in_set = np.empty(2 * m, dtype=np.bool_)
-    normals = np.empty((n, n))  # columns: the active normals
+    normals = np.empty((n, n))  # columns: the active normals (overwritten by the QR)
+    Q = np.empty((n, n))
+    R = np.empty((n, n))
+    v = np.empty(n)
+    mult = np.empty(n)
+    r = np.empty(n)
     b_A = np.empty(n)
     n_p = np.empty(n)
     w = np.empty(n)
@@ -122,34 +129,29 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
             for slot in range(n):
                 if act[slot] >= 0:
                     count += 1
-            # QR of the active normals as columns; the identity in place of empty slots in R
-            for slot in range(n):
+            # QR of the active normals as columns (the leading slots): Q_1 (n, count), R_1 (count, count)
+            for slot in range(count):
                 for c in range(n):
-                    normals[c, slot] = _normal(A_t, act[slot], c, m) if act[slot] >= 0 else 0.0
-            Q, R = np.linalg.qr(normals)
-            for r_ in range(n):
-                for c in range(n):
-                    if not (act[r_] >= 0 and act[c] >= 0):
-                        R[r_, c] = 1.0 if r_ == c else 0.0
+                    normals[c, slot] = _normal(A_t, act[slot], c, m)
+            _thin_qr(normals, count, Q, R)
             fresh = p < 0
             if fresh:  # the minimiser on the active rows as equalities, and its multipliers
-                for slot in range(n):
-                    b_A[slot] = b[act[slot]] if act[slot] >= 0 else 0.0
-                v = np.linalg.solve(R.T.copy(), b_A)
-                for slot in range(n):
-                    if act[slot] >= 0:
-                        acc = 0.0
-                        for c in range(n):
-                            acc += Q[c, slot] * x0[c]
-                        v[slot] -= acc
-                mult = np.linalg.solve(R, v)
+                for slot in range(count):
+                    b_A[slot] = b[act[slot]]
+                _solve_lower_transposed(R, count, b_A, v)
+                for slot in range(count):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += Q[c, slot] * x0[c]
+                    v[slot] -= acc
+                _solve_upper(R, count, v, mult)
                 for c in range(n):
                     acc = 0.0
-                    for k in range(n):
+                    for k in range(count):
                         acc += Q[c, k] * v[k]
                     x[c] = x0[c] + acc
                 for slot in range(n):
-                    u[slot] = _max0(mult[slot])
+                    u[slot] = _max0(mult[slot]) if slot < count else 0.0
             xx = 0.0
             for c in range(n):
                 xx += x[c] * x[c]
@@ -173,18 +175,17 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
 
             for c in range(n):
                 n_p[c] = _normal(A_t, p, c, m)
-            for slot in range(n):
+            for slot in range(count):
                 acc = 0.0
-                if act[slot] >= 0:
-                    for c in range(n):
-                        acc += Q[c, slot] * n_p[c]
+                for c in range(n):
+                    acc += Q[c, slot] * n_p[c]
                 w[slot] = acc
             for c in range(n):
                 acc = 0.0
-                for k in range(n):
+                for k in range(count):
                     acc += Q[c, k] * w[k]
                 z[c] = n_p[c] - acc
-            r = np.linalg.solve(R, w)
+            _solve_upper(R, count, w, r)
             zz = 0.0
             nn = 0.0
             for c in range(n):
@@ -265,3 +266,84 @@ def _objective(Hi, f, out_x, out_obj, i):
         quad += out_x[i, c] * acc
         lin += f[i, c] * out_x[i, c]
     out_obj[i] = 0.5 * quad + lin
+
+
+@numba.njit(cache=True, nogil=True)
+def _thin_qr(V, k, Q, R):
+    """Householder QR of the first k columns of V (n, n), ``V[:, :k] = Q_1 R_1``: Q_1 into
+    ``Q[:, :k]`` (orthonormal columns), R_1 into ``R[:k, :k]`` (upper triangular, diagonal
+    of LAPACK's sign: opposite to the pivot's). V is overwritten by the reflectors. In
+    loops rather than LAPACK's ``geqrf``/``orgqr``: on a few columns a call costs more
+    than the flops."""
+    n = V.shape[0]
+    for j in range(k):
+        sq = 0.0
+        for c in range(j + 1, n):
+            sq += V[c, j] * V[c, j]
+        pivot = V[j, j]
+        norm = math.sqrt(pivot * pivot + sq)
+        for c in range(j):
+            R[c, j] = V[c, j]
+        for c in range(j + 1, k):
+            R[c, j] = 0.0
+        if sq == 0.0:  # nothing below the pivot: no reflection (LAPACK's tau = 0)
+            R[j, j] = pivot
+            V[j, j] = 0.0  # marks the identity reflector for Q
+            continue
+        beta = -norm if pivot >= 0.0 else norm
+        R[j, j] = beta
+        # the reflector I - 2 v v' / (v'v), v = V[j:, j] - beta e_1, kept in V[j:, j]
+        V[j, j] = pivot - beta
+        vv = V[j, j] * V[j, j] + sq
+        for col in range(j + 1, k):
+            acc = 0.0
+            for c in range(j, n):
+                acc += V[c, j] * V[c, col]
+            scale = 2.0 * acc / vv
+            for c in range(j, n):
+                V[c, col] -= scale * V[c, j]
+    for c in range(n):
+        for col in range(k):
+            Q[c, col] = 1.0 if c == col else 0.0
+    for j in range(k - 1, -1, -1):
+        vv = 0.0
+        for c in range(j, n):
+            vv += V[c, j] * V[c, j]
+        if vv == 0.0:
+            continue
+        for col in range(j, k):
+            acc = 0.0
+            for c in range(j, n):
+                acc += V[c, j] * Q[c, col]
+            scale = 2.0 * acc / vv
+            for c in range(j, n):
+                Q[c, col] -= scale * V[c, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_upper(R, k, rhs, out):
+    """``out[:k] = R_1^{-1} rhs[:k]`` by back substitution (R_1 = ``R[:k, :k]``, upper
+    triangular); ``out[k:] = 0``, as a solve with the identity in the empty slots."""
+    n = out.shape[0]
+    for slot in range(n - 1, -1, -1):
+        if slot >= k:
+            out[slot] = 0.0
+            continue
+        acc = rhs[slot]
+        for c in range(slot + 1, k):
+            acc -= R[slot, c] * out[c]
+        out[slot] = acc / R[slot, slot]
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_lower_transposed(R, k, rhs, out):
+    """``out[:k] = R_1^{-T} rhs[:k]`` by forward substitution; ``out[k:] = 0``."""
+    n = out.shape[0]
+    for slot in range(n):
+        if slot >= k:
+            out[slot] = 0.0
+            continue
+        acc = rhs[slot]
+        for c in range(slot):
+            acc -= R[c, slot] * out[c]
+        out[slot] = acc / R[slot, slot]
