@@ -6,7 +6,7 @@ from qp_helpers import (TOL, assert_kkt, contradictory_batch, random_batch, refe
                         solve_with_a_bad_argument)
 
 from stlcbf_gym.shield.active_set import (
-    INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, solve, solve_batch,
+    INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, factor, solve, solve_batch, solve_factored,
 )
 
 
@@ -258,6 +258,29 @@ def test_iteration_limit_is_reported():
 def test_bad_input_is_named(change, message):
     with pytest.raises(ValueError, match=message):
         solve_with_a_bad_argument(solve_batch, change)
+
+
+@pytest.mark.parametrize("H, message", [
+    (-np.eye(3), "H must be positive definite"),
+    (np.zeros((3, 2)), r"H must have shape \(n, n\) or \(N, n, n\)"),
+    (np.array([[1.0, 0.5], [0.0, 1.0]]), "H must be symmetric"),
+    (np.diag([1.0, np.inf]), "H must be finite"),
+    ("identity", "H must be a numeric array"),
+])
+def test_factor_names_a_bad_metric(H, message):
+    with pytest.raises(ValueError, match=message):
+        factor(H)
+
+
+def test_a_factored_metric_solves_as_solve_batch():
+    """solve_factored (no input checks, the shield's entry) on a shared and a per-problem H."""
+    rng = np.random.default_rng(3)
+    H, f, A, lo, hi = random_batch(rng, 20, 4, 12)
+    for metric in (H, np.stack([H * (1 + i) for i in range(20)])):
+        direct = solve_factored(factor(metric), f, A, lo, hi)
+        array = solve_batch(metric, f, A, lo, hi)
+        np.testing.assert_array_equal(direct.status, array.status)
+        np.testing.assert_allclose(direct.x, array.x, rtol=0, atol=1e-9)
 
 
 def emergency_batch(rng, N=30, k=30, m_z=40):

@@ -127,15 +127,9 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
 
-    try:
-        L = np.linalg.cholesky(H)
-    except np.linalg.LinAlgError:
-        raise ValueError("H must be positive definite (the QP strictly convex)") from None
-    L_inv = np.linalg.inv(L)                                      # (n, n) or (N, n, n)
+    L_inv = _inverse_cholesky(H)                                  # (n, n) or (N, n, n)
     if compiled:
-        from . import active_set_numba  # numba compiles on first use
-
-        return ActiveSetResult(*active_set_numba.solve(L_inv, H, f, A, lo, hi, tol, max_iter))
+        return solve_factored((H, L_inv), f, A, lo, hi, tol, max_iter)
     L_inv_t = np.swapaxes(L_inv, -1, -2)
     # (N, m, n): the rows in x~ = L' x (one (N m, n) product for a shared H: numpy's
     # broadcast matmul over a stack is ~7x slower)
@@ -249,6 +243,46 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = No
     return ActiveSetResult(out_x, out_status, out_iter, objective, multipliers, active)
 
 
+def factor(H) -> tuple[np.ndarray, np.ndarray]:
+    """A metric H (n, n) or (N, n, n) checked and factored once, for a caller that solves
+    many batches with it (:func:`solve_factored`): ``(H, L^{-1})``, float arrays of H's
+    shape (``ValueError`` unless H is finite, symmetric and positive definite)."""
+    try:
+        H = np.asarray(H, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"H must be a numeric array, got {type(H).__name__} {H!r:.80}") from None
+    if H.ndim not in (2, 3) or H.shape[-1] != H.shape[-2] or H.shape[-1] < 1:
+        raise ValueError(f"H must have shape (n, n) or (N, n, n) with n >= 1, got {H.shape}")
+    _check_metric(H)
+    return H, _inverse_cholesky(H)
+
+
+def solve_factored(factor: tuple[np.ndarray, np.ndarray], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+    """:func:`solve_batch` by the compiled kernel, without its input checks: for a caller
+    that builds the problems itself and vouches for them (the shield's slack rungs, every
+    step), where the checks would cost more than the few solves.
+
+    factor: :func:`factor`'s, for H (n, n) or (N, n, n). f (N, n), A (N, m, n) finite
+    float64; lo, hi (N, m) float64 without NaN. tol > 0; max_iter default ``4 (n + m)``.
+    """
+    from . import active_set_numba  # numba compiles on first use
+
+    H, L_inv = factor
+    n, m = A.shape[2], A.shape[1]
+    return ActiveSetResult(*active_set_numba.solve(L_inv, H, f, A, lo, hi, tol,
+                                                   4 * (n + m) if max_iter is None else max_iter))
+
+
+def _inverse_cholesky(H):
+    """``L^{-1}`` of ``H = L L'`` (..., n, n); ``ValueError`` unless H is positive definite."""
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        raise ValueError("H must be positive definite (the QP strictly convex)") from None
+    return np.linalg.inv(L)
+
+
 def _matvec(M, v):
     """(..., n, k) @ (..., k) -> (..., n)."""
     return (M @ v[..., None])[..., 0]
@@ -311,9 +345,16 @@ def _checked(H, f, A, lo, hi):
             raise ValueError(f"{name} must not contain NaN (use +-inf or +-1e30 for no bound)")
     if H.shape not in ((n, n), (N, n, n)):
         raise ValueError(f"H must have shape (n, n) = ({n}, {n}) or (N, n, n) = ({N}, {n}, {n}), got {H.shape}")
-    for name, v in (("H", H), ("f", f), ("A", A)):
+    for name, v in (("f", f), ("A", A)):
         if not np.isfinite(v).all():
             raise ValueError(f"{name} must be finite (no NaN or inf)")
+    _check_metric(H)
+    return H, f, A, lo, hi
+
+
+def _check_metric(H):
+    """``ValueError`` unless H (..., n, n) is finite and symmetric (to 1e-12 relative)."""
+    if not np.isfinite(H).all():
+        raise ValueError("H must be finite (no NaN or inf)")
     if np.any(np.abs(H - np.swapaxes(H, -1, -2)) > 1e-12 * np.max(np.abs(H), initial=0.0)):
         raise ValueError("H must be symmetric (to 1e-12 relative)")
-    return H, f, A, lo, hi
