@@ -7,7 +7,7 @@ import torch
 from qp_helpers import assert_kkt, contradictory_batch, random_batch, reference, sliver, solve_with_a_bad_argument
 
 from stlcbf_gym.shield.active_set import INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, solve_batch
-from stlcbf_gym.shield.active_set3 import solve_batch3
+from stlcbf_gym.shield.active_set3 import factor3, solve_batch3, solve_factored3
 
 OBJECTIVE = 1e-9  # relative agreement of objectives, max(1, |objective|)
 
@@ -341,13 +341,13 @@ def test_compiled_kernel_on_the_shields_own_qps_matches_the_array_code_and_quadp
     from stlcbf_gym.shield import active_set3
 
     posed = []
-    solve = active_set3.solve_batch3
+    solve = active_set3.solve_factored3
 
-    def record(H, f, A, lo, hi, **kwargs):
-        posed.append((np.array(H), np.array(f), np.array(A), np.array(lo), np.array(hi)))
-        return solve(H, f, A, lo, hi, **kwargs)
+    def record(factor, f, A, lo, hi, *args):
+        posed.append((np.array(factor[0]), np.array(f), np.array(A), np.array(lo), np.array(hi)))
+        return solve(factor, f, A, lo, hi, *args)
 
-    monkeypatch.setattr(active_set3, "solve_batch3", record)
+    monkeypatch.setattr(active_set3, "solve_factored3", record)
     venv = StationVectorEnv(16, CONFIG_DIR / "train_station_random.yaml", shield="adaptive")
     venv.reset(seed=5)
     rng = np.random.default_rng(5)
@@ -366,3 +366,22 @@ def test_compiled_kernel_on_the_shields_own_qps_matches_the_array_code_and_quadp
             assert abs(result.objective[i] - obj) <= 1e-6 * max(1.0, abs(obj)), i
             compared += 1
     assert compared >= 0.9 * len(f)
+
+
+@pytest.mark.parametrize("metric", ["2I", "dense", "per problem"])
+def test_a_metric_factored_once_gives_solve_batch3s_answers(metric):
+    """solve_factored3 (the shield's entry, no input checks) is solve_batch3's compiled path."""
+    rng = np.random.default_rng(7)
+    H = metrics(metric, rng)
+    f, A, lo, hi, _ = shield_like_batch(rng, 240, 46, H)
+    mine, checked = solve_factored3(factor3(H), f, A, lo, hi), solve_batch3(H, f, A, lo, hi)
+    for field in ("x", "status", "iterations", "objective", "multipliers", "active"):
+        np.testing.assert_array_equal(getattr(mine, field), getattr(checked, field))
+
+
+@pytest.mark.parametrize("H, message", [(np.diag([1.0, -1.0, 1.0]), "positive definite"),
+                                        (np.array([[2.0, 1.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 2.0]]), "symmetric"),
+                                        (np.eye(2), r"H must have shape \(3, 3\)")])
+def test_factor3_refuses_a_bad_metric(H, message):
+    with pytest.raises(ValueError, match=message):
+        factor3(H)

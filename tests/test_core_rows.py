@@ -3,17 +3,14 @@ import numpy as np
 import pytest
 
 from stlcbf_gym import OmniRobot
-from stlcbf_gym.core import rows as rows_module
 from stlcbf_gym.core.rows import BatchRows
 from stlcbf_gym.shield.constraints import ConstraintSet
 
 ARGS = (OmniRobot(), 32, 5, (0.0, 20.0, 0.0, 10.0), 1.0, 2.0, 2.0, 0.05)
 
 
-@pytest.mark.parametrize("chunk, order", [(None, "indices"), (5, "indices"), (5, "all"), (5, "shuffled")])
-def test_rows_of_every_robot_equal_the_single_robot_rows(chunk, order, monkeypatch):
-    if chunk is not None:  # rows formed over several chunks, the last one short
-        monkeypatch.setattr(rows_module, "CHUNK", chunk)
+@pytest.mark.parametrize("order", ["indices", "all", "shuffled"])
+def test_rows_of_every_robot_equal_the_single_robot_rows(order):
     rng = np.random.default_rng(0)
     n, M = 64, ARGS[2]
     rows, single = BatchRows(n, *ARGS), ConstraintSet(*ARGS)

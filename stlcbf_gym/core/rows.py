@@ -7,6 +7,8 @@ wheels (3), in physical units (m/s; wheel rows rad/s).
 """
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -15,17 +17,14 @@ from ..shield.constraints import NO_BOUND, ConstraintSet
 from .user import UserRows, user_rows
 
 
-#: robots whose rows are formed at once (the normals and g(theta) that form ``A`` live per chunk)
-CHUNK = 4096
-
-
 class BatchRows:
     """Preallocated ``A`` (N, m, 3) and hard bounds ``lower, upper`` (N, m) of N robots.
 
     The layout (``stl``, ``speed``, ``obstacle``, ``wall``, ``wheel`` slices), the fixed
     normals and the speed scale are those of a :class:`ConstraintSet` built with the same
-    arguments (it is kept as ``template``). The row normals and g(theta), needed only to
-    form ``A``, are not kept: :meth:`update` forms them for :data:`CHUNK` robots at a time.
+    arguments (it is kept as ``template``). :meth:`update` forms the rows in one compiled
+    pass per robot (no (N, m) temporaries), with the single robot's formulas and order of
+    operations.
 
     Args:
         n: robots. The rest as :class:`ConstraintSet`.
@@ -42,76 +41,38 @@ class BatchRows:
         self.A = np.repeat(t.A[None], n, axis=0)          # (N, m, 3)
         self.lower = np.repeat(t.lower[None], n, axis=0)  # (N, m)
         self.upper = np.repeat(t.upper[None], n, axis=0)
-        # scratch for one chunk: the planar rows' normals (k, n_planar, 2) and g(theta)'s planar rows (k, 2, 3)
-        self._N = np.repeat(t.N[None], min(n, CHUNK), axis=0)
-        self._G = np.empty((min(n, CHUNK), 2, 3))
         self.h_obstacles = np.zeros((n, n_obstacles))     # (N, M) m^2
         self.h_user = np.zeros((n, t.user.stop - t.user.start))  # (N, 5) m, m^2 (no user: (N, 0))
-        self._G0 = t._G0
+        # the kernel's constants: fixed normals (n_planar, 2), G(0)'s planar rows (2, 3),
+        # gains (k_alpha, k_obstacle, -k_wall, speed scale) and the walls' inner bounds (4,) m
+        self._normals = np.ascontiguousarray(t.N)
+        self._G0 = np.ascontiguousarray(t._G0)
+        self._gains = np.array([t.k_alpha, t.k_obstacle, -t.k_wall, t.speed_scale])
+        self._walls = np.array(t._walls)
 
     def update(self, robots: np.ndarray | slice, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
                db_dt: np.ndarray, v_max: np.ndarray, obs_pos: np.ndarray, obs_vel: np.ndarray,
                keep_out2: np.ndarray, stl_margin: np.ndarray, user_position: np.ndarray | None = None,
                user_velocity: np.ndarray | None = None) -> None:
-        """Fill the rows of the robots ``robots`` (k,) int, or ``slice(None)`` for all
-        (then in place), from their arrays (leading k).
+        """Fill the rows of the robots ``robots`` (k,) int, or ``slice(None)`` for all, from
+        their arrays (leading k; robot ``robots[i]`` gets entry i).
 
         p (k, 2) m, theta (k,) rad, b (k,) m (+inf: STL row off), db_dp (k, 2),
         db_dt (k,) m/s, v_max (k,) m/s, obs_pos (k, M, 2) m, obs_vel (k, M, 2) m/s,
         keep_out2 (k, M) = (L + r_o + margin)^2 m^2, stl_margin (k,) m/s; with user rows
         the users' user_position (k, 2) m and user_velocity (k, 2) m/s.
         """
-        k = len(p)
-        if isinstance(robots, slice) and k != self.n:
-            robots = np.arange(self.n)[robots]
-        for start in range(0, k, CHUNK):
-            part = slice(start, min(start + CHUNK, k))
-            rows = part if isinstance(robots, slice) else robots[part]
-            user = (None, None) if user_position is None else (user_position[part], user_velocity[part])
-            self._update_chunk(rows, p[part], theta[part], b[part], db_dp[part], db_dt[part], v_max[part],
-                               obs_pos[part], obs_vel[part], keep_out2[part], stl_margin[part], *user)
-
-    def _update_chunk(self, robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_out2, stl_margin,
-                      user_position, user_velocity) -> None:
-        """:meth:`update` for at most :data:`CHUNK` robots ``robots`` (a slice or indices)."""
+        index = np.arange(self.n)[robots] if isinstance(robots, slice) else np.asarray(robots, dtype=np.int64)
+        f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
         t = self.template
-        c, s = np.cos(theta), np.sin(theta)
-        G = self._G[: len(p)]  # (k, 2, 3): G(theta) = Rot(theta) G(0), row by row
-        g0x, g0y = self._G0
-        np.subtract(c[:, None] * g0x, s[:, None] * g0y, out=G[:, 0])
-        np.add(s[:, None] * g0x, c[:, None] * g0y, out=G[:, 1])
-        N = self._N[: len(p)]  # the fixed normals stay; the STL and obstacle rows' are written below
-        lower = self.lower[robots]  # a view for a slice, a copy for indices
-        on = b < np.inf
-        N[:, 0] = np.where(on[:, None], db_dp, 0.0)
-        lower[:, 0] = np.where(on, -t.k_alpha * np.where(on, b, 0.0) - db_dt + stl_margin, -NO_BOUND)
-        self.upper[robots, t.speed] = (v_max * t.speed_scale)[:, None]
-        if t.n_obstacles:
-            d = p[:, None, :] - obs_pos                                      # (k, M, 2)
-            dist = np.hypot(d[..., 0], d[..., 1])
-            centre = dist < 1e-12  # at an obstacle's centre any unit normal will do (the row is infeasible)
-            if centre.any():
-                d = np.where(centre[..., None], np.array([1e-12, 0.0]), d)
-                dist = np.maximum(dist, 1e-12)
-            n = N[:, t.obstacle]
-            np.divide(d, dist[..., None], out=n)
-            h = dist * dist - keep_out2
-            self.h_obstacles[robots] = h
-            closing = n[..., 0] * obs_vel[..., 0] + n[..., 1] * obs_vel[..., 1]
-            lower[:, t.obstacle] = closing - t.k_obstacle * h / (2.0 * dist)
-        x_low, x_high, y_low, y_high = t._walls
-        x, y = p[:, 0], p[:, 1]
-        k = -t.k_wall
-        walls = lower[:, t.wall]
-        walls[:, 0], walls[:, 1], walls[:, 2], walls[:, 3] = k * (x - x_low), k * (x_high - x), k * (y - y_low), k * (y_high - y)
-        if not isinstance(robots, slice):
-            self.lower[robots] = lower
-        self.A[robots, : self.n_planar] = N @ G
+        _fill_rows(index, f(p), f(theta), f(b), f(db_dp), f(db_dt), f(v_max), f(obs_pos), f(obs_vel), f(keep_out2),
+                   f(stl_margin), self._normals, self._G0, self._gains, self._walls, t.speed.start, t.speed.stop,
+                   t.obstacle.start, t.wall.start, self.A, self.lower, self.upper, self.h_obstacles)
         if self.user_rows is not None:
-            k, m_user = len(p), self.user.stop - self.user.start
+            k, m_user = len(index), self.user.stop - self.user.start
             A_user, low_user, h_user = np.empty((k, m_user, 3)), np.empty((k, m_user)), np.empty((k, m_user))
             user_rows(self.user_rows, p, theta, user_position, user_velocity, v_max, A_user, low_user, h_user)
-            self.A[robots, self.user], self.lower[robots, self.user], self.h_user[robots] = A_user, low_user, h_user
+            self.A[index, self.user], self.lower[index, self.user], self.h_user[index] = A_user, low_user, h_user
 
     def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice, tightening: float = 0.0) -> np.ndarray:
         """Largest violation (k,) (>= 0; NaN where ``A u`` is) of the bounds over ``rows``
@@ -130,15 +91,65 @@ class BatchRows:
 @numba.njit(cache=True, nogil=True)
 def _max_violation(A, lower, upper, robots, u, start, stop, tightening, out):
     """``out[i]``: robot ``robots[i]``'s largest violation over rows [start, stop) by ``u[i]``
-    (see :meth:`BatchRows.violation`); NaN propagates as in ``np.maximum``."""
+    (see :meth:`BatchRows.violation`); NaN if any row's is, as in ``np.maximum``."""
     for i in range(robots.shape[0]):
         r = robots[i]
-        worst = 0.0
+        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
+        worst, nan = 0.0, False
         for j in range(start, stop):
-            au = A[r, j, 0] * u[i, 0] + A[r, j, 1] * u[i, 1] + A[r, j, 2] * u[i, 2]
+            au = A[r, j, 0] * u0 + A[r, j, 1] * u1 + A[r, j, 2] * u2
             below, above = (lower[r, j] + tightening) - au, au - (upper[r, j] - tightening)
-            if below != below or above != above or worst != worst:
-                worst = np.nan
-            else:
-                worst = max(worst, below, above)
-        out[i] = worst
+            nan |= (below != below) | (above != above)
+            v = below if below > above else above
+            worst = v if v > worst else worst
+        out[i] = np.nan if nan else worst
+
+@numba.njit(cache=True, nogil=True)
+def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_out2, stl_margin, normals, G0,
+               gains, walls, speed_start, speed_stop, obstacle_start, wall_start, A, lower, upper, h_obstacles):
+    """Rows ``[0, n_planar)`` of robot ``robots[i]`` from entry i of the inputs (see
+    :meth:`BatchRows.update`; the STL row, the speed polygon, the obstacles, the walls), by
+    :meth:`ConstraintSet.update`'s formulas in its order of operations: ``A = N G(theta)``
+    with ``G(theta) = Rot(theta) G(0)``."""
+    k_alpha, k_obstacle, k_wall, speed_scale = gains[0], gains[1], gains[2], gains[3]
+    n_obstacles = obs_pos.shape[1]
+    G = np.empty((2, 3))
+    for i in range(robots.shape[0]):
+        r = robots[i]
+        c, s = math.cos(theta[i]), math.sin(theta[i])
+        for col in range(3):
+            G[0, col] = c * G0[0, col] + (-s) * G0[1, col]
+            G[1, col] = s * G0[0, col] + c * G0[1, col]
+        if b[i] < np.inf:
+            n0, n1 = db_dp[i, 0], db_dp[i, 1]
+            lower[r, 0] = -k_alpha * b[i] - db_dt[i] + stl_margin[i]
+        else:
+            n0, n1 = 0.0, 0.0
+            lower[r, 0] = -NO_BOUND
+        for col in range(3):
+            A[r, 0, col] = n0 * G[0, col] + n1 * G[1, col]
+        limit = v_max[i] * speed_scale
+        for j in range(speed_start, speed_stop):
+            upper[r, j] = limit
+            for col in range(3):
+                A[r, j, col] = normals[j, 0] * G[0, col] + normals[j, 1] * G[1, col]
+        for o in range(n_obstacles):
+            dx, dy = p[i, 0] - obs_pos[i, o, 0], p[i, 1] - obs_pos[i, o, 1]
+            dist = math.hypot(dx, dy)
+            if dist < 1e-12:  # at an obstacle's centre any unit normal will do (the row is infeasible)
+                dx, dy, dist = 1e-12, 0.0, 1e-12
+            n0, n1 = dx / dist, dy / dist
+            h = dist * dist - keep_out2[i, o]
+            h_obstacles[r, o] = h
+            j = obstacle_start + o
+            lower[r, j] = (n0 * obs_vel[i, o, 0] + n1 * obs_vel[i, o, 1]) - k_obstacle * h / (2.0 * dist)
+            for col in range(3):
+                A[r, j, col] = n0 * G[0, col] + n1 * G[1, col]
+        x, y = p[i, 0], p[i, 1]
+        lower[r, wall_start] = k_wall * (x - walls[0])
+        lower[r, wall_start + 1] = k_wall * (walls[1] - x)
+        lower[r, wall_start + 2] = k_wall * (y - walls[2])
+        lower[r, wall_start + 3] = k_wall * (walls[3] - y)
+        for j in range(wall_start, wall_start + 4):
+            for col in range(3):
+                A[r, j, col] = normals[j, 0] * G[0, col] + normals[j, 1] * G[1, col]

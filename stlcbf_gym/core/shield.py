@@ -77,7 +77,10 @@ class BatchShield:
                               p.k_alpha, p.k_obstacle, p.k_wall, p.obstacle_margin, c.user_rows)
         self._row_scale = tpl._row_scale
         self._Az_wheels = tpl._Az[self.rows.wheel.start:]  # the fixed wheel rows in z = u / u_max
+        self._plain_factor = active_set3.factor3(tpl.qp.certifier._H)
         self._has_F = np.array([task.kind == "F" for task in mission.tasks])
+        # the slack rungs' metrics, checked and factored once (their QPs are built here, every step)
+        self._slack_factors = {qp: active_set.factor(qp.certifier._H) for qp in (tpl.qp_stl_relaxed, tpl.qp_emergency)}
         self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
         self.stall = StallMonitor(self.n, reach_goals(mission.tasks), p.stall_time, p.stall_speed, p.stall_escape,
                                   p.escape_speed, self.robot.body_radius + p.obstacle_margin)
@@ -226,11 +229,9 @@ class BatchShield:
         f = np.concatenate([-(z_ref @ qp._two_Q.T), np.broadcast_to(qp._q[3:], (len(sub), qp.n_s))], axis=1)
         A, lo_full, hi_full = Az, lo, hi
         if qp.n_s:
-            S = np.broadcast_to(qp._S_rows, (len(sub), *qp._S_rows.shape))
-            tail = np.broadcast_to(np.eye(qp.n_s, 3 + qp.n_s, 3), (len(sub), qp.n_s, 3 + qp.n_s))
-            A = np.concatenate([np.concatenate([Az, S], axis=2), tail], axis=1)
-            lo_full = np.concatenate([lo, np.zeros((len(sub), qp.n_s))], axis=1)
-            hi_full = np.concatenate([hi, np.full((len(sub), qp.n_s), NO_BOUND)], axis=1)
+            k, m, n_x = len(sub), rows.m, 3 + qp.n_s
+            A, lo_full, hi_full = np.empty((k, m + qp.n_s, n_x)), np.empty((k, m + qp.n_s)), np.empty((k, m + qp.n_s))
+            _with_slacks(Az, lo, hi, qp._S_rows, A, lo_full, hi_full)
         result = self._solve(qp, f, A, lo_full, hi_full)
         x = result.x
         ok = result.solved & np.all(np.isfinite(x), axis=1)
@@ -238,12 +239,9 @@ class BatchShield:
         cand = z * self.robot.u_max
         violation = rows.violation(sub, cand, slice(checked_from, rows.m))
         if qp.n_s:  # the rung's own rows with its slacks, against the untightened bounds
-            scale = self._row_scale
-            slack = np.where(ok[:, None], x[:, 3:], 0.0)
-            own_rows = (Az @ z[..., None])[..., 0] + slack @ qp._S_rows.T
-            own = np.maximum(lo - tight * scale - own_rows, own_rows - hi - tight * scale)
-            own = np.maximum(own, np.maximum(-slack, 0.0) @ np.abs(qp._S_rows).T)
-            violation = np.maximum(violation, (np.maximum(own, 0.0) / scale).max(axis=1))
+            own = np.empty(len(sub))
+            _slack_row_violation(Az, lo, hi, qp._S_rows, np.where(ok[:, None], x, 0.0), tight, self._row_scale, own)
+            violation = np.maximum(violation, own)
         ok &= violation <= self.params.feasibility_tol
         u[sub[ok]] = cand[ok]
         status[sub] = result.status
@@ -252,13 +250,14 @@ class BatchShield:
 
     def _solve(self, qp: SlackQP, f, A, lo, hi) -> active_set.ActiveSetResult:
         """The rung's QPs: 3 unknowns by the closed forms (numpy: the compiled kernel; or
-        on ``self.device``); slack rungs by the general solver's compiled kernel (its cost
-        per call, not per robot, is what a few falling-back robots add)."""
+        on ``self.device``); slack rungs by the general solver's compiled kernel on their
+        metric factored once, without re-checking the arrays built here (its cost per call,
+        not per robot, is what a few falling-back robots add)."""
         H = qp.certifier._H
         if qp.n_s:
-            return active_set.solve_batch(H, f, A, lo, hi, compiled=True)
-        if self.device is None:
-            return active_set3.solve_batch3(H, f, A, lo, hi)
+            return active_set.solve_factored(self._slack_factors[qp], f, A, lo, hi)
+        if self.device is None:  # the plain rungs' QP is the template's: its H factored once
+            return active_set3.solve_factored3(self._plain_factor, f, A, lo, hi)
         return self._solve_on_device(H, f, A, lo, hi)
 
     def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
@@ -282,3 +281,45 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
                 Az[i, j, c] = A[r, j, c] * u_max if j < scaled else A_fixed[j - scaled, c]
             lo[i, j] = (lower[r, j] + tight) * row_scale[j]
             hi[i, j] = (upper[r, j] - tight) * row_scale[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _with_slacks(Az, lo, hi, S_rows, A, lo_full, hi_full):
+    """A slack rung's QP rows in x = [z, s] from the rows in z of k robots, Az (k, m, 3),
+    lo, hi (k, m), and the slacks' entries S_rows (m, n_s): ``A = [Az S_rows; 0 I]``
+    (k, m + n_s, 3 + n_s), ``lo_full = [lo; 0]``, ``hi_full = [hi; NO_BOUND]`` (s >= 0)."""
+    k, m, n_s = Az.shape[0], Az.shape[1], S_rows.shape[1]
+    for i in range(k):
+        for j in range(m):
+            for c in range(3):
+                A[i, j, c] = Az[i, j, c]
+            for c in range(n_s):
+                A[i, j, 3 + c] = S_rows[j, c]
+            lo_full[i, j], hi_full[i, j] = lo[i, j], hi[i, j]
+        for j in range(n_s):
+            for c in range(3 + n_s):
+                A[i, m + j, c] = 1.0 if c == 3 + j else 0.0
+            lo_full[i, m + j], hi_full[i, m + j] = 0.0, NO_BOUND
+
+
+@numba.njit(cache=True, nogil=True)
+def _slack_row_violation(Az, lo, hi, S_rows, x, tight, row_scale, out):
+    """``out[i]``: the largest violation (>= 0, in the rows' physical units) by x[i] = [z, s]
+    of robot i's own slack rows ``lo <= Az z + S_rows s <= hi`` widened back by the
+    tightening (``tight row_scale`` on each side), and of ``s >= 0`` through the rows the
+    slacks enter, each row divided by its ``row_scale``. Az (k, m, 3), lo, hi (k, m),
+    S_rows (m, n_s), x (k, 3 + n_s)."""
+    k, m, n_s = Az.shape[0], Az.shape[1], S_rows.shape[1]
+    for i in range(k):
+        worst = 0.0
+        for j in range(m):
+            row = Az[i, j, 0] * x[i, 0] + Az[i, j, 1] * x[i, 1] + Az[i, j, 2] * x[i, 2]
+            negative = 0.0
+            for c in range(n_s):
+                row += S_rows[j, c] * x[i, 3 + c]
+                negative += abs(S_rows[j, c]) * max(-x[i, 3 + c], 0.0)
+            widen = tight * row_scale[j]
+            own = max(lo[i, j] - widen - row, row - hi[i, j] - widen, negative, 0.0) / row_scale[j]
+            if own > worst or own != own:
+                worst = own
+        out[i] = worst

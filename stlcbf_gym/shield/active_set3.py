@@ -63,7 +63,7 @@ from array_api_compat import numpy as xp_numpy
 from . import active_set3_numba
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED, ActiveSetResult
 
-__all__ = ["solve_batch3"]
+__all__ = ["factor3", "solve_batch3", "solve_factored3"]
 
 #: The records of the active set's slots, (RECORD, 3 slots, L): the unit normal n in x (3
 #: rows), the bound b of ``n x >= b``, the factor w of ``n = w L^{-1} a`` (the row's sign
@@ -104,10 +104,9 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = N
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     dev = device_of(A)
     shared = H.ndim == 2
-    L_inv = _inverse_cholesky(xp, H[None] if shared else H)                  # (1 or N, 3, 3)
-    diagonal = bool(xp.all(H[..., [0, 0, 1], [1, 2, 2]] == 0.0))
+    L_inv, diagonal = _factor(xp, H)
     if compiled and xp is xp_numpy:
-        return ActiveSetResult(*active_set3_numba.solve3(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter))
+        return solve_factored3((H, L_inv, diagonal), f, A, lo, hi, tol, max_iter)
     # the entries of L^{-1} that can be nonzero (row, column): a diagonal or a lower triangle
     terms = ((0, 0), (1, 1), (2, 2)) if diagonal else ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
     M = _lanes_last(xp, L_inv)                                                # (3, 3, 1 or N)
@@ -302,6 +301,34 @@ def _basis(xp, normals, k, e_x):
     det = xp.sum(b0 * cofactors[:, 0], axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate lane's NaNs stay NaN, silently
         return xp.stack([b0, b1, b2], axis=1), cofactors / det
+
+
+def factor3(H) -> tuple[np.ndarray, np.ndarray, bool]:
+    """A metric H (3, 3) or (N, 3, 3) checked and factored once, for a caller that solves
+    many batches with it (:func:`solve_factored3`): ``(H, L^{-1} (1 or N, 3, 3), diagonal)``
+    (numpy; ``ValueError`` unless symmetric positive definite)."""
+    n = len(H) if np.ndim(H) == 3 else 1
+    xp, H = _checked(H, np.zeros((n, 3)), np.zeros((n, 0, 3)), np.zeros((n, 0)), np.zeros((n, 0)))[:2]
+    return (H, *_factor(xp, H))
+
+
+def solve_factored3(factor: tuple[np.ndarray, np.ndarray, bool], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
+                    hi: np.ndarray, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+    """:func:`solve_batch3` by the compiled kernel on numpy arrays, without its input checks:
+    for a caller that builds the rows itself and vouches for them (the shield, every step).
+
+    factor: :func:`factor3`'s. f (N, 3), A (N, m, 3) finite float64; lo, hi (N, m) float64
+    without NaN. tol > 0; max_iter default ``4 (3 + m)``.
+    """
+    H, L_inv, diagonal = factor
+    return ActiveSetResult(*active_set3_numba.solve3(L_inv, diagonal, H, f, A, lo, hi, tol,
+                                                     4 * (3 + A.shape[1]) if max_iter is None else max_iter))
+
+
+def _factor(xp, H):
+    """``(L^{-1} (1 or N, 3, 3), diagonal)`` of a checked H (3, 3) or (N, 3, 3)."""
+    L_inv = _inverse_cholesky(xp, H[None] if H.ndim == 2 else H)
+    return L_inv, bool(xp.all(H[..., [0, 0, 1], [1, 2, 2]] == 0.0))
 
 
 def _inverse_cholesky(xp, H):
