@@ -1,6 +1,8 @@
 """The closed-form three-unknown solver against the generic batched solver
 (``active_set.solve_batch``), quadprog (an independent Goldfarb-Idnani in Fortran), the
 KKT conditions and hand-built geometry; its torch path against its numpy path."""
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -385,3 +387,27 @@ def test_a_metric_factored_once_gives_solve_batch3s_answers(metric):
 def test_factor3_refuses_a_bad_metric(H, message):
     with pytest.raises(ValueError, match=message):
         factor3(H)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_row_repeated_against_a_nearly_opposite_pair(compiled):
+    """a z >= 1, (-a + delta e) z = -1 (e a unit vector orthogonal to a: the pair is
+    delta ~ 1e-9 rad from opposite, independent for the solver) and a z <= hi, min |z|^2.
+    With hi = 0.5 the first and third rows (the same row) contradict: infeasible, by hand.
+    With hi = 1.5 the minimiser is z = a (|z| >= a z >= 1, and z = a meets all three).
+    Rounding in the cross product of the nearly opposite normals must not make the third
+    row look independent of them (a singular basis: status SOLVED with NaNs)."""
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        a = unit(rng)
+        e = np.cross(a, unit(rng))
+        e /= np.linalg.norm(e)
+        A = np.array([[a, -a + 10.0 ** rng.uniform(-9.5, -8) * e, a]])
+        for hi, status in ((0.5, INFEASIBLE), (1.5, SOLVED)):
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", RuntimeWarning)
+                result = solve_batch3(np.eye(3), np.zeros((1, 3)), A, [[1.0, -1.0, -np.inf]],
+                                      [[np.inf, -1.0, hi]], compiled=compiled)
+            assert result.status[0] == status
+            if status == SOLVED:
+                np.testing.assert_allclose(result.x[0], a, atol=1e-6)

@@ -276,9 +276,16 @@ def _apply(xp, M, v, terms, transpose=False):
     return xp.stack(out, axis=0)
 
 
-def _cross(a, b):
-    """Cross products of (3, ...) arrays: ``(a x b)_i = a_{i+1} b_{i+2} - a_{i+2} b_{i+1}``."""
-    return a[[1, 2, 0]] * b[[2, 0, 1]] - a[[2, 0, 1]] * b[[1, 2, 0]]
+def _cross(xp, a, b):
+    """Cross products of (3, ...) arrays of unit vectors (or of vectors orthogonal to each
+    other), as ``(a - s b) x b`` (the same product), ``s`` the sign of ``a . b`` where
+    ``|a . b| > 1/2`` and 0 elsewhere: for nearly (anti)parallel unit vectors ``a - s b``
+    is exact, so the product keeps a relative error of a few eps, where the plain
+    formula's is eps over the sine of their angle (and the dependence test on a nearly
+    dependent active set would read that rounding as an independent normal)."""
+    ab = xp.sum(a * b, axis=0)
+    d = a - xp.where(ab > 0.5, 1.0, xp.where(ab < -0.5, -1.0, 0.0))[None] * b
+    return d[[1, 2, 0]] * b[[2, 0, 1]] - d[[2, 0, 1]] * b[[1, 2, 0]]
 
 
 def _basis(xp, normals, k, e_x):
@@ -296,11 +303,10 @@ def _basis(xp, normals, k, e_x):
     t2 = xp.stack([c, sign + b0[1] * b0[1] * a, -b0[1]], axis=0)
     low = (k <= 1)[None]
     b1 = xp.where(low, t1, n1)
-    b2 = xp.where(low, t2, xp.where((k == 2)[None], _cross(n0, n1), n2))
-    cofactors = _cross(xp.stack([b1, b2, b0], axis=1), xp.stack([b2, b0, b1], axis=1))  # B_{i+1} x B_{i+2}
+    b2 = xp.where(low, t2, xp.where((k == 2)[None], _cross(xp, n0, n1), n2))
+    cofactors = _cross(xp, xp.stack([b1, b2, b0], axis=1), xp.stack([b2, b0, b1], axis=1))  # B_{i+1} x B_{i+2}
     det = xp.sum(b0 * cofactors[:, 0], axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate lane's NaNs stay NaN, silently
-        return xp.stack([b0, b1, b2], axis=1), cofactors / det
+    return xp.stack([b0, b1, b2], axis=1), cofactors / det  # det != 0: the active normals are independent
 
 
 def factor3(H) -> tuple[np.ndarray, np.ndarray, bool]:

@@ -57,7 +57,12 @@ def _max(a, b):
 
 @numba.njit(cache=True, nogil=True)
 def _cross(a0, a1, a2, b0, b1, b2, out, col):
-    """``out[:, col] = a x b``."""
+    """``out[:, col] = a x b`` for unit (or orthogonal) a, b, as ``(a - s b) x b``, ``s``
+    the sign of ``a . b`` where ``|a . b| > 1/2``, else 0 (accurate for nearly parallel
+    normals; active_set3's ``_cross``)."""
+    ab = a0 * b0 + a1 * b1 + a2 * b2
+    s = 1.0 if ab > 0.5 else (-1.0 if ab < -0.5 else 0.0)
+    a0, a1, a2 = a0 - s * b0, a1 - s * b1, a2 - s * b2
     out[0, col] = a1 * b2 - a2 * b1
     out[1, col] = a2 * b0 - a0 * b2
     out[2, col] = a0 * b1 - a1 * b0
