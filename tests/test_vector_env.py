@@ -102,6 +102,26 @@ def test_make_vec_builds_it_for_every_registered_id():
             venv.close()
 
 
+def test_reset_with_a_seed_seeds_the_vector_envs_own_np_random():
+    """As Gymnasium's VectorEnv.reset: an int seed gives ``np_random`` the generator of
+    ``seeding.np_random(seed)`` (the same draws again for the same seed, others for
+    another); the sub-envs still start from seed + i (their first observations as the
+    single envs'); a list of seeds leaves ``np_random`` where it was."""
+    config = CONFIG_DIR / "example1.yaml"
+    venv = StationVectorEnv(2, config, shield=None)
+    draws = {}
+    for seed in (3, 3, 4):
+        obs, _ = venv.reset(seed=seed)
+        draws.setdefault(seed, []).append(venv.np_random.random(5))
+        assert venv.np_random_seed == seed
+        np.testing.assert_array_equal(obs, [StationEnv(config).reset(seed=seed + i)[0] for i in range(2)])
+    np.testing.assert_array_equal(draws[3][0], draws[3][1])
+    np.testing.assert_array_equal(draws[3][0], gym.utils.seeding.np_random(3)[0].random(5))
+    assert not np.array_equal(draws[3][0], draws[4][0])
+    state = venv.np_random.bit_generator.state
+    venv.reset(seed=[5, 6])
+    assert venv.np_random.bit_generator.state == state
+
 def test_bad_arguments_are_named():
     config = CONFIG_DIR / "example1.yaml"
     with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):

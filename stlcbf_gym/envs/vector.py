@@ -122,12 +122,17 @@ class StationVectorEnv(gym.vector.VectorEnv):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        """Reset every sub-env; ``seed`` int gives sub-env i ``seed + i``, a list one each."""
+        """Reset every sub-env; ``seed`` int gives sub-env i ``seed + i``, a list one each.
+
+        An int also seeds the vector env's own ``np_random`` with it (Gymnasium's
+        ``VectorEnv.reset``); a list or None leaves it as it is (as ``SyncVectorEnv``, whose
+        seeds go to the sub-envs only)."""
         n = self.num_envs
         if seed is None:
             seeds = [None] * n
         elif isinstance(seed, (int, np.integer)):
             seeds = [int(seed) + i for i in range(n)]
+            super().reset(seed=int(seed))
         else:
             seeds = list(seed)
             if len(seeds) != n:
