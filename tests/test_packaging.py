@@ -129,6 +129,9 @@ def test_console_script_help(install):
     out = _run([install["bin"] / "stlcbf-soak", "--help"], cwd=install["elsewhere"])
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.startswith("usage: stlcbf-soak") and "--journal" in out.stdout
+    out = _run([install["bin"] / "stlcbf-sweep", "--help"], cwd=install["elsewhere"])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.startswith("usage: stlcbf-sweep") and "--address" in out.stdout
 
 
 def test_a_checkout_on_the_path_without_installing_reads_its_configs(tmp_path):

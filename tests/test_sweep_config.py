@@ -1,4 +1,5 @@
 """``stlcbf_gym.sweep``'s config: every bad key or value is one error naming it (no Ray needed)."""
+import sys
 from pathlib import Path
 
 import pytest
@@ -34,3 +35,19 @@ def test_the_shipped_sweep_loads_and_applies_its_parameters():
 def test_bad_sweeps_are_named(tmp_path, search, extra, message):
     with pytest.raises(SweepError, match=message):
         load_sweep(_write(tmp_path, search, extra))
+
+
+def test_the_command_line_needs_ray_only_to_run(tmp_path, monkeypatch, capsys):
+    """``stlcbf-sweep --help`` and its checks work where Ray cannot be imported; a valid
+    sweep then stops with the install hint (exit 2), before any work."""
+    from stlcbf_gym.__main__ import main as module_main
+    from stlcbf_gym.cli import sweep
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    monkeypatch.chdir(tmp_path)  # where the default --out, results/sweep/s, would go
+    with pytest.raises(SystemExit) as exc:
+        sweep.main(["--help"])
+    assert exc.value.code == 0 and "--workers" in capsys.readouterr().out
+    assert module_main(["sweep", "--config", _write(tmp_path, "  filter.b0: {grid: [0.3]}\n")]) == 2
+    assert "pip install 'stlcbf_gym[ray]'" in capsys.readouterr().err
+    assert not Path("results").exists()

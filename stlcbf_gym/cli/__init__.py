@@ -11,4 +11,5 @@ COMMANDS = {
     "train": ("train", "train PPO (stable-baselines3) under the shield or without it"),
     "soak": ("soak", "many shielded episodes on the randomised station, counted by the plant"),
     "bench": ("bench", "time the shield's step, the filter and OSQP's solve on the train station"),
+    "sweep": ("sweep", "sweep the filter's parameters, dt and PPO against mission time on Ray Tune"),
 }
