@@ -51,8 +51,8 @@ An episode that raises (e.g. a reset whose random placement finds no free spot) 
 recorded under ``failed_episodes`` with its error, and the others go on. Ctrl-C keeps
 the finished episodes in a summary marked ``"partial": true``.
 
-Exit status: 0 every episode finished; 1 some episode failed (their count is printed)
-or a worker died; 2 bad input, or the results could not be written to ``--out``;
+Exit status: 0 every episode finished; 1 some episode failed (their count is printed),
+a worker died, or one seed came back twice with different results; 2 bad input, or the results could not be written to ``--out``;
 130 interrupted (after writing the finished episodes).
 
 ``--video PATH.mp4`` also writes the first episode as an mp4 that plays in simulated time
@@ -70,6 +70,7 @@ only models you trust (your own runs, the shipped ``models/``).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -305,7 +306,8 @@ class Episodes:
         metrics: per finished episode, :func:`episode_metrics`. failed: ``{"seed", "error"}``
             per episode that raised. first: the first seed's record (None if it failed or
             did not run). filter_times: (steps,) s arrays of the finished episodes.
-        interrupted: Ctrl-C stopped the run. pool_error: why the worker pool broke, or None.
+        interrupted: Ctrl-C stopped the run. pool_error: why the run broke off (a worker
+            lost, two different results for one seed), or None.
         partial: some seed did not run.
     """
 
@@ -325,8 +327,39 @@ def _jobs(seeds: list[int], num_envs: int, workers: int) -> list[tuple]:
     return [(tuple(seeds[i:i + size]), seeds[0]) for i in range(0, len(seeds), size)]
 
 
+class ConflictingResults(RuntimeError):
+    """Two different results came back for one seed."""
+
+
+def _record_once(results: dict[int, tuple], seed: int, result: tuple) -> None:
+    """Keep ``result`` (metrics, filter times, record, error) as ``seed``'s, once.
+
+    A backend may hand back one episode twice (Ray reruns a task whose worker died, and a
+    task may have finished before its worker went). An episode is deterministic, so the
+    second must be the first again: equal metrics apart from the timing field
+    (``filter_time_us``) and an equal error, and then it is dropped. A different one
+    means the run is not reproducible: the seed is removed (neither result can be
+    trusted) and :class:`ConflictingResults` names it.
+    """
+    if seed not in results:
+        results[seed] = result
+    elif _outcome(results[seed]) != _outcome(result):
+        del results[seed]
+        raise ConflictingResults(f"seed {seed}: two different results came back (an episode run twice "
+                                 "must repeat itself; this run does not)")
+
+
+def _outcome(result: tuple) -> str:
+    """What an episode's result must repeat: its metrics less ``filter_time_us`` and its
+    error, as JSON (where a NaN equals a NaN)."""
+    metrics, error = result[0], result[3]
+    kept = None if metrics is None else {k: v for k, v in metrics.items() if k != "filter_time_us"}
+    return json.dumps([kept, error], sort_keys=True)
+
+
 def run_episodes(args, seeds: list[int]) -> Episodes:
-    """Run the seeds over a process pool (see :class:`Episodes`)."""
+    """Run the seeds over a process pool (see :class:`Episodes`). A seed whose results
+    conflict (:func:`_record_once`) stops the run and is left out (``partial``)."""
     workers = min(args.workers or _cpus(), len(seeds))
     init = (args.config, args.controller, args.shield, args.mode,
             str(args.model) if args.model else None, str(args.vecnormalize) if args.vecnormalize else None,
@@ -341,12 +374,13 @@ def run_episodes(args, seeds: list[int]) -> Episodes:
         fn, jobs = _run_one, [(seed, seed == seeds[0]) for seed in seeds]  # the first episode's record is kept
     try:
         for batch in args.runner.run_unordered(fn, jobs, workers, _init_worker, init):
+            before = len(results)
             for seed, *rest in batch:
-                results[seed] = tuple(rest)
-            bar.update(len(batch))
+                _record_once(results, seed, tuple(rest))
+            bar.update(len(results) - before)
     except KeyboardInterrupt:
         run.interrupted = True
-    except WorkerLost as err:  # a worker was killed (the OOM killer, a signal) and its jobs not rerun
+    except (WorkerLost, ConflictingResults) as err:  # a worker killed, its jobs not rerun; a seed's two results
         run.pool_error = str(err)
     bar.close()
     if run.interrupted:
