@@ -52,8 +52,9 @@ recorded under ``failed_episodes`` with its error, and the others go on. Ctrl-C 
 the finished episodes in a summary marked ``"partial": true``.
 
 Exit status: 0 every episode finished; 1 some episode failed (their count is printed),
-a worker died, or one seed came back twice with different results; 2 bad input, or the results could not be written to ``--out``;
-130 interrupted (after writing the finished episodes).
+a worker died, or one seed came back twice with different results; 2 bad input, or the
+results could not be written to ``--out``; 130 interrupted (after writing the finished
+episodes).
 
 ``--video PATH.mp4`` also writes the first episode as an mp4 that plays in simulated time
 (:func:`stlcbf_gym.video.record_video`; needs the ``video`` extra): after the run, that
