@@ -336,19 +336,29 @@ def test_compiled_kernel_gives_the_array_codes_answers(kind):
 
 @pytest.mark.parametrize("k", [0, 1, 3, 7])
 def test_kernel_qr_factors_its_columns_by_the_definition(k):
-    """The kernel's thin QR (loops, not LAPACK): ``V[:, :k] = Q_1 R_1`` with Q_1's columns
-    orthonormal and R_1 upper triangular, on random and on nearly parallel columns, and
-    R_1 equal to LAPACK's up to the signs of its rows (the factor is unique up to them)."""
-    from stlcbf_gym.shield.active_set_numba import _thin_qr
+    """The kernel's QR (Householder in loops, one column at a time, not LAPACK):
+    ``V[:, :k] = Q_1 R_1`` with Q_1's columns orthonormal and R_1 upper triangular, on
+    random and on nearly parallel columns; R_1 equal to LAPACK's up to the signs of its
+    rows (the factor is unique up to them); Q' undoes Q."""
+    from stlcbf_gym.shield.active_set_numba import _add_column, _apply_q, _apply_qt
 
     rng = np.random.default_rng(k)
     n = 7
     for V in (rng.normal(size=(n, n)), np.outer(rng.normal(size=n), np.ones(n)) + 1e-9 * rng.normal(size=(n, n))):
-        Q, R = np.full((n, n), np.nan), np.full((n, n), np.nan)
-        _thin_qr(V.copy(), k, Q, R)
-        Q1, R1 = Q[:, :k], R[:k, :k]
+        reflections, tau, R = np.full((n, n), np.nan), np.full(n, np.nan), np.full((n, n), np.nan)
+        for j in range(k):
+            _add_column(reflections, tau, R, j, V[:, j].copy())
+        Q1 = np.empty((n, k))
+        for j in range(k):
+            Q1[:, j] = np.eye(n)[j]
+            _apply_q(reflections, tau, k, Q1[:, j])
+        R1 = np.triu(R[:k, :k])
         np.testing.assert_allclose(Q1.T @ Q1, np.eye(k), rtol=0, atol=1e-14)
-        assert np.all(np.tril(R1, -1) == 0.0)
         np.testing.assert_allclose(Q1 @ R1, V[:, :k], rtol=0, atol=1e-14 * np.abs(V).max())
         R_lapack = np.linalg.qr(V[:, :k], mode="r")
         np.testing.assert_allclose(np.abs(R1), np.abs(R_lapack), rtol=1e-6, atol=1e-14 * np.abs(V).max())
+        y = rng.normal(size=n)
+        back = y.copy()
+        _apply_qt(reflections, tau, k, back)
+        _apply_q(reflections, tau, k, back)
+        np.testing.assert_allclose(back, y, rtol=0, atol=1e-14)

@@ -1,16 +1,19 @@
 """The CPU kernel of :func:`~stlcbf_gym.shield.active_set.solve_batch`: the same
-dual active-set method (Goldfarb & Idnani, a fresh QR of the active normals each iteration),
-compiled by numba, one problem at a time.
+dual active-set method (Goldfarb & Idnani), compiled by numba, one problem at a time.
 
 :mod:`~stlcbf_gym.shield.active_set` is the algorithm, as array code over the batch; this
-module runs the same steps in the same order as scalar loops over the problems. The QR
-(Householder, LAPACK's convention) and the triangular solves are loops on the active
-columns alone, not LAPACK calls: on n <= ~12 unknowns a call costs more than its flops, and
-the array code's padded (n, n) factors give the same Q_1, R_1 to rounding. It exists for
-the per-call cost alone: the array code takes ~50 array operations an iteration whatever
-the batch, which is most of a rung's time when a few robots fall back. The shield's slack
-rungs call it (``solve_batch(..., compiled=True)``); ``tests/test_active_set.py`` checks it
-against the array code and quadprog.
+module runs the same steps in the same order as scalar loops over the problems. The QR of
+the active normals (Householder, LAPACK's sign convention) and the triangular solves are
+loops, not LAPACK calls: on n <= ~12 unknowns a call costs more than its flops. The QR is
+kept column by column: a slot's reflection depends only on the slots before it, so an
+iteration reduces only the slots from the first one that changed (the added one, or the
+dropped one and those after it), and the numbers are those of a QR of all the active
+columns at once (no updates that build up rounding). Q is never formed: products with
+Q_1 and Q_1' apply the reflections. It exists for the per-call cost alone: the array code
+takes ~50 array operations an iteration whatever the batch, which is most of a rung's time
+when a few robots fall back. The shield's slack rungs call it
+(:func:`~stlcbf_gym.shield.active_set.solve_factored`); ``tests/test_active_set.py``
+checks it against the array code and quadprog.
 """
 from __future__ import annotations
 
@@ -79,9 +82,10 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
     u = np.empty(n)
     act = np.empty(n, dtype=np.int64)
     in_set = np.empty(2 * m, dtype=np.bool_)
-    normals = np.empty((n, n))  # columns: the active normals (overwritten by the QR)
-    Q = np.empty((n, n))
-    R = np.empty((n, n))
+    V = np.empty((n, n))   # column j, rows j..: the Householder vector v of the active normal in slot j
+    tau = np.empty(n)      # its 2 / (v'v) (0: no reflection)
+    R = np.empty((n, n))   # R_1 of the active normals, upper triangle
+    y = np.empty(n)
     v = np.empty(n)
     mult = np.empty(n)
     r = np.empty(n)
@@ -124,32 +128,34 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
         in_set[:] = False
         x[:] = x0
         p, u_p, its = -1, 0.0, 0
+        factored = 0  # the leading slots whose QR columns are current
         while True:
             count = 0
             for slot in range(n):
                 if act[slot] >= 0:
                     count += 1
-            # QR of the active normals as columns (the leading slots): Q_1 (n, count), R_1 (count, count)
-            for slot in range(count):
+            # QR of the active normals as columns: the slots from the first changed one on
+            # (a fresh QR's columns before it are the same numbers)
+            for slot in range(factored, count):
                 for c in range(n):
-                    normals[c, slot] = _normal(A_t, act[slot], c, m)
-            _thin_qr(normals, count, Q, R)
+                    y[c] = _normal(A_t, act[slot], c, m)
+                _add_column(V, tau, R, slot, y)
+            factored = count
             fresh = p < 0
             if fresh:  # the minimiser on the active rows as equalities, and its multipliers
                 for slot in range(count):
                     b_A[slot] = b[act[slot]]
                 _solve_lower_transposed(R, count, b_A, v)
+                y[:] = x0
+                _apply_qt(V, tau, count, y)
                 for slot in range(count):
-                    acc = 0.0
-                    for c in range(n):
-                        acc += Q[c, slot] * x0[c]
-                    v[slot] -= acc
+                    v[slot] -= y[slot]
                 _solve_upper(R, count, v, mult)
+                y[:] = 0.0
+                y[:count] = v[:count]
+                _apply_q(V, tau, count, y)
                 for c in range(n):
-                    acc = 0.0
-                    for k in range(count):
-                        acc += Q[c, k] * v[k]
-                    x[c] = x0[c] + acc
+                    x[c] = x0[c] + y[c]
                 for slot in range(n):
                     u[slot] = _max0(mult[slot]) if slot < count else 0.0
             xx = 0.0
@@ -173,18 +179,15 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
             if fresh:
                 p, u_p = pick, 0.0
 
+            # w = Q_1' n_p; z = n_p - Q_1 w = Q_2 Q_2' n_p, n_p's part outside the active span
             for c in range(n):
                 n_p[c] = _normal(A_t, p, c, m)
+                z[c] = n_p[c]
+            _apply_qt(V, tau, count, z)
             for slot in range(count):
-                acc = 0.0
-                for c in range(n):
-                    acc += Q[c, slot] * n_p[c]
-                w[slot] = acc
-            for c in range(n):
-                acc = 0.0
-                for k in range(count):
-                    acc += Q[c, k] * w[k]
-                z[c] = n_p[c] - acc
+                w[slot] = z[slot]
+                z[slot] = 0.0
+            _apply_q(V, tau, count, z)
             _solve_upper(R, count, w, r)
             zz = 0.0
             nn = 0.0
@@ -214,6 +217,7 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
                 p = -1
             elif step:  # slot k_drop leaves; the slots after it move down
                 in_set[act[k_drop]] = False
+                factored = min(factored, k_drop)
                 for slot in range(k_drop, n):
                     if slot < n - 1:
                         act[slot], u[slot] = act[slot + 1], u[slot + 1]
@@ -237,7 +241,7 @@ def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, 
         _objective(Hi, f, out_x, out_obj, i)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _normal(A_t, j, c, m):
     """Component c of the one-sided constraint j's normal: ``A_t[j]`` (j < m), ``-A_t[j - m]``."""
     return A_t[j, c] if j < m else -A_t[j - m, c]
@@ -268,59 +272,64 @@ def _objective(Hi, f, out_x, out_obj, i):
     out_obj[i] = 0.5 * quad + lin
 
 
-@numba.njit(cache=True, nogil=True)
-def _thin_qr(V, k, Q, R):
-    """Householder QR of the first k columns of V (n, n), ``V[:, :k] = Q_1 R_1``: Q_1 into
-    ``Q[:, :k]`` (orthonormal columns), R_1 into ``R[:k, :k]`` (upper triangular, diagonal
-    of LAPACK's sign: opposite to the pivot's). V is overwritten by the reflectors. In
-    loops rather than LAPACK's ``geqrf``/``orgqr``: on a few columns a call costs more
-    than the flops."""
-    n = V.shape[0]
-    for j in range(k):
-        sq = 0.0
-        for c in range(j + 1, n):
-            sq += V[c, j] * V[c, j]
-        pivot = V[j, j]
-        norm = math.sqrt(pivot * pivot + sq)
-        for c in range(j):
-            R[c, j] = V[c, j]
-        for c in range(j + 1, k):
-            R[c, j] = 0.0
-        if sq == 0.0:  # nothing below the pivot: no reflection (LAPACK's tau = 0)
-            R[j, j] = pivot
-            V[j, j] = 0.0  # marks the identity reflector for Q
-            continue
-        beta = -norm if pivot >= 0.0 else norm
-        R[j, j] = beta
-        # the reflector I - 2 v v' / (v'v), v = V[j:, j] - beta e_1, kept in V[j:, j]
-        V[j, j] = pivot - beta
-        vv = V[j, j] * V[j, j] + sq
-        for col in range(j + 1, k):
-            acc = 0.0
-            for c in range(j, n):
-                acc += V[c, j] * V[c, col]
-            scale = 2.0 * acc / vv
-            for c in range(j, n):
-                V[c, col] -= scale * V[c, j]
-    for c in range(n):
-        for col in range(k):
-            Q[c, col] = 1.0 if c == col else 0.0
-    for j in range(k - 1, -1, -1):
-        vv = 0.0
+@numba.njit(cache=True, nogil=True, inline="always")
+def _add_column(V, tau, R, j, y):
+    """Householder QR, one column: y (n,), the column in slot j, is overwritten by the
+    reflections of slots 0..j-1 (applied in order, as a QR of all columns at once applies
+    them); its part above row j becomes ``R[:j, j]``, the rest reflection j,
+    ``I - tau v v'``: v in ``V[j:, j]``, ``tau[j] = 2 / (v'v)`` (v = 0 and tau = 0 where
+    nothing lies below the pivot, as LAPACK's) and ``R[j, j]`` (LAPACK's sign: opposite to
+    the pivot's)."""
+    n = y.shape[0]
+    for k in range(j):
+        _reflect(V, tau, k, y)
+        R[k, j] = y[k]
+    sq = 0.0
+    for c in range(j + 1, n):
+        sq += y[c] * y[c]
+    pivot = y[j]
+    if sq == 0.0:
+        R[j, j], tau[j] = pivot, 0.0
         for c in range(j, n):
-            vv += V[c, j] * V[c, j]
-        if vv == 0.0:
-            continue
-        for col in range(j, k):
-            acc = 0.0
-            for c in range(j, n):
-                acc += V[c, j] * Q[c, col]
-            scale = 2.0 * acc / vv
-            for c in range(j, n):
-                Q[c, col] -= scale * V[c, j]
+            V[c, j] = 0.0
+        return
+    norm = math.sqrt(pivot * pivot + sq)
+    beta = -norm if pivot >= 0.0 else norm
+    R[j, j] = beta
+    V[j, j] = pivot - beta
+    for c in range(j + 1, n):
+        V[c, j] = y[c]
+    tau[j] = 2.0 / (V[j, j] * V[j, j] + sq)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _reflect(V, tau, k, y):
+    """y (n,) by reflection k: ``y -= tau v (v'y)``, v = ``V[k:, k]`` (no division, no
+    branch: this is the kernel's innermost loop)."""
+    n = y.shape[0]
+    acc = 0.0
+    for c in range(k, n):
+        acc += V[c, k] * y[c]
+    scale = acc * tau[k]
+    for c in range(k, n):
+        y[c] -= scale * V[c, k]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _apply_qt(V, tau, k, y):
+    """``y = Q' y`` (Q = H_0 ... H_{k-1}, the first k reflections): ``y[:k] = Q_1' y``."""
+    for j in range(k):
+        _reflect(V, tau, j, y)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _apply_q(V, tau, k, y):
+    """``y = Q y``: ``Q_1 y[:k]`` where ``y[k:] = 0``."""
+    for j in range(k - 1, -1, -1):
+        _reflect(V, tau, j, y)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _solve_upper(R, k, rhs, out):
     """``out[:k] = R_1^{-1} rhs[:k]`` by back substitution (R_1 = ``R[:k, :k]``, upper
     triangular); ``out[k:] = 0``, as a solve with the identity in the empty slots."""
@@ -335,7 +344,7 @@ def _solve_upper(R, k, rhs, out):
         out[slot] = acc / R[slot, slot]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _solve_lower_transposed(R, k, rhs, out):
     """``out[:k] = R_1^{-T} rhs[:k]`` by forward substitution; ``out[k:] = 0``."""
     n = out.shape[0]
