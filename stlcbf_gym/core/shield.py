@@ -178,10 +178,11 @@ class BatchShield:
     def _assemble(self, robots: np.ndarray, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
         """Barrier and rows of the robots of the bool mask (N,). Returns their b (k,) m."""
         idx = np.flatnonzero(robots)
-        rows_of = slice(None) if len(idx) == self.n else idx  # all robots: in place
+        every = len(idx) == self.n
+        rows_of = slice(None) if every else idx  # all robots: views, rows in place
         step = v_max * self.dt
-        b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, robots)
-        margin = np.where(b < np.inf, (loss + step[idx] * omega_ref[idx] * self.dt / 2.0) / self.dt, 0.0)
+        b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, None if every else robots)
+        margin = np.where(b < np.inf, (loss + step[rows_of] * omega_ref[rows_of] * self.dt / 2.0) / self.dt, 0.0)
         rows = self.rows
         rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],
                     vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
