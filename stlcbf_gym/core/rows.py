@@ -91,18 +91,24 @@ class BatchRows:
 @numba.njit(cache=True, nogil=True)
 def _max_violation(A, lower, upper, robots, u, start, stop, tightening, out):
     """``out[i]``: robot ``robots[i]``'s largest violation over rows [start, stop) by ``u[i]``
-    (see :meth:`BatchRows.violation`); NaN if any row's is, as in ``np.maximum``."""
+    (see :meth:`BatchRows.violation`)."""
     for i in range(robots.shape[0]):
-        r = robots[i]
-        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
-        worst, nan = 0.0, False
-        for j in range(start, stop):
-            au = A[r, j, 0] * u0 + A[r, j, 1] * u1 + A[r, j, 2] * u2
-            below, above = (lower[r, j] + tightening) - au, au - (upper[r, j] - tightening)
-            nan |= (below != below) | (above != above)
-            v = below if below > above else above
-            worst = v if v > worst else worst
-        out[i] = np.nan if nan else worst
+        out[i] = robot_violation(A, lower, upper, robots[i], u[i, 0], u[i, 1], u[i, 2], start, stop, tightening)
+
+
+@numba.njit(cache=True, nogil=True)
+def robot_violation(A, lower, upper, r, u0, u1, u2, start, stop, tightening):
+    """Robot r's largest violation (>= 0) of rows [start, stop) of ``A, lower, upper``
+    (N, m, 3), (N, m), narrowed by ``tightening``, by u = (u0, u1, u2); NaN if any row's
+    is, as in ``np.maximum`` (a compiled helper for the shield's kernels too)."""
+    worst, nan = 0.0, False
+    for j in range(start, stop):
+        au = A[r, j, 0] * u0 + A[r, j, 1] * u1 + A[r, j, 2] * u2
+        below, above = (lower[r, j] + tightening) - au, au - (upper[r, j] - tightening)
+        nan |= (below != below) | (above != above)
+        v = below if below > above else above
+        worst = v if v > worst else worst
+    return np.nan if nan else worst
 
 @numba.njit(cache=True, nogil=True)
 def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_out2, stl_margin, normals, G0,

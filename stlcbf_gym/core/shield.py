@@ -29,7 +29,7 @@ from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
 from .mission import BatchMission
 from .robot import twist_batch, wheel_speeds_batch
-from .rows import BatchRows
+from .rows import BatchRows, robot_violation
 from .stall import StallMonitor, reach_goals
 from .world import BatchWorld
 
@@ -188,14 +188,21 @@ class BatchShield:
                     vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
         return b
 
-    def _qp_rows(self, sub: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray | None = None, checked_from: int = 0):
         """The tightened rows of robots ``sub`` (k,) in z = u / u_max, formed as the single
-        filter forms them: A (k, m, 3), lo, hi (k, m)."""
+        filter forms them: A (k', m, 3), lo, hi (k', m), and ``inside`` (k,) bool.
+
+        With ``u_ref`` (N, 3) rad/s, in the same pass: ``inside[i]``, robot ``sub[i]``'s
+        reference satisfies its tightened rows from ``checked_from`` on, and only the
+        other k' robots' rows are formed, in order; without, all k (``inside`` False)."""
         rows, k = self.rows, len(sub)
         Az, lo, hi = np.empty((k, rows.m, 3)), np.empty((k, rows.m)), np.empty((k, rows.m))
-        _gather_qp_rows(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
-                        self.robot.u_max, self._Az_wheels, self.params.tightening, self._row_scale, Az, lo, hi)
-        return Az, lo, hi
+        inside = np.zeros(k, dtype=bool)
+        reference = np.zeros((1, 3)) if u_ref is None else np.ascontiguousarray(u_ref, dtype=float)
+        formed = _gather_qp_rows(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
+                                 self.robot.u_max, self._Az_wheels, self.params.tightening, self._row_scale,
+                                 u_ref is not None, reference, checked_from, Az, lo, hi, inside)
+        return Az[:formed], lo[:formed], hi[:formed], inside
 
     def _user_state(self, rows_of) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The users' positions and velocities (k, 2) of robots ``rows_of`` (None, None without a user)."""
@@ -217,13 +224,14 @@ class BatchShield:
         """:meth:`_rung` for at most :data:`CHUNK` robots."""
         rows, tight = self.rows, self.params.tightening
         if qp.n_s == 0:  # u_ref inside the tightened rows (the checked ones) is its own minimiser
-            inside = rows.violation(sub, u_ref[sub], slice(checked_from, rows.m), tight) <= 0.0
+            Az, lo, hi, inside = self._qp_rows(sub, u_ref, checked_from)
             u[sub[inside]] = u_ref[sub[inside]]
             status[sub[inside]] = REFERENCE_FEASIBLE
             sub = sub[~inside]
             if not sub.size:
                 return sub
-        Az, lo, hi = self._qp_rows(sub)
+        else:
+            Az, lo, hi, _ = self._qp_rows(sub)
         if stl_off:
             lo[:, rows.stl] = -NO_BOUND
         z_ref = u_ref[sub] / self.robot.u_max
@@ -271,17 +279,28 @@ class BatchShield:
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, Az, lo, hi):
-    """Robot ``sub[i]``'s tightened rows in z into ``Az[i], lo[i], hi[i]``: rows before
-    ``scaled`` are ``A u_max``, the rest ``A_fixed``; bounds ``(lower + tight) row_scale``
-    and ``(upper - tight) row_scale`` (one pass, no fancy-indexed copies)."""
+def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, check, u_ref, checked_from,
+                    Az, lo, hi, inside):
+    """Robot ``sub[i]``'s tightened rows in z into ``Az[k], lo[k], hi[k]``, k counting the
+    robots formed: rows before ``scaled`` are ``A u_max``, the rest ``A_fixed``; bounds
+    ``(lower + tight) row_scale`` and ``(upper - tight) row_scale`` (one pass, no
+    fancy-indexed copies). With ``check``, a robot whose ``u_ref[sub[i]]`` satisfies rows
+    ``[checked_from, m)`` narrowed by ``tight`` is marked ``inside[i]`` and not formed.
+    Returns k."""
+    k = 0
     for i in range(sub.shape[0]):
         r = sub[i]
+        if check and robot_violation(A, lower, upper, r, u_ref[r, 0], u_ref[r, 1], u_ref[r, 2], checked_from,
+                                     A.shape[1], tight) <= 0.0:
+            inside[i] = True
+            continue
         for j in range(A.shape[1]):
             for c in range(3):
-                Az[i, j, c] = A[r, j, c] * u_max if j < scaled else A_fixed[j - scaled, c]
-            lo[i, j] = (lower[r, j] + tight) * row_scale[j]
-            hi[i, j] = (upper[r, j] - tight) * row_scale[j]
+                Az[k, j, c] = A[r, j, c] * u_max if j < scaled else A_fixed[j - scaled, c]
+            lo[k, j] = (lower[r, j] + tight) * row_scale[j]
+            hi[k, j] = (upper[r, j] - tight) * row_scale[j]
+        k += 1
+    return k
 
 
 @numba.njit(cache=True, nogil=True)
