@@ -29,8 +29,9 @@ reproduce: $(VENV)/.installed
 	@echo
 	$(PY) agents/evaluate.py --compare $(RESULTS)/train_station_adaptive/summary.json $(RESULTS)/train_station_fixed/summary.json $(RESULTS)/example1_adaptive/summary.json $(RESULTS)/example1_fixed/summary.json $(RESULTS)/example2_adaptive/summary.json $(RESULTS)/example2_fixed/summary.json
 
+# the suite over one worker process per core; a module's tests stay on one worker (its fixtures once)
 test: $(VENV)/.installed
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadscope
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_shield.py
