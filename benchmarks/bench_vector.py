@@ -11,9 +11,10 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
   (today's single path); ``single_exact_steps_per_s``: the same with ``filter.solver: exact``;
 * ``batch_steps_per_s[N][backend]``: ``StationVectorEnv(N, shield="adaptive")`` with the QPs on
   numpy (the compiled kernel), torch CPU and CUDA (where present); ``unshielded_batch_steps_per_s[N]``;
-* ``compiled_over_array_code``: at N = 1024, shielded steps/s with numpy's default solver (the
-  numba kernel) over the same with ``solve_batch3(compiled=False)`` (the array code on
-  numpy), measured in alternating blocks: what numba buys;
+* ``compiled_over_array_code``: at N = 1024, shielded steps/s with the shield's plain-rung
+  solver (``solve_factored3``, the numba kernel) over the same with
+  ``solve_batch3(compiled=False)`` (the array code on numpy, with its input checks),
+  measured in alternating blocks: what numba buys;
 * ``shielded_batch_over_single_osqp`` and ``shielded_over_unshielded`` at N = 1024 (numpy);
 * ``fallback_cost_1pct``: the shield's time per call at N = 1024 with 1 % of the robots
   put at an obstacle's centre (every rung fails up to the emergency one) over the same
@@ -33,7 +34,6 @@ The last line is one JSON object with these keys.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import platform
 import sys
@@ -102,20 +102,23 @@ def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
     for venv in twins:
         venv.reset(seed=0)
     actions = ACTION_SCALE * np.random.default_rng(0).uniform(-1.0, 1.0, (steps, n, 3))
-    kernel = active_set3.solve_batch3
-    array_code = functools.partial(kernel, compiled=False)
+    kernel = active_set3.solve_factored3
+
+    def array_code(factor, f, A, lo, hi, *args):
+        return active_set3.solve_batch3(factor[0], f, A, lo, hi, compiled=False)
+
     rates: dict[str, list[float]] = {"compiled": [], "array": []}
     try:
         for block in range(repeats + 1):
             for (name, solve), venv in zip((("compiled", kernel), ("array", array_code)), twins):
-                active_set3.solve_batch3 = solve  # the shield looks it up at each call
+                active_set3.solve_factored3 = solve  # the shield looks it up at each call
                 tic = time.perf_counter()
                 for k in range(steps):
                     venv.step(actions[k])
                 if block:
                     rates[name].append(n * steps / (time.perf_counter() - tic))
     finally:
-        active_set3.solve_batch3 = kernel
+        active_set3.solve_factored3 = kernel
     return float(np.median(rates["compiled"]) / np.median(rates["array"]))
 
 
