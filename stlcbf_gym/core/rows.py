@@ -74,26 +74,26 @@ class BatchRows:
             user_rows(self.user_rows, p, theta, user_position, user_velocity, v_max, A_user, low_user, h_user)
             self.A[index, self.user], self.lower[index, self.user], self.h_user[index] = A_user, low_user, h_user
 
-    def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice, tightening: float = 0.0) -> np.ndarray:
+    def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:
         """Largest violation (k,) (>= 0; NaN where ``A u`` is) of the bounds over ``rows``
-        (a contiguous slice), narrowed by ``tightening`` on each side, by u (k, 3) of the
-        robots ``robots`` (k,): ``max(lower + tightening - a u, a u - (upper - tightening))``.
-        One compiled pass over the rows in place (no (k, m, 3) copy)."""
+        (a contiguous slice) by u (k, 3) of the robots ``robots`` (k,):
+        ``max(lower - a u, a u - upper)``. One compiled pass over the rows in place (no
+        (k, m, 3) copy)."""
         start, stop, stride = rows.indices(self.m)
         if stride != 1:
             raise ValueError(f"rows must be a contiguous slice, got {rows!r}")
         out = np.empty(len(robots))
         _max_violation(self.A, self.lower, self.upper, np.asarray(robots, dtype=np.int64),
-                       np.ascontiguousarray(u, dtype=float), start, stop, float(tightening), out)
+                       np.ascontiguousarray(u, dtype=float), start, stop, out)
         return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _max_violation(A, lower, upper, robots, u, start, stop, tightening, out):
+def _max_violation(A, lower, upper, robots, u, start, stop, out):
     """``out[i]``: robot ``robots[i]``'s largest violation over rows [start, stop) by ``u[i]``
     (see :meth:`BatchRows.violation`)."""
     for i in range(robots.shape[0]):
-        out[i] = robot_violation(A, lower, upper, robots[i], u[i, 0], u[i, 1], u[i, 2], start, stop, tightening)
+        out[i] = robot_violation(A, lower, upper, robots[i], u[i, 0], u[i, 1], u[i, 2], start, stop, 0.0)
 
 
 @numba.njit(cache=True, nogil=True)
