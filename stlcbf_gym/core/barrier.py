@@ -10,6 +10,9 @@ the attributes are (N, T) views.
 """
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from ..barrier import STLBarrier
@@ -73,15 +76,14 @@ class BatchBarrier:
         sel = tasks[rows].T  # (T, k)
         _, t, p, v_max = select(mission.n, None, t=t, p=p, v_max=v_max)
         t, p, v_max = t[rows], p[rows], v_max[rows]
-        geometry = mission._geometry(p)
-        h = mission._smooth(geometry)[0]
+        h = mission._smooth(p)[0]
         gamma_0 = np.minimum(h - self.b0, self._gamma_inf)
         at_risk = np.zeros(sel.shape, dtype=bool)
         if self.mode == "fixed":
             t_star_F = self._b
         else:
             rate = (self.P_i - self.P_r * state["P_c"][:, rows]) * v_max
-            t_star_F = t + mission._remaining(geometry) / rate
+            t_star_F = t + mission._remaining(mission._geometry(p)) / rate
             at_risk = self._is_F & (t_star_F > self._b)
             t_star_F = np.where(at_risk, self._b, t_star_F)
         t_star = np.where(self._is_F, t_star_F, np.maximum(self._a, t))
@@ -136,27 +138,57 @@ class BatchBarrier:
             rows, t, p = select(mission.n, robots, t=t, p=p)
         else:
             rows, t, p, step = select(mission.n, robots, t=t, p=p, step=step)
-        geometry = mission._geometry(p)
-        h, gx, gy = mission._smooth(geometry)
-        before = t < state["t_star"][:, rows]
-        slope = state["slope"][:, rows]
-        gamma = np.where(before, state["gamma_0"][:, rows] + slope * (t - state["t_k"][:, rows]),
-                         state["gamma_inf"][:, rows])
+        k = len(t)
         active = mission._active[:, rows]
-        b_l = np.where(active, h - gamma, np.inf)  # (T, k)
-        m = b_l.min(axis=0)
-        some = np.isfinite(m)
-        w = np.exp(-self.eta * (b_l - np.where(some, m, 0.0)))
-        total = np.where(some, w.sum(axis=0), 1.0)
-        w /= total
-        b = np.where(some, m - np.log(total) / self.eta, np.inf)
-        g_x, g_y = (w * gx).sum(axis=0), (w * gy).sum(axis=0)
-        db_dt = -(w * np.where(before, slope, 0.0)).sum(axis=0)
-        loss = None
-        if step is not None:
-            losses = mission._losses(geometry, step, gx, gy)
-            spread = (w * (gx * gx + gy * gy)).sum(axis=0) - (g_x * g_x + g_y * g_y)  # sum_l w_l |g_l - g|^2
-            several = active.sum(axis=0) >= 2
-            bend = np.where(several, self.eta * step * step * np.maximum(spread, 0.0) / 2.0, 0.0)
-            loss = (w * losses).sum(axis=0) + bend
-        return b, np.stack([g_x, g_y], axis=-1), db_dt, b_l.T, loss
+        h, gx, gy, losses = mission._smooth(p, step, active)  # the inactive tasks' weights are 0
+        b, db_dp, db_dt, b_l, loss = np.empty(k), np.empty((k, 2)), np.empty(k), np.empty((k, mission.T)), np.empty(k)
+        _composite(h, gx, gy, np.zeros((mission.T, k)) if step is None else losses, active,
+                   t, state["t_k"][:, rows], state["t_star"][:, rows], state["gamma_0"][:, rows],
+                   state["gamma_inf"][:, rows], state["slope"][:, rows], self.eta,
+                   np.zeros(k) if step is None else step, b, db_dp, db_dt, b_l, loss)
+        return b, db_dp, db_dt, b_l, None if step is None else loss
+
+
+@numba.njit(cache=True, nogil=True)
+def _composite(h, gx, gy, losses, active, t, t_k, t_star, gamma_0, gamma_inf, slope, eta, step,
+               b, db_dp, db_dt, b_l, loss):
+    """Robot r's composite barrier over its active tasks, from the tasks' smooth h, gx, gy
+    and losses (T, k) and their gamma state (T, k), at its time t[r] s: ``b_l = h_l -
+    gamma_l(t)`` (+inf inactive) into b_l (k, T); the smooth minimum (sharpness eta, 1/m)
+    into b (k,) m (+inf with no active task), its gradient db_dp (k, 2), db_dt (k,) m/s;
+    and the linearisation loss (k,) m for moves of at most step (k,) m: the weighted task
+    losses plus, with two or more active tasks, ``eta step^2 spread / 2`` (``spread`` the
+    weighted variance of the gradients)."""
+    T, k = h.shape
+    w = np.empty(T)
+    for r in range(k):
+        low, several = np.inf, 0
+        for l in range(T):
+            if active[l, r]:
+                before = t[r] < t_star[l, r]
+                gamma = gamma_0[l, r] + slope[l, r] * (t[r] - t_k[l, r]) if before else gamma_inf[l, r]
+                b_l[r, l] = h[l, r] - gamma
+                several += 1
+            else:
+                b_l[r, l] = np.inf
+            low = b_l[r, l] if b_l[r, l] < low else low
+        some = math.isfinite(low)
+        total = 0.0
+        for l in range(T):  # an inactive task's weight exp(-inf) is 0
+            w[l] = math.exp(-eta * (b_l[r, l] - (low if some else 0.0))) if b_l[r, l] < np.inf else 0.0
+            total += w[l]
+        if not some:
+            total = 1.0
+        g0 = g1 = dt = spread = lost = 0.0
+        for l in range(T):
+            weight = w[l] / total
+            g0 += weight * gx[l, r]
+            g1 += weight * gy[l, r]
+            dt += weight * (slope[l, r] if t[r] < t_star[l, r] else 0.0)
+            spread += weight * (gx[l, r] * gx[l, r] + gy[l, r] * gy[l, r])
+            lost += weight * losses[l, r]
+        b[r] = low - math.log(total) / eta if some else np.inf
+        db_dp[r, 0], db_dp[r, 1], db_dt[r] = g0, g1, -dt
+        spread -= g0 * g0 + g1 * g1
+        bend = eta * step[r] * step[r] * max(spread, 0.0) / 2.0 if several >= 2 else 0.0
+        loss[r] = lost + bend

@@ -16,11 +16,14 @@ public attributes are (N, T) views of it.
 """
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from ..mission import Mission, task_row
 from ..stl import Formula
-from ..stl.formula import literal_slope, literal_value
+from ..stl.formula import CENTRE_DISTANCE, literal_value
 from ..stl.monitor import TIME_TOL  # s
 
 
@@ -93,7 +96,6 @@ class BatchMission:
         count = np.array([t.literals.n for t in tasks])
         #: every task is one literal, in order: per-task arrays are the per-literal ones
         self._one_each = bool((count == 1).all())
-        self._empty = _column(count == 0)  # ``true``: h = +inf
         self._multi = _column(count >= 2)  # the smooth minimum's own bend applies
         # task template (T, 1)
         self._is_G = _column([t.kind == "G" for t in tasks])
@@ -154,22 +156,20 @@ class BatchMission:
         h = literal_value(self._sign, self._c, self._geometry(p)[2])
         return h if self._one_each else self._per_task(h, np.inf).min(axis=0)
 
-    def _smooth(self, geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _smooth(self, p: np.ndarray, step: np.ndarray | None = None, tasks: np.ndarray | None = None):
         """Each task's smooth h_psi (T, k) m and its gradient dh/dx, dh/dy (T, k), as
-        :meth:`Literals.value_and_grad` (h = +inf and gradient 0 for ``true``)."""
-        dx, dy, d = geometry
-        h = literal_value(self._sign, self._c, d)
-        scale = literal_slope(self._sign, d)
-        gx, gy = scale * dx, scale * dy
-        if self._one_each:
-            return h, gx, gy
-        h = self._per_task(h, np.inf)  # (W, T, k)
-        m = np.where(self._empty, 0.0, h.min(axis=0))
-        w = np.exp(-self.eta * (h - m))
-        total = np.where(self._empty, 1.0, w.sum(axis=0))
-        w /= total
-        value = np.where(self._empty, np.inf, m - np.log(total) / self.eta)
-        return value, (w * self._per_task(gx, 0.0)).sum(axis=0), (w * self._per_task(gy, 0.0)).sum(axis=0)
+        :meth:`Literals.value_and_grad` (h = +inf and gradient 0 for ``true``), at p (k, 2)
+        m; with ``step`` (k,) m also each task's linearisation loss (T, k) m for moves of
+        at most ``step`` (:meth:`Literals.linearisation_loss`), else None. With ``tasks``
+        (T, k) bool, only those (the others' entries 0). One compiled pass
+        (:func:`_smooth_tasks`)."""
+        k, T = len(p), self.T
+        h, gx, gy, loss = (np.empty((T, k)) for _ in range(4))
+        _smooth_tasks(self._qx[:, 0], self._qy[:, 0], self._sign[:, 0], self._c[:, 0], self._members,
+                      self._multi[:, 0], self.eta, np.ascontiguousarray(p, dtype=float),
+                      np.zeros(k) if step is None else np.ascontiguousarray(step, dtype=float), step is not None,
+                      np.ones((1, 1), dtype=bool) if tasks is None else tasks, tasks is not None, h, gx, gy, loss)
+        return h, gx, gy, None if step is None else loss
 
     def _remaining(self, geometry) -> np.ndarray:
         """Delta s (T, k) m: distance to the farthest reach goal's centre plus how far any
@@ -181,17 +181,6 @@ class BatchMission:
         return self._max_per_task(np.where(self._reach, d, 0.0)) + self._max_per_task(
             np.where(self._reach, 0.0, violation))
 
-    def _losses(self, geometry, step: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
-        """Each task's linearisation loss (T, k) m for moves of at most step (k,) m
-        (:meth:`Literals.linearisation_loss`); gx, gy (T, k) its smooth gradient."""
-        room = geometry[2] - step
-        bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
-        loss = self._max_per_task(np.where(self._reach, np.minimum(bend, 2.0 * step), 0.0))
-        if self._one_each:
-            return loss
-        flat = np.maximum(0.0, 1.0 - (gx * gx + gy * gy))
-        return loss + np.where(self._multi, self.eta * step * step * flat / 2.0, 0.0)
-
     # ------------------------------------------------------------ literals (robot-major API)
     def inner_robustness(self, p: np.ndarray) -> np.ndarray:
         """Exact robustness (m) of every task's inner formula at positions p (k, 2): (k, T).
@@ -202,7 +191,7 @@ class BatchMission:
 
     def literal_values(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each task's smooth ``h_psi`` (k, T) m and ``dh_psi/dp`` (k, T, 2) at p (k, 2)."""
-        h, gx, gy = self._smooth(self._geometry(np.asarray(p, dtype=float)))
+        h, gx, gy, _ = self._smooth(np.asarray(p, dtype=float))
         return h.T, np.stack([gx.T, gy.T], axis=-1)
 
     def remaining_distance(self, p: np.ndarray) -> np.ndarray:
@@ -212,9 +201,7 @@ class BatchMission:
     def linearisation_loss(self, p: np.ndarray, step: np.ndarray) -> np.ndarray:
         """How far each task's ``h_psi(p + D)`` can fall below its linear prediction for
         ``|D| <= step``: (k, T) m at p (k, 2), step (k,) m (:meth:`Literals.linearisation_loss`)."""
-        geometry = self._geometry(np.asarray(p, dtype=float))
-        _, gx, gy = self._smooth(geometry)
-        return self._losses(geometry, np.asarray(step, dtype=float), gx, gy).T
+        return self._smooth(np.asarray(p, dtype=float), np.asarray(step, dtype=float))[3].T
 
     # ------------------------------------------------------------ events
     def update(self, t: np.ndarray, p: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
@@ -338,3 +325,70 @@ class BatchMission:
         return [task_row(entry, float(self._rho[j, i]), _none_if_nan(self._act[entry.main, i]),
                          _none_if_nan(self._sat[entry.main, i]), bool(self._left_until[j, i] > 0.0))
                 for j, entry in enumerate(self.entries)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _smooth_tasks(qx, qy, sign, c, members, multi, eta, p, step, with_loss, tasks, only, h, gx, gy, loss):
+    """Each task's smooth ``h_psi``, its gradient and (``with_loss``) its linearisation loss
+    at every robot's p (k, 2) m, into h, gx, gy, loss (T, k), as :class:`Literals` forms
+    them: literal L_j (centre (qx, qy)_j m, sign_j, threshold c_j m) has
+    ``h_j = sign_j (c_j - d_j)`` and gradient ``-sign_j (p - q_j) / max(d_j, CENTRE_DISTANCE)``;
+    a task is the smooth minimum (sharpness eta, 1/m) of its ``members`` (W, T) (index
+    ``L`` pads; ``true``: +inf, gradient 0). The loss for moves of at most step (k,) m: the
+    largest bend ``min(step^2 / (2 (d - step)), 2 step)`` (2 step within ``step`` of the
+    centre) of the task's reach literals (sign +1), plus ``eta step^2 (1 - |grad|^2)_+ / 2``
+    for a conjunction (``multi`` (T,)). With ``only``, the tasks of the mask ``tasks``
+    (T, k) alone (the others' entries 0)."""
+    W, T = members.shape
+    L = qx.shape[0]
+    value = np.empty(W)
+    wx = np.empty(W)
+    wy = np.empty(W)
+    for r in range(p.shape[0]):
+        px, py, s = p[r, 0], p[r, 1], step[r]
+        for t in range(T):
+            if only and not tasks[t, r]:
+                h[t, r], gx[t, r], gy[t, r], loss[t, r] = 0.0, 0.0, 0.0, 0.0
+                continue
+            low, bend, count = np.inf, 0.0, 0
+            for w in range(W):
+                j = members[w, t]
+                if j == L:  # the pad
+                    value[w], wx[w], wy[w] = np.inf, 0.0, 0.0
+                    continue
+                count += 1
+                dx, dy = px - qx[j], py - qy[j]
+                d = math.sqrt(dx * dx + dy * dy)
+                value[w] = sign[j] * (c[j] - d)
+                scale = -sign[j] / (d if d > CENTRE_DISTANCE else CENTRE_DISTANCE)
+                wx[w], wy[w] = scale * dx, scale * dy
+                low = value[w] if value[w] < low else low
+                if with_loss and sign[j] > 0:
+                    room = d - s
+                    curve = s * s / (2.0 * max(room, 1e-12)) if room > 0.0 else 2.0 * s
+                    curve = min(curve, 2.0 * s)
+                    bend = curve if curve > bend else bend
+            if count == 0:  # ``true``
+                h[t, r], gx[t, r], gy[t, r], loss[t, r] = np.inf, 0.0, 0.0, 0.0
+                continue
+            if count == 1:  # the literal itself (the smooth minimum's weights 1 and 0 exactly)
+                g0 = g1 = 0.0
+                for w in range(W):
+                    if members[w, t] != L:
+                        g0, g1 = wx[w], wy[w]
+                h[t, r], gx[t, r], gy[t, r] = low, g0, g1
+            else:
+                total = 0.0
+                for w in range(W):
+                    value[w] = math.exp(-eta * (value[w] - low))
+                    total += value[w]
+                g0 = g1 = 0.0
+                for w in range(W):
+                    weight = value[w] / total
+                    g0 += weight * wx[w]
+                    g1 += weight * wy[w]
+                h[t, r], gx[t, r], gy[t, r] = low - math.log(total) / eta, g0, g1
+            if with_loss:
+                if multi[t]:
+                    bend += eta * s * s * max(0.0, 1.0 - (g0 * g0 + g1 * g1)) / 2.0
+                loss[t, r] = bend

@@ -18,6 +18,7 @@ falls back costs the others nothing but that smaller solve.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numba
 import numpy as np
@@ -188,21 +189,23 @@ class BatchShield:
                     vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
         return b
 
-    def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray | None = None, checked_from: int = 0):
+    def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray, two_Q: np.ndarray, check: bool, checked_from: int = 0):
         """The tightened rows of robots ``sub`` (k,) in z = u / u_max, formed as the single
-        filter forms them: A (k', m, 3), lo, hi (k', m), and ``inside`` (k,) bool.
+        filter forms them: A (k', m, 3), lo, hi (k', m), the linear term of their objective
+        in z, f = -2 Q z_ref (k', 3) (z_ref = u_ref / u_max; u_ref (N, 3) rad/s, two_Q
+        (3, 3)), and ``inside`` (k,) bool.
 
-        With ``u_ref`` (N, 3) rad/s, in the same pass: ``inside[i]``, robot ``sub[i]``'s
-        reference satisfies its tightened rows from ``checked_from`` on, and only the
-        other k' robots' rows are formed, in order; without, all k (``inside`` False)."""
+        With ``check``, in the same pass: ``inside[i]``, robot ``sub[i]``'s reference
+        satisfies its tightened rows from ``checked_from`` on, and only the other k'
+        robots' rows are formed, in order; without, all k (``inside`` False)."""
         rows, k = self.rows, len(sub)
-        Az, lo, hi = np.empty((k, rows.m, 3)), np.empty((k, rows.m)), np.empty((k, rows.m))
+        Az, lo, hi, f = np.empty((k, rows.m, 3)), np.empty((k, rows.m)), np.empty((k, rows.m)), np.empty((k, 3))
         inside = np.zeros(k, dtype=bool)
-        reference = np.zeros((1, 3)) if u_ref is None else np.ascontiguousarray(u_ref, dtype=float)
         formed = _gather_qp_rows(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
                                  self.robot.u_max, self._Az_wheels, self.params.tightening, self._row_scale,
-                                 u_ref is not None, reference, checked_from, Az, lo, hi, inside)
-        return Az[:formed], lo[:formed], hi[:formed], inside
+                                 check, np.ascontiguousarray(u_ref, dtype=float), two_Q, checked_from, Az, lo, hi, f,
+                                 inside)
+        return Az[:formed], lo[:formed], hi[:formed], f[:formed], inside
 
     def _user_state(self, rows_of) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The users' positions and velocities (k, 2) of robots ``rows_of`` (None, None without a user)."""
@@ -223,39 +226,30 @@ class BatchShield:
                     stl_off: bool) -> np.ndarray:
         """:meth:`_rung` for at most :data:`CHUNK` robots."""
         rows, tight = self.rows, self.params.tightening
-        if qp.n_s == 0:  # u_ref inside the tightened rows (the checked ones) is its own minimiser
-            Az, lo, hi, inside = self._qp_rows(sub, u_ref, checked_from)
+        plain = qp.n_s == 0  # u_ref inside the tightened rows (the checked ones) is its own minimiser
+        Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, qp._two_Q, plain, checked_from)
+        if plain:
             u[sub[inside]] = u_ref[sub[inside]]
             status[sub[inside]] = REFERENCE_FEASIBLE
             sub = sub[~inside]
             if not sub.size:
                 return sub
-        else:
-            Az, lo, hi, _ = self._qp_rows(sub)
         if stl_off:
             lo[:, rows.stl] = -NO_BOUND
-        z_ref = u_ref[sub] / self.robot.u_max
-        f = np.concatenate([-(z_ref @ qp._two_Q.T), np.broadcast_to(qp._q[3:], (len(sub), qp.n_s))], axis=1)
-        A, lo_full, hi_full = Az, lo, hi
+        A, lo_full, hi_full, own = Az, lo, hi, np.zeros(len(sub))
         if qp.n_s:
             k, m, n_x = len(sub), rows.m, 3 + qp.n_s
+            f = np.concatenate([f, np.broadcast_to(qp._q[3:], (k, qp.n_s))], axis=1)
             A, lo_full, hi_full = np.empty((k, m + qp.n_s, n_x)), np.empty((k, m + qp.n_s)), np.empty((k, m + qp.n_s))
             _with_slacks(Az, lo, hi, qp._S_rows, A, lo_full, hi_full)
         result = self._solve(qp, f, A, lo_full, hi_full)
-        x = result.x
-        ok = result.solved & np.all(np.isfinite(x), axis=1)
-        z = np.where(ok[:, None], x[:, :3], 0.0)
-        cand = z * self.robot.u_max
-        violation = rows.violation(sub, cand, slice(checked_from, rows.m))
         if qp.n_s:  # the rung's own rows with its slacks, against the untightened bounds
-            own = np.empty(len(sub))
-            _slack_row_violation(Az, lo, hi, qp._S_rows, np.where(ok[:, None], x, 0.0), tight, self._row_scale, own)
-            violation = np.maximum(violation, own)
-        ok &= violation <= self.params.feasibility_tol
-        u[sub[ok]] = cand[ok]
-        status[sub] = result.status
-        iterations[sub] = result.iterations
-        return sub[~ok]
+            x = np.where((result.solved & np.all(np.isfinite(result.x), axis=1))[:, None], result.x, 0.0)
+            _slack_row_violation(Az, lo, hi, qp._S_rows, x, tight, self._row_scale, own)
+        failed = np.empty(len(sub), dtype=bool)
+        _accept(result.x, result.solved, result.status, result.iterations, sub, self.robot.u_max, rows.A, rows.lower,
+                rows.upper, checked_from, own, self.params.feasibility_tol, u, status, iterations, failed)
+        return sub[failed]
 
     def _solve(self, qp: SlackQP, f, A, lo, hi) -> active_set.ActiveSetResult:
         """The rung's QPs: 3 unknowns by the closed forms (numpy: the compiled kernel; or
@@ -279,11 +273,12 @@ class BatchShield:
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, check, u_ref, checked_from,
-                    Az, lo, hi, inside):
+def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, check, u_ref, two_Q, checked_from,
+                    Az, lo, hi, f, inside):
     """Robot ``sub[i]``'s tightened rows in z into ``Az[k], lo[k], hi[k]``, k counting the
     robots formed: rows before ``scaled`` are ``A u_max``, the rest ``A_fixed``; bounds
-    ``(lower + tight) row_scale`` and ``(upper - tight) row_scale`` (one pass, no
+    ``(lower + tight) row_scale`` and ``(upper - tight) row_scale``; and its objective's
+    linear term ``f[k] = -(two_Q z_ref)``, ``z_ref = u_ref[sub[i]] / u_max`` (one pass, no
     fancy-indexed copies). With ``check``, a robot whose ``u_ref[sub[i]]`` satisfies rows
     ``[checked_from, m)`` narrowed by ``tight`` is marked ``inside[i]`` and not formed.
     Returns k."""
@@ -299,8 +294,39 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
                 Az[k, j, c] = A[r, j, c] * u_max if j < scaled else A_fixed[j - scaled, c]
             lo[k, j] = (lower[r, j] + tight) * row_scale[j]
             hi[k, j] = (upper[r, j] - tight) * row_scale[j]
+        z0, z1, z2 = u_ref[r, 0] / u_max, u_ref[r, 1] / u_max, u_ref[r, 2] / u_max
+        for c in range(3):
+            f[k, c] = -(z0 * two_Q[c, 0] + z1 * two_Q[c, 1] + z2 * two_Q[c, 2])
         k += 1
     return k
+
+
+@numba.njit(cache=True, nogil=True)
+def _accept(x, solved, result_status, result_iterations, sub, u_max, A, lower, upper, checked_from, own, tol,
+            u, status, iterations, failed):
+    """A rung's acceptance check for robots ``sub`` (k,): robot ``sub[i]``'s candidate
+    ``u = z u_max`` (z = x[i, :3]; 0 unless solved with x[i] (k, n_x) finite) is accepted
+    if its largest violation of its rows from ``checked_from`` on (``robot_violation``),
+    or ``own[i]`` (the slack rows', m/s; 0 for a plain rung) if larger, is at most
+    ``tol``: then written into ``u[sub[i]]``. ``status``, ``iterations`` take the
+    solver's; ``failed[i]`` marks the others."""
+    m = A.shape[1]
+    for i in range(sub.shape[0]):
+        r = sub[i]
+        ok = solved[i]
+        for c in range(x.shape[1]):
+            ok = ok and math.isfinite(x[i, c])
+        u0 = x[i, 0] * u_max if ok else 0.0
+        u1 = x[i, 1] * u_max if ok else 0.0
+        u2 = x[i, 2] * u_max if ok else 0.0
+        worst = robot_violation(A, lower, upper, r, u0, u1, u2, checked_from, m, 0.0)
+        if own[i] > worst or own[i] != own[i]:
+            worst = own[i]
+        ok = ok and worst <= tol
+        if ok:
+            u[r, 0], u[r, 1], u[r, 2] = u0, u1, u2
+        status[r], iterations[r] = result_status[i], result_iterations[i]
+        failed[i] = not ok
 
 
 @numba.njit(cache=True, nogil=True)
