@@ -110,6 +110,16 @@ def robot_violation(A, lower, upper, r, u0, u1, u2, start, stop, tightening):
         worst = v if v > worst else worst
     return np.nan if nan else worst
 
+
+@numba.njit(cache=True, nogil=True)
+def robot_satisfies(A, lower, upper, r, u0, u1, u2, start, stop, tightening):
+    """``robot_violation(...) <= 0``, stopping at the first violated (or NaN) row."""
+    for j in range(start, stop):
+        au = A[r, j, 0] * u0 + A[r, j, 1] * u1 + A[r, j, 2] * u2
+        if not ((lower[r, j] + tightening) - au <= 0.0 and au - (upper[r, j] - tightening) <= 0.0):
+            return False
+    return True
+
 @numba.njit(cache=True, nogil=True)
 def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_out2, stl_margin, normals, G0,
                gains, walls, speed_start, speed_stop, obstacle_start, wall_start, A, lower, upper, h_obstacles):

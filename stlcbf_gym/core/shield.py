@@ -30,7 +30,7 @@ from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
 from .mission import BatchMission
 from .robot import twist_batch, wheel_speeds_batch
-from .rows import BatchRows, robot_violation
+from .rows import BatchRows, robot_satisfies, robot_violation
 from .stall import StallMonitor, reach_goals
 from .world import BatchWorld
 
@@ -162,10 +162,9 @@ class BatchShield:
             u[failed] = 0.0
             status[failed] = BRAKE
 
-        diff = u - u_ref
-        norm = np.sqrt(np.sum(diff * diff, axis=1))
         rows = self.rows
-        stl = np.maximum(0.0, rows.lower[:, rows.stl] - np.sum(rows.A[:, rows.stl] * u, axis=1))
+        norm, stl = np.empty(n), np.empty(n)
+        _intervention_and_slack(u, u_ref, rows.A, rows.lower, rows.stl, norm, stl)
         P_c = np.where(self.mission.active, self.barrier.P_c, 0).max(axis=1, initial=0)
         v = twist_batch(self.robot, theta, u)
         stalled = self.stall.update(t, np.hypot(v[:, 0], v[:, 1]), stl, self.mission.active, p, pos, radii)
@@ -285,8 +284,8 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
     k = 0
     for i in range(sub.shape[0]):
         r = sub[i]
-        if check and robot_violation(A, lower, upper, r, u_ref[r, 0], u_ref[r, 1], u_ref[r, 2], checked_from,
-                                     A.shape[1], tight) <= 0.0:
+        if check and robot_satisfies(A, lower, upper, r, u_ref[r, 0], u_ref[r, 1], u_ref[r, 2], checked_from,
+                                     A.shape[1], tight):
             inside[i] = True
             continue
         for j in range(A.shape[1]):
@@ -369,3 +368,14 @@ def _slack_row_violation(Az, lo, hi, S_rows, x, tight, row_scale, out):
             if own > worst or own != own:
                 worst = own
         out[i] = worst
+
+
+@numba.njit(cache=True, nogil=True)
+def _intervention_and_slack(u, u_ref, A, lower, stl, norm, slack):
+    """Per robot: ``norm = |u - u_ref|`` (rad/s) and the STL row's slack ``slack =
+    max(0, lower[stl] - A[stl] u)`` (m/s; NaN where it is) of u, u_ref (N, 3) rad/s."""
+    for r in range(u.shape[0]):
+        d0, d1, d2 = u[r, 0] - u_ref[r, 0], u[r, 1] - u_ref[r, 1], u[r, 2] - u_ref[r, 2]
+        norm[r] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        short = lower[r, stl] - (A[r, stl, 0] * u[r, 0] + A[r, stl, 1] * u[r, 1] + A[r, stl, 2] * u[r, 2])
+        slack[r] = short if (short > 0.0 or short != short) else 0.0
