@@ -11,10 +11,10 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
   (today's single path); ``single_exact_steps_per_s``: the same with ``filter.solver: exact``;
 * ``batch_steps_per_s[N][backend]``: ``StationVectorEnv(N, shield="adaptive")`` with the QPs on
   numpy (the compiled kernel), torch CPU and CUDA (where present); ``unshielded_batch_steps_per_s[N]``;
-* ``compiled_over_array_code``: at N = 1024, shielded steps/s with the shield's plain-rung
-  solver (``solve_factored3``, the numba kernel) over the same with
-  ``solve_batch3(compiled=False)`` (the array code on numpy, with its input checks),
-  measured in alternating blocks: what numba buys;
+* ``compiled_over_array_code``: at N = 1024, shielded steps/s with the shield's compiled
+  plain rung (rows, numba kernel and check in blocks that stay in cache) over the same
+  rung with its QPs solved by ``solve_batch3(compiled=False)`` (the array code on numpy,
+  with its input checks), measured in alternating blocks: what numba buys;
 * ``shielded_batch_over_single_osqp`` and ``shielded_over_unshielded`` at N = 1024 (numpy);
 * ``fallback_cost_1pct``: the shield's time per call at N = 1024 with 1 % of the robots
   put at an obstacle's centre (every rung fails up to the emergency one) over the same
@@ -45,6 +45,7 @@ import numpy as np
 import yaml
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
+from stlcbf_gym.core import shield as core_shield
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.shield import active_set3
 
@@ -96,29 +97,43 @@ def batch_rates(n: int, setups: dict[str, tuple[str | None, str | None]], steps:
 
 
 def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
-    """Shielded steps/s at N with the compiled kernel over the same with the array code
-    on numpy, the two in alternating blocks on twin envs (same seed, same actions)."""
+    """Shielded steps/s at N with the shield's compiled plain rung over the same rung with
+    its QPs solved by the array code on numpy (the rows formed and checked by the same
+    compiled passes), the two in alternating blocks on twin envs (same seed, same actions)."""
     twins = [StationVectorEnv(n, CONFIG, shield="adaptive") for _ in range(2)]
     for venv in twins:
         venv.reset(seed=0)
     actions = ACTION_SCALE * np.random.default_rng(0).uniform(-1.0, 1.0, (steps, n, 3))
-    kernel = active_set3.solve_factored3
+    compiled = core_shield._plain_rung
 
-    def array_code(factor, f, A, lo, hi, *args):
-        return active_set3.solve_batch3(factor[0], f, A, lo, hi, compiled=False)
+    def array_code(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from,
+                   stl_off, stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, u, status, iterations, failed):
+        k, m = len(sub), A.shape[1]
+        Az, lo, hi, f, inside = np.empty((k, m, 3)), np.empty((k, m)), np.empty((k, m)), np.empty((k, 3)), np.zeros(k, bool)
+        formed = core_shield._gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, True,
+                                             u_ref, two_Q, checked_from, Az, lo, hi, f, inside)
+        u[sub[inside]], status[sub[inside]], failed[inside] = u_ref[sub[inside]], core_shield.REFERENCE_FEASIBLE, False
+        if stl_off:
+            lo[:formed, stl] = -core_shield.NO_BOUND
+        result = active_set3.solve_batch3(H[0], f[:formed], Az[:formed], lo[:formed], hi[:formed], tol=tol,
+                                          max_iter=max_iter, compiled=False)
+        fail = np.empty(formed, dtype=bool)
+        core_shield._accept(result.x, result.solved, result.status, result.iterations, sub[~inside], u_max, A, lower,
+                            upper, checked_from, np.zeros(formed), feasibility_tol, u, status, iterations, fail)
+        failed[~inside] = fail
 
     rates: dict[str, list[float]] = {"compiled": [], "array": []}
     try:
         for block in range(repeats + 1):
-            for (name, solve), venv in zip((("compiled", kernel), ("array", array_code)), twins):
-                active_set3.solve_factored3 = solve  # the shield looks it up at each call
+            for (name, rung), venv in zip((("compiled", compiled), ("array", array_code)), twins):
+                core_shield._plain_rung = rung  # the shield looks it up at each call
                 tic = time.perf_counter()
                 for k in range(steps):
                     venv.step(actions[k])
                 if block:
                     rates[name].append(n * steps / (time.perf_counter() - tic))
     finally:
-        active_set3.solve_factored3 = kernel
+        core_shield._plain_rung = compiled
     return float(np.median(rates["compiled"]) / np.median(rates["array"]))
 
 

@@ -338,18 +338,12 @@ def test_compiled_kernel_on_the_shields_own_qps_matches_the_array_code_and_quadp
     """The plain QPs the vector env's shield poses on the random station under random
     actions (every robot, 12 steps): both paths agree, and their objectives equal
     quadprog's to 1e-6 relative wherever it solved."""
+    from shield_capture import record_plain_rungs
+
     from stlcbf_gym import CONFIG_DIR
     from stlcbf_gym.envs.vector import StationVectorEnv
-    from stlcbf_gym.shield import active_set3
 
-    posed = []
-    solve = active_set3.solve_factored3
-
-    def record(factor, f, A, lo, hi, *args):
-        posed.append((np.array(factor[0]), np.array(f), np.array(A), np.array(lo), np.array(hi)))
-        return solve(factor, f, A, lo, hi, *args)
-
-    monkeypatch.setattr(active_set3, "solve_factored3", record)
+    posed = record_plain_rungs(monkeypatch)
     venv = StationVectorEnv(16, CONFIG_DIR / "train_station_random.yaml", shield="adaptive")
     venv.reset(seed=5)
     rng = np.random.default_rng(5)
@@ -358,6 +352,7 @@ def test_compiled_kernel_on_the_shields_own_qps_matches_the_array_code_and_quadp
     monkeypatch.undo()
     H, f, A, lo, hi = (np.concatenate([np.broadcast_to(q[i], (len(q[1]), *q[i].shape)) if i == 0 else q[i]
                                        for q in posed]) for i in range(5))
+    assert len(f) > 16  # every step's plain rung, bar the robots whose reference was feasible
     result = assert_paths_agree(H, f, A, lo, hi)
     assert np.all(result.status == SOLVED) and np.any(result.iterations >= 2)
     compared = 0

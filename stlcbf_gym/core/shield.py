@@ -25,6 +25,8 @@ import numpy as np
 
 from ..scenario import Scenario
 from ..shield import SafetyFilter, active_set, active_set3
+from ..shield.active_set import MAX_ITER, SOLVED
+from ..shield.active_set3_numba import kernel
 from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
@@ -39,6 +41,9 @@ from .world import BatchWorld
 REFERENCE_FEASIBLE, BRAKE = -1, -2
 STATUS_NAMES = {REFERENCE_FEASIBLE: "reference_feasible", BRAKE: "brake",
                 **dict(enumerate(active_set.STATUS_NAMES))}
+#: Robots a compiled plain rung forms and solves at a time: their rows (about 1 kB a
+#: robot) stay in cache between the forming, the solve and the check.
+BLOCK = 64
 #: Robots per rung call: bounds a rung's temporaries (its rows in z, the solver's
 #: outputs: about 3 kB per robot), formed per chunk rather than kept for all N.
 CHUNK = 16_384
@@ -78,7 +83,8 @@ class BatchShield:
                               p.k_alpha, p.k_obstacle, p.k_wall, p.obstacle_margin, c.user_rows)
         self._row_scale = tpl._row_scale
         self._Az_wheels = tpl._Az[self.rows.wheel.start:]  # the fixed wheel rows in z = u / u_max
-        self._plain_factor = active_set3.factor3(tpl.qp.certifier._H)
+        H, L_inv, diagonal = active_set3.factor3(tpl.qp.certifier._H)  # the plain rungs' metric, factored once
+        self._plain_factor = (np.ascontiguousarray(L_inv), diagonal, np.ascontiguousarray(H.reshape(-1, 3, 3)))
         self._has_F = np.array([task.kind == "F" for task in mission.tasks])
         # the slack rungs' metrics, checked and factored once (their QPs are built here, every step)
         self._slack_factors = {qp: active_set.factor(qp.certifier._H) for qp in (tpl.qp_stl_relaxed, tpl.qp_emergency)}
@@ -131,7 +137,7 @@ class BatchShield:
 
         u = np.zeros((n, 3))
         ladder = np.zeros(n, dtype=np.int8)
-        status = np.full(n, active_set.MAX_ITER, dtype=np.int8)
+        status = np.full(n, MAX_ITER, dtype=np.int8)
         iterations = np.zeros(n, dtype=np.int64)
         hard = self.rows.speed.start  # rung 2 keeps the rows from the speed polygon on; plain rungs all
         left = self._rung(self.template.qp, np.arange(n), u_target, u, status, iterations, 0)
@@ -226,6 +232,13 @@ class BatchShield:
         """:meth:`_rung` for at most :data:`CHUNK` robots."""
         rows, tight = self.rows, self.params.tightening
         plain = qp.n_s == 0  # u_ref inside the tightened rows (the checked ones) is its own minimiser
+        if plain and self.device is None:  # formed, solved and checked in blocks that stay in cache
+            failed = np.empty(len(sub), dtype=bool)
+            _plain_rung(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
+                        self.robot.u_max, self._Az_wheels, tight, self._row_scale, np.ascontiguousarray(u_ref, dtype=float),
+                        qp._two_Q, checked_from, stl_off, rows.stl, *self._plain_factor, active_set3.TOL,
+                        active_set3.max_iterations(rows.m), self.params.feasibility_tol, u, status, iterations, failed)
+            return sub[failed]
         Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, qp._two_Q, plain, checked_from)
         if plain:
             u[sub[inside]] = u_ref[sub[inside]]
@@ -251,16 +264,14 @@ class BatchShield:
         return sub[failed]
 
     def _solve(self, qp: SlackQP, f, A, lo, hi) -> active_set.ActiveSetResult:
-        """The rung's QPs: 3 unknowns by the closed forms (numpy: the compiled kernel; or
-        on ``self.device``); slack rungs by the general solver's compiled kernel on their
-        metric factored once, without re-checking the arrays built here (its cost per call,
-        not per robot, is what a few falling-back robots add)."""
+        """The rung's QPs: plain rungs (3 unknowns, by the closed forms) on ``self.device``;
+        slack rungs by the general solver's compiled kernel on their metric factored once,
+        without re-checking the arrays built here (its cost per call, not per robot, is
+        what a few falling-back robots add)."""
         H = qp.certifier._H
         if qp.n_s:
             return active_set.solve_factored(self._slack_factors[qp], f, A, lo, hi)
-        if self.device is None:  # the plain rungs' QP is the template's: its H factored once
-            return active_set3.solve_factored3(self._plain_factor, f, A, lo, hi)
-        return self._solve_on_device(H, f, A, lo, hi)
+        return self._solve_on_device(H, f, A, lo, hi)  # plain rungs on numpy: _plain_rung
 
     def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
         """solve_batch3 on torch tensors on ``self.device``; the result back in numpy."""
@@ -298,6 +309,59 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
             f[k, c] = -(z0 * two_Q[c, 0] + z1 * two_Q[c, 1] + z2 * two_Q[c, 2])
         k += 1
     return k
+
+
+@numba.njit(cache=True, nogil=True)
+def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
+                stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, u, status, iterations, failed):
+    """A plain rung for robots ``sub`` (k,) on the CPU: :data:`BLOCK` robots at a time,
+    their tightened rows formed (:func:`_gather_qp_rows`, robots whose reference
+    satisfies them taking ``u_ref`` with status ``REFERENCE_FEASIBLE``; with ``stl_off``
+    row ``stl`` unbounded), solved by the closed-form kernel (H (1, 3, 3), L_inv its
+    inverse Cholesky factor, ``diagonal``; tol, max_iter) and checked (:func:`_accept`),
+    so that a block's rows are read back from cache rather than from memory. Writes u,
+    status, iterations (N, ...) and ``failed`` (k,) bool."""
+    m = A.shape[1]
+    Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
+    x, obj, y = np.empty((BLOCK, 3)), np.empty(BLOCK), np.empty((BLOCK, m))
+    block_status, block_iterations = np.empty(BLOCK, dtype=np.int8), np.empty(BLOCK, dtype=np.int64)
+    active, inside, fail = np.empty((BLOCK, m), dtype=np.int8), np.empty(BLOCK, dtype=np.bool_), np.empty(BLOCK, dtype=np.bool_)
+    formed_robots, own = np.empty(BLOCK, dtype=np.int64), np.zeros(BLOCK)
+    for start in range(0, sub.shape[0], BLOCK):
+        block = sub[start:start + BLOCK]
+        inside[:] = False
+        k = _gather_qp_rows(A, lower, upper, block, scaled, u_max, A_fixed, tight, row_scale, True, u_ref, two_Q,
+                            checked_from, Az, lo, hi, f, inside)
+        j = 0
+        for i in range(block.shape[0]):
+            r = block[i]
+            if inside[i]:
+                u[r, 0], u[r, 1], u[r, 2] = u_ref[r, 0], u_ref[r, 1], u_ref[r, 2]
+                status[r] = REFERENCE_FEASIBLE
+            else:
+                formed_robots[j] = r
+                j += 1
+        if k == 0:
+            failed[start:start + block.shape[0]] = False
+            continue
+        if stl_off:
+            lo[:k, stl] = -NO_BOUND
+        x[:k] = np.nan
+        block_status[:k] = MAX_ITER
+        block_iterations[:k] = 0
+        y[:k] = 0.0
+        active[:k] = 0
+        kernel(L_inv, diagonal, H, f[:k], Az[:k], lo[:k], hi[:k], tol, max_iter, x[:k], block_status[:k],
+               block_iterations[:k], obj[:k], y[:k], active[:k])
+        _accept(x[:k], block_status[:k] == SOLVED, block_status[:k], block_iterations[:k], formed_robots[:k], u_max,
+                A, lower, upper, checked_from, own[:k], feasibility_tol, u, status, iterations, fail[:k])
+        j = 0
+        for i in range(block.shape[0]):
+            if inside[i]:
+                failed[start + i] = False
+            else:
+                failed[start + i] = fail[j]
+                j += 1
 
 
 @numba.njit(cache=True, nogil=True)

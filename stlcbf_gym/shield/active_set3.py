@@ -63,6 +63,14 @@ from array_api_compat import numpy as xp_numpy
 from . import active_set3_numba
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED, ActiveSetResult
 
+#: The default feasibility tolerance, in the units of the rows.
+TOL = 1e-9
+
+
+def max_iterations(m: int) -> int:
+    """The default iteration limit for problems of m rows: ``4 (3 + m)``."""
+    return 4 * (3 + m)
+
 __all__ = ["factor3", "solve_batch3", "solve_factored3"]
 
 #: The records of the active set's slots, (RECORD, 3 slots, L): the unit normal n in x (3
@@ -73,7 +81,7 @@ NORMAL, BOUND, FACTOR, MULT, INDEX, RECORD = slice(0, 3), 3, 4, 5, 6, 7
 COMPACT = 0.25
 
 
-def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None,
+def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None,
                  compiled: bool = True) -> ActiveSetResult:
     """Solve N problems ``min 1/2 z'Hz + f'z  s.t.  lo <= A z <= hi`` in three unknowns.
 
@@ -99,7 +107,7 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = N
         raise ValueError(f"tol must be a finite number > 0 (units of the rows), got {tol!r}")
     N, m = A.shape[0], A.shape[1]
     if max_iter is None:
-        max_iter = 4 * (3 + m)
+        max_iter = max_iterations(m)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     dev = device_of(A)
@@ -319,7 +327,7 @@ def factor3(H) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def solve_factored3(factor: tuple[np.ndarray, np.ndarray, bool], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
-                    hi: np.ndarray, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+                    hi: np.ndarray, tol: float = TOL, max_iter: int | None = None) -> ActiveSetResult:
     """:func:`solve_batch3` by the compiled kernel on numpy arrays, without its input checks:
     for a caller that builds the rows itself and vouches for them (the shield, every step).
 
@@ -328,7 +336,7 @@ def solve_factored3(factor: tuple[np.ndarray, np.ndarray, bool], f: np.ndarray, 
     """
     H, L_inv, diagonal = factor
     return ActiveSetResult(*active_set3_numba.solve3(L_inv, diagonal, H, f, A, lo, hi, tol,
-                                                     4 * (3 + A.shape[1]) if max_iter is None else max_iter))
+                                                     max_iterations(A.shape[1]) if max_iter is None else max_iter))
 
 
 def _factor(xp, H):

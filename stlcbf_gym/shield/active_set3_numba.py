@@ -7,8 +7,9 @@ float64 arithmetic, as scalar loops over the problems and their m rows. It exist
 speed alone: the array code pays ~200 array operations an iteration and a dozen (N, m)
 temporaries, this kernel one pass over a problem's rows an iteration and no
 temporaries. ``tests/test_active_set3.py`` checks it against the array-API path and
-quadprog. Only :func:`~stlcbf_gym.shield.active_set3.solve_batch3` calls it, with
-checked inputs.
+quadprog. :func:`~stlcbf_gym.shield.active_set3.solve_batch3` calls it with checked
+inputs, and the batched shield's compiled plain rung (:mod:`stlcbf_gym.core.shield`) on
+the rows it forms.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ def solve3(L_inv: np.ndarray, diagonal: bool, H: np.ndarray, f: np.ndarray, A: n
     objective = np.empty(N)
     y = np.zeros((N, m))
     active = np.zeros((N, m), dtype=np.int8)
-    _kernel(np.ascontiguousarray(L_inv), bool(diagonal), np.ascontiguousarray(H.reshape(-1, 3, 3)),
+    kernel(np.ascontiguousarray(L_inv), bool(diagonal), np.ascontiguousarray(H.reshape(-1, 3, 3)),
             np.ascontiguousarray(f), np.ascontiguousarray(A), np.ascontiguousarray(lo), np.ascontiguousarray(hi),
             float(tol), int(max_iter), x, status, iterations, objective, y, active)
     return x, status, iterations, objective, y, active
@@ -69,7 +70,9 @@ def _cross(a0, a1, a2, b0, b1, b2, out, col):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+    """:func:`solve3`'s loop over the N problems, writing into its outputs (x NaN, status
+    ``MAX_ITER``, y and active 0 on entry); compiled callers may call it on slices."""
     N, m = A.shape[0], A.shape[1]
     shared = L_inv.shape[0] == 1
     inv_norm = np.empty(m)

@@ -1,0 +1,51 @@
+"""The batched shield's compiled plain rung (``core.shield._plain_rung``: blocks of
+``BLOCK`` robots, their rows formed, solved and checked in one pass) against the same
+steps taken one at a time over all its robots: the shield's gather, ``solve_factored3``
+on those QPs, and the acceptance check by its definition (every row from
+``checked_from`` on, untightened, within ``feasibility_tol``), on the random station
+under random actions (150 robots: two full blocks and a partial one)."""
+import numpy as np
+from shield_capture import plain_qps
+
+from stlcbf_gym import CONFIG_DIR
+from stlcbf_gym.core import shield
+from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.shield.active_set import SOLVED
+from stlcbf_gym.shield.active_set3 import factor3, solve_factored3
+
+
+def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
+    rung, seen = shield._plain_rung, {"robots": 0, "reference": 0, "solved": 0, "rejected": 0}
+
+    def compare(*args):
+        (A, lower, upper, sub, _, u_max, _, _, _, u_ref, _, checked_from, _, _, _, _, _, tol, max_iter,
+         feasibility_tol, u, status, iterations, failed) = args
+        H, f, Az, lo, hi, inside = plain_qps(args)
+        result = solve_factored3(factor3(H), f, Az, lo, hi, tol, max_iter)
+        ok = (result.status == SOLVED) & np.all(np.isfinite(result.x), axis=1)
+        formed = sub[~inside]
+        cand = np.where(ok[:, None], result.x, 0.0) * u_max
+        au = (A[formed, checked_from:] * cand[:, None, :]).sum(axis=-1)
+        worst = np.maximum(lower[formed, checked_from:] - au, au - upper[formed, checked_from:]).max(axis=1)
+        ok &= worst <= feasibility_tol
+        before = u.copy()
+        rung(*args)
+        np.testing.assert_array_equal(u[sub[inside]], u_ref[sub[inside]])
+        assert np.all(status[sub[inside]] == shield.REFERENCE_FEASIBLE) and not failed[inside].any()
+        np.testing.assert_array_equal(failed[~inside], ~ok)
+        np.testing.assert_array_equal(u[formed[ok]], cand[ok])
+        np.testing.assert_array_equal(u[formed[~ok]], before[formed[~ok]])  # a rejected candidate is not written
+        np.testing.assert_array_equal(status[formed], result.status)
+        np.testing.assert_array_equal(iterations[formed], result.iterations)
+        seen["robots"] += len(sub)
+        seen["reference"] += int(inside.sum())
+        seen["solved"] += int(ok.sum())
+        seen["rejected"] += int((~ok).sum())
+
+    monkeypatch.setattr(shield, "_plain_rung", compare)
+    venv = StationVectorEnv(150, CONFIG_DIR / "train_station_random.yaml", shield="adaptive")
+    venv.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        venv.step(rng.uniform(-1.0, 1.0, (150, 3)))
+    assert seen["robots"] >= 30 * 150 and seen["reference"] > 0 and seen["solved"] > 0
