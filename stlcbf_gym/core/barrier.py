@@ -73,27 +73,15 @@ class BatchBarrier:
         rows = np.flatnonzero(tasks.any(axis=1))
         if rows.size == 0:
             return
-        sel = tasks[rows].T  # (T, k)
         _, t, p, v_max = select(mission.n, None, t=t, p=p, v_max=v_max)
         t, p, v_max = t[rows], p[rows], v_max[rows]
-        h = mission._smooth(p)[0]
-        gamma_0 = np.minimum(h - self.b0, self._gamma_inf)
-        at_risk = np.zeros(sel.shape, dtype=bool)
-        if self.mode == "fixed":
-            t_star_F = self._b
-        else:
-            rate = (self.P_i - self.P_r * state["P_c"][:, rows]) * v_max
-            t_star_F = t + mission._remaining(mission._geometry(p)) / rate
-            at_risk = self._is_F & (t_star_F > self._b)
-            t_star_F = np.where(at_risk, self._b, t_star_F)
-        t_star = np.where(self._is_F, t_star_F, np.maximum(self._a, t))
-        span = t_star - t
-        positive = span > 0.0
-        slope = np.where(positive, (self._gamma_inf - gamma_0) / np.where(positive, span, 1.0), 0.0)
-        for name, value in (("t_k", t), ("t_star", t_star), ("gamma_0", gamma_0), ("gamma_inf", self._gamma_inf),
-                            ("slope", slope), ("at_risk", at_risk)):
-            field = state[name]
-            field[:, rows] = np.where(sel, value, field[:, rows])
+        sel = tasks[rows].T  # (T, k)
+        h = mission._smooth(p, tasks=sel)[0]
+        adaptive = self.mode == "adaptive"
+        remaining = mission._remaining(mission._geometry(p)) if adaptive else h  # (unread in fixed mode)
+        _build(rows, sel, t, h, remaining, v_max, self._is_F[:, 0], self._a[:, 0], self._b[:, 0],
+               self._gamma_inf[:, 0], self.b0, self.P_i, self.P_r, adaptive, state["t_k"], state["t_star"],
+               state["gamma_0"], state["gamma_inf"], state["slope"], state["at_risk"], state["P_c"])
 
     def rebuild_adaptive(self, robots: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
         """Rebuild every active ``F`` task of the robots of the bool mask (N,) (adaptive mode
@@ -147,6 +135,38 @@ class BatchBarrier:
                    state["gamma_inf"][:, rows], state["slope"][:, rows], self.eta,
                    np.zeros(k) if step is None else step, b, db_dp, db_dt, b_l, loss)
         return b, db_dp, db_dt, b_l, None if step is None else loss
+
+
+@numba.njit(cache=True, nogil=True)
+def _build(rows, sel, t, h, remaining, v_max, is_F, a, b, gamma_inf, b0, P_i, P_r, adaptive, t_k, t_star, gamma_0,
+           gamma_inf_out, slope, at_risk, P_c):
+    """(Re)build task l of robot ``rows[i]`` where ``sel[l, i]`` (T, k), from its time
+    t[i] s, smooth ``h`` (T, k) m, remaining distance (T, k) m (adaptive mode) and speed
+    limit v_max[i] m/s, into the state (T, N) (:meth:`STLBarrier.build`): ``gamma_0 =
+    min(h - b0, gamma_inf)``; ``t*`` of an F task ``b`` (fixed) or ``t + remaining /
+    ((P_i - P_r P_c) v_max)``, capped at ``b`` (then ``at_risk``), of a G task ``max(a, t)``;
+    ``slope = (gamma_inf - gamma_0) / (t* - t)`` (0 unless t* > t). is_F, a, b, gamma_inf (T,)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for l in range(sel.shape[0]):
+            if not sel[l, i]:
+                continue
+            low = h[l, i] - b0
+            g0 = low if (low < gamma_inf[l] or low != low) else gamma_inf[l]  # np.minimum
+            risk = False
+            if not is_F[l]:
+                ts = a[l] if a[l] >= t[i] else t[i]
+            elif adaptive:
+                ts = t[i] + remaining[l, i] / ((P_i - P_r * P_c[l, r]) * v_max[i])
+                risk = ts > b[l]
+                if risk:
+                    ts = b[l]
+            else:
+                ts = b[l]
+            span = ts - t[i]
+            t_k[l, r], t_star[l, r], gamma_0[l, r], gamma_inf_out[l, r] = t[i], ts, g0, gamma_inf[l]
+            slope[l, r] = (gamma_inf[l] - g0) / span if span > 0.0 else 0.0
+            at_risk[l, r] = risk
 
 
 @numba.njit(cache=True, nogil=True)

@@ -151,7 +151,7 @@ class BatchShield:
                 b[retry] = self._assemble(mask, state, t, v_max, omega_ref, pos, vel)
                 ladder[retry] = 1
                 failed = self._rung(self.template.qp, retry, u_target, u, status, iterations, 0)
-                left = np.union1d(np.setdiff1d(left, retry), failed)
+                left = _still_left(n, left, retry, failed)
         if left.size:
             relax = left[np.isfinite(b[left])]
             if relax.size:
@@ -160,7 +160,7 @@ class BatchShield:
                 failed = [self._rung(qp, sub, u_target, u, status, iterations, hard, stl_off=stl_off)
                           for qp, sub, stl_off in ((self.template.qp_stl_relaxed, relax[~out], False),
                                                    (self.template.qp, relax[out], True)) if sub.size]
-                left = np.union1d(np.setdiff1d(left, relax), np.concatenate(failed))
+                left = _still_left(n, left, relax, np.concatenate(failed))
         if left.size:
             ladder[left] = 3
             failed = self._rung(self.template.qp_emergency, left, u_target, u, status, iterations,
@@ -280,6 +280,16 @@ class BatchShield:
                                             for v in (H, f, A, lo, hi)))
         return active_set.ActiveSetResult(*(getattr(result, field.name).cpu().numpy()
                                             for field in dataclasses.fields(result)))
+
+
+def _still_left(n: int, left: np.ndarray, tried: np.ndarray, failed: np.ndarray) -> np.ndarray:
+    """The robots (sorted indices) of ``left`` less those of ``tried`` (a subset) that did
+    not fail (``failed``, a subset of ``tried``): a mask over the N robots, not set operations."""
+    keep = np.zeros(n, dtype=bool)
+    keep[left] = True
+    keep[tried] = False
+    keep[failed] = True
+    return np.flatnonzero(keep)
 
 
 @numba.njit(cache=True, nogil=True)
