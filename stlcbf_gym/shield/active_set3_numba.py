@@ -6,7 +6,9 @@ torch, CPU and CUDA); this module runs the same steps, in the same order and the
 float64 arithmetic, as scalar loops over the problems and their m rows. It exists for
 speed alone: the array code pays ~200 array operations an iteration and a dozen (N, m)
 temporaries, this kernel one pass over a problem's rows an iteration and no
-temporaries. ``tests/test_active_set3.py`` checks it against the array-API path and
+temporaries; and it scales a row's excess by the row's norm only where the row is
+violated (a row within its bounds is never picked), forming that norm once, when first
+needed. ``tests/test_active_set3.py`` checks it against the array-API path and
 quadprog. :func:`~stlcbf_gym.shield.active_set3.solve_batch3` calls it with checked
 inputs, and the batched shield's compiled plain rung (:mod:`stlcbf_gym.core.shield`) on
 the rows it forms.
@@ -69,6 +71,21 @@ def _cross(a0, a1, a2, b0, b1, b2, out, col):
     out[2, col] = a0 * b1 - a1 * b0
 
 
+@numba.njit(cache=True, nogil=True)
+def _inv_norm(A, i, j, M, diagonal, h0, h1, h2):
+    """``1 / |L^{-1} a|`` of row j of problem i (1 for a zero row); h: the diagonal of
+    H^{-1} where H is diagonal (``diagonal``), else M = L^{-1} is used."""
+    a0, a1, a2 = A[i, j, 0], A[i, j, 1], A[i, j, 2]
+    if diagonal:
+        q = a0 * a0 * h0 + a1 * a1 * h1 + a2 * a2 * h2
+    else:
+        c0 = a0 * M[0, 0] + a1 * M[0, 1] + a2 * M[0, 2]
+        c1 = a0 * M[1, 0] + a1 * M[1, 1] + a2 * M[1, 2]
+        c2 = a0 * M[2, 0] + a1 * M[2, 1] + a2 * M[2, 2]
+        q = c0 * c0 + c1 * c1 + c2 * c2
+    return 1.0 / math.sqrt(q if q > 0.0 else 1.0)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
     """:func:`solve3`'s loop over the N problems, writing into its outputs (x NaN, status
@@ -103,15 +120,7 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
         x0[1] = -(M[1, 0] * f[i, 0] + M[1, 1] * f[i, 1])
         x0[2] = -(M[2, 0] * f[i, 0] + M[2, 1] * f[i, 1] + M[2, 2] * f[i, 2])
         for j in range(m):
-            a0, a1, a2 = A[i, j, 0], A[i, j, 1], A[i, j, 2]
-            if diagonal:
-                q = a0 * a0 * h0 + a1 * a1 * h1 + a2 * a2 * h2
-            else:
-                c0 = a0 * M[0, 0] + a1 * M[0, 1] + a2 * M[0, 2]
-                c1 = a0 * M[1, 0] + a1 * M[1, 1] + a2 * M[1, 2]
-                c2 = a0 * M[2, 0] + a1 * M[2, 1] + a2 * M[2, 2]
-                q = c0 * c0 + c1 * c1 + c2 * c2
-            inv_norm[j] = 1.0 / math.sqrt(q if q > 0.0 else 1.0)
+            inv_norm[j] = 0.0  # formed when first needed (_inv_norm): only a violated row's is
             lo_t[j] = lo[i, j] - tol if lo[i, j] < NO_BOUND else -np.inf
             hi_t[j] = hi[i, j] + tol if hi[i, j] > -NO_BOUND else np.inf
         if m == 0:
@@ -191,7 +200,12 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
             z2 = M[2, 2] * x[2]
             for j in range(m):
                 az = A[i, j, 0] * z0 + A[i, j, 1] * z1 + A[i, j, 2] * z2
-                excess[j] = _max(lo_t[j] - az, az - hi_t[j]) * inv_norm[j]
+                e = _max(lo_t[j] - az, az - hi_t[j])
+                if e > 0.0 or e != e:  # a row within its bounds cannot be picked: left unscaled
+                    if inv_norm[j] == 0.0:
+                        inv_norm[j] = _inv_norm(A, i, j, M, diagonal, h0, h1, h2)
+                    e *= inv_norm[j]
+                excess[j] = e
             for s in range(k):
                 excess[index[s] % m] = -np.inf
             pick = 0
@@ -214,6 +228,8 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
 
             # the constraint p: n_p x >= b_p
             row_p, upper_p = p % m, p >= m
+            if inv_norm[row_p] == 0.0:
+                inv_norm[row_p] = _inv_norm(A, i, row_p, M, diagonal, h0, h1, h2)
             w_p = (-1.0 if upper_p else 1.0) * inv_norm[row_p]
             b_p = w_p * (hi[i, row_p] if upper_p else lo[i, row_p])
             a0, a1, a2 = A[i, row_p, 0], A[i, row_p, 1], A[i, row_p, 2]
