@@ -31,7 +31,7 @@ from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
 from .mission import BatchMission
-from .robot import twist_batch, wheel_speeds_batch
+from .robot import wheel_speeds_batch
 from .rows import BatchRows, robot_satisfies, robot_violation
 from .stall import StallMonitor, reach_goals
 from .world import BatchWorld
@@ -172,8 +172,8 @@ class BatchShield:
         norm, stl = np.empty(n), np.empty(n)
         _intervention_and_slack(u, u_ref, rows.A, rows.lower, rows.stl, norm, stl)
         P_c = np.where(self.mission.active, self.barrier.P_c, 0).max(axis=1, initial=0)
-        v = twist_batch(self.robot, theta, u)
-        stalled = self.stall.update(t, np.hypot(v[:, 0], v[:, 1]), stl, self.mission.active, p, pos, radii)
+        body = u @ self.robot._g0[:2].T  # the planar twist in the body frame: the same speed
+        stalled = self.stall.update(t, np.hypot(body[:, 0], body[:, 1]), stl, self.mission.active, p, pos, radii)
         report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,
                   "b": b, "v_max": v_max, "P_c": P_c, "stl_slack": stl, "intervention_norm": norm,
                   "intervened": norm > 1e-9 * (1.0 + self.robot.u_max), "stalled": stalled, "escaping": escaping}
