@@ -132,8 +132,7 @@ class BatchShield:
             bias = self.stall.bias(p, self.mission.active, pos, radii)
             u_target = u_ref + wheel_speeds_batch(self.robot, theta, np.column_stack([bias, np.zeros(n)]))
         escaping = self.stall.escaping.copy()
-        every = np.ones(n, dtype=bool)
-        b = self._assemble(every, state, t, v_max, omega_ref, pos, vel)
+        b = self._assemble(None, state, t, v_max, omega_ref, pos, vel)
 
         u = np.zeros((n, 3))
         ladder = np.zeros(n, dtype=np.int8)
@@ -181,13 +180,12 @@ class BatchShield:
             report["user_rows_violation"] = rows.violation(np.arange(n), u, rows.user)
         return u, report
 
-    def _assemble(self, robots: np.ndarray, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
-        """Barrier and rows of the robots of the bool mask (N,). Returns their b (k,) m."""
-        idx = np.flatnonzero(robots)
-        every = len(idx) == self.n
-        rows_of = slice(None) if every else idx  # all robots: views, rows in place
+    def _assemble(self, robots: np.ndarray | None, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
+        """Barrier and rows of the robots of the bool mask (N,), or of all (None: views,
+        the rows in place). Returns their b (k,) m."""
+        rows_of = slice(None) if robots is None else np.flatnonzero(robots)
         step = v_max * self.dt
-        b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, None if every else robots)
+        b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, robots)
         margin = np.where(b < np.inf, (loss + step[rows_of] * omega_ref[rows_of] * self.dt / 2.0) / self.dt, 0.0)
         rows = self.rows
         rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],
