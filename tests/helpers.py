@@ -109,3 +109,12 @@ MISSION_FORMULAS = [
     "G[5,15](dist(A) >= 0.4) & F[0,12](dist(D) <= 0.5) & F[0,12.5](dist(D) <= 0.7) & F[0,45] true & G[0,8] true",
     "G[0,20](dist(C) >= 0.02 & dist(D) >= 0.02)",
 ]
+
+
+def assert_same_pose(pose, expected, atol: float) -> None:
+    """Poses (x, y, theta) (m, m, rad) equal to ``atol``, the heading as an angle: at the
+    wrap point of [-pi, pi) a rounding-level turn sends the same heading to either end
+    (tests/regressions/test_vector_heading_matches_single_at_the_wrap.py)."""
+    pose, expected = np.asarray(pose, dtype=float), np.asarray(expected, dtype=float)
+    np.testing.assert_allclose(pose[:2], expected[:2], rtol=0, atol=atol)
+    assert abs(np.remainder(pose[2] - expected[2] + np.pi, 2 * np.pi) - np.pi) <= atol, (pose[2], expected[2])

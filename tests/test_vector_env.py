@@ -10,7 +10,7 @@ import functools
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import exact_scenario, same_rows
+from helpers import assert_same_pose, exact_scenario, same_rows
 
 import stlcbf_gym  # noqa: F401  (registers the ids)
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
@@ -84,7 +84,7 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
                 if policies[i] is not None:
                     policies[i].reset(seed + i + 1000 * episodes)
             else:
-                np.testing.assert_allclose(venv.state[i], base.state, rtol=0, atol=1e-9)
+                assert_same_pose(venv.state[i], base.state, 1e-9)
             obs_s[i] = o
     if name == "train_station_random.yaml":
         assert episodes >= n  # autoreset was exercised

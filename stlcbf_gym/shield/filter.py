@@ -335,7 +335,9 @@ class SafetyFilter:
         if attempt.u is not None:
             return 3, attempt
         status = f"{attempt.result.status}; braking (u = 0)"
-        return 3, _Attempt(np.zeros(3), QPResult(None, status, attempt.result.iterations, attempt.result.solve_time))
+        brake = np.zeros(3)  # its STL slack, as for any applied input, is u's shortfall
+        return 3, _Attempt(brake, QPResult(None, status, attempt.result.iterations, attempt.result.solve_time),
+                           self._stl_shortfall(brake))
 
     def _solve_plain(self, u_ref: np.ndarray) -> _Attempt:
         """The QP without slacks; a reference inside the tightened set is its own minimiser."""
