@@ -6,6 +6,7 @@ task (``Mission.current``), so that any mission bookkeeping can feed it.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from .world import BatchWorld
@@ -29,6 +30,7 @@ SLOT = 6  # entries per obstacle slot
 # With a guided user only, the observation ends with the user's entries:
 USER_OFFSET = slice(-4, -2)  # the user minus the robot, m
 USER_VELOCITY = slice(-2, None)  # the user's velocity, m/s
+_OFFSET, _VELOCITY = SLOT_OFFSET.start, SLOT_VELOCITY.start  # for the compiled slot fill
 
 
 def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarray, a: np.ndarray, b: np.ndarray,
@@ -70,12 +72,22 @@ def observe(world: BatchWorld, state: np.ndarray, t: np.ndarray, goal: np.ndarra
     slots[:] = 0.0
     if k_nearest and world.n_obstacles:
         pos, vel, radii = world.obstacles(t)
-        m = world.n_obstacles
         order = np.argsort(world.obstacle_distances(p, t), axis=1, kind="stable")[:, :k_nearest]
-        k = order.shape[1]
-        flat = order + np.arange(0, n * m, m)[:, None]  # (N, k) indices into the (N * M) obstacles
-        slots[:, :k, SLOT_OFFSET] = np.take(pos.reshape(-1, 2), flat, axis=0) - p[:, None, :]
-        slots[:, :k, SLOT_VELOCITY] = np.take(vel.reshape(-1, 2), flat, axis=0)
-        slots[:, :k, SLOT_RADIUS] = np.take(radii.reshape(-1), flat)
-        slots[:, :k, SLOT_PRESENT] = 1.0
+        _fill_slots(order, pos, vel, radii, np.ascontiguousarray(p), slots)
     return obs
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_slots(order, pos, vel, radii, p, slots):
+    """Slot j of robot i from its obstacle ``order[i, j]`` (N, k): the offset from the
+    robot p (N, 2) m, the velocity (m/s), the radius (m) and presence 1 (pos, vel
+    (N, M, 2), radii (N, M)); one pass, no (N, k, 2) temporaries."""
+    for i in range(order.shape[0]):
+        for j in range(order.shape[1]):
+            o = order[i, j]
+            slots[i, j, _OFFSET] = pos[i, o, 0] - p[i, 0]
+            slots[i, j, _OFFSET + 1] = pos[i, o, 1] - p[i, 1]
+            slots[i, j, _VELOCITY] = vel[i, o, 0]
+            slots[i, j, _VELOCITY + 1] = vel[i, o, 1]
+            slots[i, j, SLOT_RADIUS] = radii[i, o]
+            slots[i, j, SLOT_PRESENT] = 1.0
