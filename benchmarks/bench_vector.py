@@ -217,7 +217,7 @@ def main() -> None:
     result["single_exact_steps_per_s"] = single_rate("exact", 500, args.repeats)
     result["batch_steps_per_s"], result["unshielded_batch_steps_per_s"] = {}, {}
     for n in args.sizes:
-        steps = max(5, min(200, 20_000 // n))
+        steps = max(5, min(200, 50_000 // n))  # blocks of about 50,000 robot steps
         rates = batch_rates(n, {**{name: ("adaptive", dev) for name, dev in devices()}, "unshielded": (None, None)},
                             steps, args.repeats)
         result["unshielded_batch_steps_per_s"][n] = rates.pop("unshielded")

@@ -44,8 +44,9 @@ STATUS_NAMES = {REFERENCE_FEASIBLE: "reference_feasible", BRAKE: "brake",
 #: Robots a compiled plain rung forms and solves at a time: their rows (about 1 kB a
 #: robot) stay in cache between the forming, the solve and the check.
 BLOCK = 64
-#: Robots per rung call: bounds a rung's temporaries (its rows in z, the solver's
-#: outputs: about 3 kB per robot), formed per chunk rather than kept for all N.
+#: Robots per call of a slack rung or a rung on a torch device: bounds its temporaries
+#: (its rows in z, the solver's outputs: about 3 kB per robot), formed per chunk rather
+#: than kept for all N.
 CHUNK = 16_384
 
 
@@ -170,7 +171,7 @@ class BatchShield:
         rows = self.rows
         norm, stl = np.empty(n), np.empty(n)
         _intervention_and_slack(u, u_ref, rows.A, rows.lower, rows.stl, norm, stl)
-        P_c = np.where(self.mission.active, self.barrier.P_c, 0).max(axis=1, initial=0)
+        P_c = (self.barrier._state["P_c"] * self.mission._active).max(axis=0, initial=0)  # over active tasks (T, N)
         body = u @ self.robot._g0[:2].T  # the planar twist in the body frame: the same speed
         stalled = self.stall.update(t, np.hypot(body[:, 0], body[:, 1]), stl, self.mission.active, p, pos, radii)
         report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,
