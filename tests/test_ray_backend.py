@@ -5,7 +5,8 @@ Checked: importing the package does not import Ray; 20 episodes on Ray equal the
 pool's episode for episode (the summary too, apart from timing fields and the backend
 name); a worker killed with ``kill -9`` mid-run has its episodes rerun, none lost and
 none counted twice (evaluate, and the soak, whose journal would show an episode twice);
-Ctrl-C cancels the running tasks and keeps the finished episodes;
+Ctrl-C keeps the finished episodes, exits 130 (five times in a row: the driver must not
+abort) and leaves no task running once the command line has exited;
 the soak's journal is written and resumed through Ray; a sweep on Ray Tune resumes after
 Ctrl-C from its trials' checkpoints, matches evaluate, and reruns nothing once finished.
 """
@@ -177,28 +178,37 @@ def test_a_worker_killed_mid_task_has_its_episodes_rerun(cluster, scenario_file,
     assert _comparable(summary) == _comparable(local_summary)
 
 
-def test_ctrl_c_cancels_the_tasks_and_keeps_the_finished_episodes(cluster, scenario_file, tmp_path):
+def _abort_message(log: str) -> str:
+    """Ray's own abort line (``Check failed ...``) where there is one, else the log's end."""
+    at = log.find("Check failed")
+    return log[at:at + 400] if at >= 0 else log[-3000:]
+
+
+def test_ctrl_c_keeps_the_finished_episodes_and_leaves_no_task_running(cluster, scenario_file, tmp_path):
+    """Five Ctrl-Cs in a row: the driver's old ``ray.cancel`` aborted it in about 1 of 4
+    (Ray 2.61, module docstring of stlcbf_gym.backends.ray), so five catch it 3 times in 4."""
     address, env = cluster
-    out = tmp_path / "run"
-    log = tmp_path / "stderr.txt"
-    with open(log, "w") as stderr:
-        proc = subprocess.Popen(_evaluate_cmd(scenario_file, out, "--backend", "ray", "--address", address,
-                                              episodes=400), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                                stderr=stderr, text=True)
-        deadline = time.monotonic() + 300
-        while not re.search(r"\b[1-9]\d*/400\b", log.read_text()) and time.monotonic() < deadline:
-            assert proc.poll() is None, log.read_text()[-3000:]
-            time.sleep(0.05)  # until the progress bar shows a finished episode
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=120)
-    assert proc.returncode == 130, log.read_text()[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["partial"] is True and 1 <= summary["episodes"] < 400
-    assert summary["seeds"] == sorted(set(summary["seeds"]))
-    deadline = time.monotonic() + 30
-    while _task_processes() and time.monotonic() < deadline:  # force-cancelled: their workers are gone
-        time.sleep(0.2)
-    assert not _task_processes()
+    for attempt in range(5):
+        out = tmp_path / f"run{attempt}"
+        log = tmp_path / f"stderr{attempt}.txt"
+        with open(log, "w") as stderr:
+            proc = subprocess.Popen(_evaluate_cmd(scenario_file, out, "--backend", "ray", "--address", address,
+                                                  episodes=400), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                                    stderr=stderr, text=True)
+            deadline = time.monotonic() + 300
+            while not re.search(r"\b[1-9]\d*/400\b", log.read_text()) and time.monotonic() < deadline:
+                assert proc.poll() is None, log.read_text()[-3000:]
+                time.sleep(0.05)  # until the progress bar shows a finished episode
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=120)
+        assert proc.returncode == 130, f"Ctrl-C {attempt + 1}: {_abort_message(log.read_text())}"
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["partial"] is True and 1 <= summary["episodes"] < 400
+        assert summary["seeds"] == sorted(set(summary["seeds"]))
+        deadline = time.monotonic() + 30
+        while _task_processes() and time.monotonic() < deadline:  # the driver's job ended: Ray stopped its tasks
+            time.sleep(0.2)
+        assert not _task_processes()
 
 
 def test_the_soak_journal_is_written_and_resumed_through_ray(cluster, tmp_path, monkeypatch):

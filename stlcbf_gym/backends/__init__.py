@@ -10,8 +10,9 @@ A backend runs picklable jobs and yields their results as they finish::
 its first job (build the env and the solver there: OSQP objects do not pickle). The
 results do not depend on the backend: the same ``fn`` runs on the same jobs, and the
 callers put the results in seed order. Ctrl-C (``KeyboardInterrupt`` in the caller)
-cancels the jobs still queued or running and reaches the caller, which keeps what
-finished. A worker that dies (``kill -9``, a lost node) has its jobs rerun on Ray;
+stops the run and reaches the caller, which keeps what finished; the local pool cancels
+the jobs still queued or running, Ray's run ends with the command line's Ray job
+(:mod:`stlcbf_gym.backends.ray` says why). A worker that dies (``kill -9``, a lost node) has its jobs rerun on Ray;
 the local pool reports it as :class:`WorkerLost` instead.
 
 Nothing here imports Ray: :mod:`stlcbf_gym.backends.ray` is imported only when the Ray

@@ -12,8 +12,17 @@ Faults: a task whose worker process dies (``kill -9``, the OOM killer, a lost no
 rerun by Ray on another worker, up to ``MAX_RETRIES`` times; its result is taken once,
 from the run that finished, so nothing is lost or counted twice. An exception inside
 ``fn`` is not retried: it reaches the caller (the command lines catch their episodes'
-errors inside ``fn`` and return them as results). Ctrl-C in the caller force-cancels
-every task still queued or running and re-raises ``KeyboardInterrupt``.
+errors inside ``fn`` and return them as results).
+
+Ctrl-C (or an error, or a consumer that stops early) ends the run at once: no task is
+submitted after it and ``KeyboardInterrupt`` reaches the caller. The tasks already
+submitted (at most ``IN_FLIGHT_PER_WORKER`` per worker) are not cancelled from here; a
+command line's exit ends its Ray job, and Ray then stops them at once, while in a
+process that goes on they finish in the background and their results are dropped.
+The reason: ``ray.cancel`` (forced or not) races with a task's reply in Ray 2.61's
+owner and aborts the driver ("Check failed: it != submissible_tasks_.end() Tried to
+complete task that was not pending"), in 3 of 12 Ctrl-Cs either way here, once before
+the partial summary was written.
 
 Workers need the package (the same version) and the scenario files at the paths the
 command line names: on a cluster, install both on every node, or pass a ``runtime_env``
@@ -51,8 +60,8 @@ def _run_job(token: str, setup: list, job):
         import ray
 
         fn, initializer, initargs = ray.get(setup[0])
-        # The caller handles Ctrl-C (it force-cancels the tasks); here SIGINT would turn
-        # into an "interrupted" OSQP solve inside the running episode.
+        # The caller handles Ctrl-C (module docstring); here SIGINT would turn into an
+        # "interrupted" OSQP solve inside the running episode.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         _RUN.clear()
         if initializer is not None:
@@ -103,20 +112,15 @@ class RayBackend:
         setup = [ray.put((fn, initializer, initargs))]
         jobs = iter(jobs)
         pending = [task.remote(token, setup, job) for job in islice(jobs, IN_FLIGHT_PER_WORKER * workers)]
-        try:
-            while pending:
-                finished, pending = ray.wait(pending, num_returns=1)
-                pending += [task.remote(token, setup, job) for job in islice(jobs, len(finished))]  # refill first
-                for ref in finished:
-                    try:
-                        result = ray.get(ref)
-                    except ray.exceptions.RayTaskError as err:  # fn raised: its own exception
-                        raise err.as_instanceof_cause() from None
-                    except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
-                            ray.exceptions.ObjectLostError) as err:
-                        raise WorkerLost(f"a Ray task failed {MAX_RETRIES + 1} times: {err}") from err
-                    yield result
-        except BaseException:  # Ctrl-C, an error in a job, or the consumer closing the generator
-            for ref in pending:
-                ray.cancel(ref, force=True)
-            raise
+        while pending:  # Ctrl-C, an error or the consumer closing: no cancel (module docstring)
+            finished, pending = ray.wait(pending, num_returns=1)
+            pending += [task.remote(token, setup, job) for job in islice(jobs, len(finished))]  # refill first
+            for ref in finished:
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayTaskError as err:  # fn raised: its own exception
+                    raise err.as_instanceof_cause() from None
+                except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
+                        ray.exceptions.ObjectLostError) as err:
+                    raise WorkerLost(f"a Ray task failed {MAX_RETRIES + 1} times: {err}") from err
+                yield result
