@@ -12,15 +12,19 @@ Because the three wheels sit 120 degrees apart, ``g(theta) = Rot(theta) g(0)`` w
 ``Rot`` the planar rotation acting on ``(v_x, v_y)``, and ``g^-1(theta) = B(theta).T / R``
 in closed form. Under a zero-order hold the body-frame twist is constant over a
 step, so the pose is integrated exactly (the path is an arc, not a chord).
+
+This class holds the parameters and the constant maps ``g0 = g(0)`` and ``g0_inv``;
+the twist, the inverse map and the integration are :mod:`stlcbf_gym.core.robot`'s row
+kernels, called here with N = 1 (the vector env calls them with N robots).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .checks import finite_float
+from .core.robot import step_batch, twist_batch, wheel_speeds_batch
 
 _PI_3 = np.pi / 3.0
 
@@ -33,6 +37,8 @@ class OmniRobot:
         wheel_radius: R, m.
         body_radius: L, m (wheel distance from the centre; also the collision radius).
         u_max: wheel-speed bound, |u_i| <= u_max, rad/s.
+        g0: ``g(0)`` (3, 3), wheel speeds -> body-frame twist (derived).
+        g0_inv: its inverse ``B(0).T / R`` (3, 3) (derived).
     """
 
     wheel_radius: float = 0.02
@@ -44,9 +50,8 @@ class OmniRobot:
             unit = "rad/s" if name == "u_max" else "m"
             object.__setattr__(self, name, finite_float(getattr(self, name), name, f"a finite number > 0 ({unit})",
                                                         positive=True))
-        g0 = self.wheel_radius * np.linalg.inv(self.B(0.0).T)
-        object.__setattr__(self, "_g0", g0)
-        object.__setattr__(self, "_g0_inv", self.B(0.0).T / self.wheel_radius)
+        object.__setattr__(self, "g0", self.wheel_radius * np.linalg.inv(self.B(0.0).T))
+        object.__setattr__(self, "g0_inv", self.B(0.0).T / self.wheel_radius)
 
     def B(self, theta: float) -> np.ndarray:
         """The wheel geometry matrix ``B(theta)``, shape (3, 3)."""
@@ -63,20 +68,16 @@ class OmniRobot:
         docstring), which avoids a matrix inverse per call.
         """
         c, s = np.cos(theta), np.sin(theta)
-        g0 = self._g0
+        g0 = self.g0
         return np.array([c * g0[0] - s * g0[1], s * g0[0] + c * g0[1], g0[2]])
 
-    def twist(self, theta: float, u: np.ndarray) -> np.ndarray:
+    def twist(self, theta: float, u) -> np.ndarray:
         """World twist ``g(theta) @ u`` (3,) in m/s, m/s, rad/s for wheel speeds u (3,) rad/s."""
-        bx, by, w = self._g0 @ u
-        c, s = math.cos(theta), math.sin(theta)
-        return np.array([c * bx - s * by, s * bx + c * by, w])
+        return twist_batch(self, np.array([theta], dtype=float), np.asarray(u, dtype=float)[None])[0]
 
     def wheel_speeds(self, theta: float, twist) -> np.ndarray:
         """Inverse map: wheel speeds (3,) rad/s for a world twist (3,) in m/s, m/s, rad/s."""
-        vx, vy, w = twist
-        c, s = math.cos(theta), math.sin(theta)
-        return self._g0_inv @ np.array([c * vx + s * vy, -s * vx + c * vy, w])
+        return wheel_speeds_batch(self, np.array([theta], dtype=float), np.asarray(twist, dtype=float)[None])[0]
 
     def max_planar_speed(self) -> float:
         """Largest planar speed (m/s) reachable in every direction with omega = 0.
@@ -96,21 +97,4 @@ class OmniRobot:
         Returns:
             The next state, shape (3,), theta wrapped to [-pi, pi).
         """
-        x, y, th = state
-        v_body = self._g0 @ u  # body-frame twist, constant under ZOH
-        vx, vy, w = v_body
-        wdt = w * dt
-        if abs(wdt) < 1e-9:
-            # sin(wdt)/w and (1 - cos wdt)/w to second order.
-            a = dt * (1.0 - wdt * wdt / 6.0)
-            b = dt * wdt / 2.0
-        else:
-            a = np.sin(wdt) / w
-            b = 2.0 * np.sin(wdt / 2.0) ** 2 / w  # (1 - cos wdt) / w without the cancellation of slow turns
-        # Integral of Rot(th + w s) over s in [0, dt] = Rot(th) @ [[a, -b], [b, a]].
-        dx_b = a * vx - b * vy
-        dy_b = b * vx + a * vy
-        c, s = np.cos(th), np.sin(th)
-        th_next = th + wdt
-        th_next = (th_next + np.pi) % (2.0 * np.pi) - np.pi
-        return np.array([x + c * dx_b - s * dy_b, y + s * dx_b + c * dy_b, th_next])
+        return step_batch(self, np.asarray(state, dtype=float)[None], np.asarray(u, dtype=float)[None], dt)[0]

@@ -60,6 +60,7 @@ from .core.shield import BRAKE
 from .envs import StationEnv
 from .envs.vector import StationVectorEnv
 from .evaluation import PerEnvPolicies, run_batched, run_episode as run_recorded_episode
+from .interrupts import raise_if_interrupted
 from .parallel import run_unordered
 from .policies import ADVERSARIAL, make_policy
 from .scenario import Scenario
@@ -226,6 +227,7 @@ def run_episode(scenario: Scenario, policy_name: str, seed: int, mode: str = "ad
         run_recorded_episode(env, make_policy(policy_name, env, seed), seed, on_step=counter)
         satisfied = bool(counter.info["mission_satisfied"])
     except Exception as err:  # counted, never hidden
+        raise_if_interrupted(err)
         exception = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=4)}"
     return counter.counts.result(0, policy_name, seed, satisfied, exception)
 
@@ -266,7 +268,8 @@ def run_episodes_vector(scenario: Scenario, jobs: list[tuple[str, int]], mode: s
         for seed, episode in run_batched(venv, policies, [seed for _, seed in jobs], _VectorCounts(venv, policy_of)):
             done.add(seed)
             yield episode
-    except Exception:
+    except Exception as err:
+        raise_if_interrupted(err)
         exact = scenario.with_solver("exact")
         for name, seed in jobs:
             if seed not in done:

@@ -1,9 +1,13 @@
-"""The batched kinematics (stlcbf_gym.core.robot) against OmniRobot and StationEnv, row for row."""
+"""The kinematics' row kernels (stlcbf_gym.core.robot) against the definition over N rows:
+``g(theta) = R inv(B(theta).T)`` (METHOD.md §1), a fine RK4 of ``xdot = g(theta) u``, and
+hand cases. OmniRobot and StationEnv call the same kernels with N = 1 (tests/test_robot.py
+checks that case against hand values); here a row of a batch equals its N = 1 call bit
+for bit, so the single and the vector env cannot step apart."""
 import numpy as np
 import pytest
 
 import stlcbf_gym as sg
-from stlcbf_gym.core.robot import action_to_wheels_batch, planar_G, step_batch, twist_batch, wheel_speeds_batch
+from stlcbf_gym.core.robot import action_to_wheels_batch, step_batch, twist_batch, wheel_speeds_batch
 from stlcbf_gym.robot import OmniRobot
 
 ROBOTS = [OmniRobot(), OmniRobot(wheel_radius=0.05, body_radius=0.35, u_max=40.0)]
@@ -13,20 +17,59 @@ def random_states(rng, n):
     return np.column_stack([rng.uniform(-30, 30, n), rng.uniform(-30, 30, n), rng.uniform(-np.pi, np.pi, n)])
 
 
+def g_definition(robot, theta):
+    """``R inv(B(theta).T)`` per heading, (N, 3, 3), from OmniRobot.B (the paper's matrix)."""
+    return robot.wheel_radius * np.linalg.inv(np.stack([robot.B(th).T for th in theta]))
+
+
+def rk4_rows(robot, x, u, dt, n=1000):
+    """Fine RK4 of ``xdot = g(theta) u`` (u held) for every row at once, g from its definition."""
+    h = dt / n
+
+    def f(s):
+        return np.einsum("nij,nj->ni", g_definition(robot, s[:, 2]), u)
+
+    x = np.array(x, dtype=float)
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_step_agrees_with_single_robot_over_random_states_and_inputs(robot, rng):
-    n = 400
+def test_step_matches_a_fine_rk4_of_the_definition_row_for_row(robot, rng):
+    n = 40
     state = random_states(rng, n)
     u = rng.uniform(-robot.u_max, robot.u_max, (n, 3))
     # turns too small for sin(wdt)/w (the series branch, |w dt| < 1e-9), slow turns
     # (1e-9 < |w dt| < 1e-4, where 1 - cos(w dt) used to cancel) and faster ones
-    omega = rng.choice([0.0, 1e-13, -1e-12, 2e-10, 3e-7, -2e-5, 1e-4, -1e-3, 5e-3], size=100)
-    u[:100] = [robot.wheel_speeds(0.0, (0.7, -0.4, w)) for w in omega]
-    for dt in (0.01, 0.05, 0.3):
-        batch = step_batch(robot, state, u, dt)
-        single = np.array([robot.step(x, ui, dt) for x, ui in zip(state, u)])
-        np.testing.assert_allclose(batch, single, rtol=0, atol=1e-12)
-        assert np.all((batch[:, 2] >= -np.pi) & (batch[:, 2] < np.pi))
+    omega = np.array([0.0, 1e-13, -1e-12, 2e-10, 3e-7, -2e-5, 1e-4, -1e-3, 5e-3, 0.2])
+    u[:10] = wheel_speeds_batch(robot, np.zeros(10), np.column_stack([np.full(10, 0.7), np.full(10, -0.4), omega]))
+    for dt in (0.01, 0.3):
+        out = step_batch(robot, state, u, dt)
+        ref = rk4_rows(robot, state, u, dt, n=300)
+        np.testing.assert_allclose(out[:, :2], ref[:, :2], rtol=0, atol=1e-9)
+        assert np.max(np.abs(wrap(out[:, 2] - ref[:, 2]))) < 1e-9
+        assert np.all((out[:, 2] >= -np.pi) & (out[:, 2] < np.pi))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_a_row_of_the_batch_is_its_single_robot_call_bit_for_bit(robot, rng):
+    n = 64
+    state, theta = random_states(rng, n), rng.uniform(-4.0, 4.0, n)
+    u, twist = rng.uniform(-robot.u_max, robot.u_max, (n, 3)), rng.uniform(-3.0, 3.0, (n, 3))
+    np.testing.assert_array_equal(step_batch(robot, state, u, 0.05),
+                                  [robot.step(x, ui, 0.05) for x, ui in zip(state, u)])
+    np.testing.assert_array_equal(twist_batch(robot, theta, u), [robot.twist(th, ui) for th, ui in zip(theta, u)])
+    np.testing.assert_array_equal(wheel_speeds_batch(robot, theta, twist),
+                                  [robot.wheel_speeds(th, v) for th, v in zip(theta, twist)])
 
 
 def test_step_hand_cases():
@@ -45,17 +88,15 @@ def test_step_hand_cases():
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_twist_wheel_speeds_and_G_agree_with_single_robot(robot, rng):
+def test_twist_and_wheel_speeds_are_the_definition_and_its_inverse(robot, rng):
     n = 300
     theta = rng.uniform(-4.0, 4.0, n)
     u = rng.uniform(-robot.u_max, robot.u_max, (n, 3))
     twist = rng.uniform(-3.0, 3.0, (n, 3))
-    np.testing.assert_allclose(twist_batch(robot, theta, u),
-                               [robot.twist(th, ui) for th, ui in zip(theta, u)], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(wheel_speeds_batch(robot, theta, twist),
-                               [robot.wheel_speeds(th, v) for th, v in zip(theta, twist)], rtol=0, atol=1e-10)
-    np.testing.assert_allclose(planar_G(robot, theta), [robot.g(th)[:2] for th in theta], rtol=0, atol=1e-15)
-    # the two maps are inverse to each other
+    g = g_definition(robot, theta)
+    np.testing.assert_allclose(twist_batch(robot, theta, u), np.einsum("nij,nj->ni", g, u), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(wheel_speeds_batch(robot, theta, twist), np.linalg.solve(g, twist[..., None])[..., 0],
+                               rtol=0, atol=1e-9)
     np.testing.assert_allclose(twist_batch(robot, theta, wheel_speeds_batch(robot, theta, twist)), twist, atol=1e-12)
 
 
@@ -68,20 +109,24 @@ def test_equal_wheel_speeds_turn_in_place():
 
 
 @pytest.mark.parametrize("config", ["train_station.yaml", "train_station_random.yaml", "example1.yaml"])
-def test_action_to_wheels_agrees_with_station_env(config, rng):
+def test_action_to_wheels_clips_scales_and_saturates_as_defined(config, rng):
+    """Against the definition: clip to [-1, 1], scale, ``g(theta)^-1``, and a row whose
+    fastest wheel exceeds u_max divided by its peak over u_max; StationEnv gives the same."""
     env = sg.StationEnv(sg.CONFIG_DIR / config)
-    n = 300
+    robot, n = env.robot, 300
     theta = rng.uniform(-np.pi, np.pi, n)
-    action = rng.uniform(-1.5, 1.5, (n, 3))  # beyond [-1, 1] too: clipped
+    action = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)  # beyond [-1, 1] too: clipped
     action[:50] *= 0.05  # small actions: no wheel saturates
-    batch = action_to_wheels_batch(env.robot, env.twist_scale, theta, action.astype(np.float32))
-    single = []
-    for th, act in zip(theta, action.astype(np.float32)):
+    wanted = np.linalg.solve(g_definition(robot, theta), (np.clip(action.astype(float), -1, 1) * env.twist_scale)[..., None])[..., 0]
+    peak = np.max(np.abs(wanted), axis=1)
+    wanted /= np.maximum(1.0, peak / robot.u_max)[:, None]
+    batch = action_to_wheels_batch(robot, env.twist_scale, theta, action)
+    np.testing.assert_allclose(batch, wanted, rtol=1e-12, atol=1e-9)
+    assert np.max(np.abs(batch)) <= robot.u_max * (1 + 1e-15)
+    assert np.any(peak > robot.u_max) and np.all(peak[:50] < robot.u_max)  # both cases happened
+    for th, act, row in zip(theta[:20], action[:20], batch[:20]):
         env.state = np.array([0.0, 0.0, th])
-        single.append(env.action_to_wheels(act))
-    np.testing.assert_allclose(batch, single, rtol=0, atol=1e-10)
-    assert np.max(np.abs(batch)) <= env.robot.u_max * (1 + 1e-15)
-    assert np.any(np.isclose(np.max(np.abs(batch), axis=1), env.robot.u_max))  # saturation happened
+        np.testing.assert_array_equal(env.action_to_wheels(act), row)
 
 
 def test_action_to_wheels_refuses_non_finite_and_misshaped_actions():
@@ -103,11 +148,8 @@ def test_slow_turns_are_integrated_without_cancellation():
     for wdt in (3e-9, 1e-7, 4e-6, 8e-5):
         w = wdt / dt
         u = robot.wheel_speeds(0.0, (v, 0.0, w))
-        w_exact = (robot.g(0.0) @ u)[2]  # the turn the wheels give, in the code's own rounding
-        x = robot.step(np.zeros(3), u, dt)
+        vx, vy, w_exact = robot.g0 @ u  # the turn the wheels give, in the code's own rounding
         k = w_exact * dt
         a, b = dt * (1.0 - k * k / 6.0), dt * k / 2.0 * (1.0 - k * k / 12.0)
-        vx, vy = (robot.g(0.0) @ u)[:2]
+        x = step_batch(robot, np.zeros((1, 3)), u[None], dt)[0]
         assert abs(x[1] - (b * vx + a * vy)) < 1e-15
-        batch = step_batch(robot, np.zeros((1, 3)), u[None], dt)[0]
-        assert abs(batch[1] - (b * vx + a * vy)) < 1e-15

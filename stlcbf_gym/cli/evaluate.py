@@ -90,6 +90,7 @@ from ..barrier import MODES
 from ..envs.vector import StationVectorEnv
 from ..evaluation import (EpisodeRecord, PerEnvPolicies, RandomBatchPolicy, StatelessPolicy, episode_metrics,
                           format_table_one, run_batched, run_episode, summarize, write_json, zero_policy)
+from ..interrupts import raise_if_interrupted
 from ..plotting import plot_barrier, plot_speed, plot_trajectory
 from ..policies import POLICIES, PPOPolicy, make_policy
 from ..video import check_video_path, record_video
@@ -267,6 +268,7 @@ def _run(job: tuple[int, bool]):
         record = run_episode(env, _single_policy(seed), seed)
         metrics = episode_metrics(record, env.unwrapped)
     except Exception as err:
+        raise_if_interrupted(err)
         return seed, None, None, None, f"{type(err).__name__}: {err}"
     return seed, metrics, record.filter_time, record if keep_record else None, None
 
@@ -292,7 +294,8 @@ def _run_batch(job: tuple[tuple[int, ...], int | None]) -> list[tuple]:
             base.reset(seed=seed)  # the episode's layout, for the metrics
             out.append((seed, episode_metrics(record, base), record.filter_time, record if seed == keep else None,
                         None))
-    except Exception:
+    except Exception as err:
+        raise_if_interrupted(err)
         del venvs[n]  # a fresh one for the next job
         done = {r[0] for r in out}
         out += [_run((seed, seed == keep)) for seed in seeds if seed not in done]

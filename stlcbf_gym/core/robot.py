@@ -1,50 +1,94 @@
-"""The omnidirectional robot's kinematics for N robots at once (METHOD.md §1).
+"""The omnidirectional robot's kinematics for N robots at once (METHOD.md §1): the one
+implementation, which :class:`~stlcbf_gym.robot.OmniRobot` and
+:meth:`StationEnv.action_to_wheels <stlcbf_gym.envs.station.StationEnv.action_to_wheels>`
+call with N = 1.
 
-Row for row the maps of :class:`~stlcbf_gym.robot.OmniRobot`: ``g(theta)``, the world
-twist, its inverse (wheel speeds), the exact zero-order-hold integration, and
-:meth:`StationEnv.action_to_wheels <stlcbf_gym.envs.station.StationEnv.action_to_wheels>`.
 States are (N, 3) ``[p_x, p_y, theta]`` (m, m, rad), wheel speeds (N, 3) rad/s, twists
-(N, 3) ``[v_x, v_y, omega]`` (m/s, m/s, rad/s) in the world frame.
+(N, 3) ``[v_x, v_y, omega]`` (m/s, m/s, rad/s) in the world frame. The body-frame maps
+are the robot's constant ``g(0)`` (wheel speeds -> body twist) and its inverse
+``B(0).T / R``; a world twist is the body twist turned by ``Rot(theta)``. Each map is one
+compiled pass over the rows (no temporaries; a call with N = 1 costs about a microsecond).
 """
 from __future__ import annotations
 
-from functools import lru_cache
+from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
-from ..robot import OmniRobot
+if TYPE_CHECKING:
+    from ..robot import OmniRobot
 
 
-@lru_cache(maxsize=16)
-def _body_maps(robot: OmniRobot) -> tuple[np.ndarray, np.ndarray]:
-    """``g(0)`` (3, 3), wheel speeds -> body twist, and its inverse ``B(0).T / R``."""
-    return robot.g(0.0), robot.B(0.0).T / robot.wheel_radius
+@numba.njit(cache=True, nogil=True)
+def _body_to_world(g0, theta, u, out):
+    """``out[i] = Rot(theta[i]) g0 u[i]``: world twists (N, 3) of wheel speeds (N, 3)."""
+    for i in range(u.shape[0]):
+        bx = g0[0, 0] * u[i, 0] + g0[0, 1] * u[i, 1] + g0[0, 2] * u[i, 2]
+        by = g0[1, 0] * u[i, 0] + g0[1, 1] * u[i, 1] + g0[1, 2] * u[i, 2]
+        c, s = np.cos(theta[i]), np.sin(theta[i])
+        out[i, 0] = c * bx - s * by
+        out[i, 1] = s * bx + c * by
+        out[i, 2] = g0[2, 0] * u[i, 0] + g0[2, 1] * u[i, 1] + g0[2, 2] * u[i, 2]
+    return out
 
 
-def _rotate(theta: np.ndarray, vx: np.ndarray, vy: np.ndarray, sign: float) -> tuple[np.ndarray, np.ndarray]:
-    """``Rot(sign * theta) @ [vx, vy]`` for (N,) arrays: the body <-> world change of frame."""
-    c, s = np.cos(theta), sign * np.sin(theta)
-    return c * vx - s * vy, s * vx + c * vy
+@numba.njit(cache=True, nogil=True)
+def _world_to_wheels(g0_inv, theta, twist, scale, u_max, out):
+    """``out[i] = g0_inv Rot(-theta[i]) (twist[i] * scale)``, the row scaled down as a
+    whole where its fastest wheel exceeds ``u_max`` (``inf``: never)."""
+    for i in range(twist.shape[0]):
+        vx, vy, w = twist[i, 0] * scale[0], twist[i, 1] * scale[1], twist[i, 2] * scale[2]
+        c, s = np.cos(theta[i]), np.sin(theta[i])
+        bx, by = c * vx + s * vy, c * vy - s * vx
+        peak = 0.0
+        for j in range(3):
+            out[i, j] = g0_inv[j, 0] * bx + g0_inv[j, 1] * by + g0_inv[j, 2] * w
+            peak = max(peak, abs(out[i, j]))
+        if peak > u_max:
+            for j in range(3):
+                out[i, j] *= u_max / peak
+    return out
 
 
-def planar_G(robot: OmniRobot, theta: np.ndarray) -> np.ndarray:
-    """The first two rows of ``g(theta)``, (N, 2, 3): planar velocity (m/s) per wheel speed (rad/s)."""
-    g0 = _body_maps(robot)[0]
-    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
-    return np.stack([c * g0[0] - s * g0[1], s * g0[0] + c * g0[1]], axis=1)
+@numba.njit(cache=True, nogil=True)
+def _integrate(g0, state, u, dt, out):
+    """Exact zero-order-hold step of every row (``step_batch``)."""
+    for i in range(state.shape[0]):
+        vx = g0[0, 0] * u[i, 0] + g0[0, 1] * u[i, 1] + g0[0, 2] * u[i, 2]  # body twist, constant under ZOH
+        vy = g0[1, 0] * u[i, 0] + g0[1, 1] * u[i, 1] + g0[1, 2] * u[i, 2]
+        w = g0[2, 0] * u[i, 0] + g0[2, 1] * u[i, 1] + g0[2, 2] * u[i, 2]
+        wdt = w * dt
+        if abs(wdt) < 1e-9:  # sin(wdt)/w and (1 - cos wdt)/w to second order
+            a = dt * (1.0 - wdt * wdt / 6.0)
+            b = dt * wdt / 2.0
+        else:
+            a = np.sin(wdt) / w
+            b = 2.0 * np.sin(wdt / 2.0) ** 2 / w  # (1 - cos wdt) / w without the cancellation of slow turns
+        # Integral of Rot(th + w s) over s in [0, dt] = Rot(th) @ [[a, -b], [b, a]].
+        dx, dy = a * vx - b * vy, b * vx + a * vy
+        th = state[i, 2]
+        c, s = np.cos(th), np.sin(th)
+        out[i, 0] = state[i, 0] + c * dx - s * dy
+        out[i, 1] = state[i, 1] + s * dx + c * dy
+        out[i, 2] = (th + wdt + np.pi) % (2.0 * np.pi) - np.pi
+    return out
+
+
+_UNIT = np.ones(3)
 
 
 def twist_batch(robot: OmniRobot, theta: np.ndarray, u: np.ndarray) -> np.ndarray:
     """World twists (N, 3) ``g(theta) u`` for headings theta (N,) rad and wheel speeds u (N, 3) rad/s."""
-    body = u @ _body_maps(robot)[0].T
-    vx, vy = _rotate(theta, body[:, 0], body[:, 1], 1.0)
-    return np.column_stack([vx, vy, body[:, 2]])
+    u = np.asarray(u, dtype=float)
+    return _body_to_world(robot.g0, np.asarray(theta, dtype=float), u, np.empty_like(u))
 
 
 def wheel_speeds_batch(robot: OmniRobot, theta: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """Wheel speeds (N, 3) rad/s giving the world twists (N, 3) at headings theta (N,) rad."""
-    bx, by = _rotate(theta, twist[:, 0], twist[:, 1], -1.0)
-    return np.column_stack([bx, by, twist[:, 2]]) @ _body_maps(robot)[1].T
+    twist = np.asarray(twist, dtype=float)
+    return _world_to_wheels(robot.g0_inv, np.asarray(theta, dtype=float), twist, _UNIT, np.inf,
+                            np.empty_like(twist))
 
 
 def action_to_wheels_batch(robot: OmniRobot, twist_scale: np.ndarray, theta: np.ndarray,
@@ -64,12 +108,9 @@ def action_to_wheels_batch(robot: OmniRobot, twist_scale: np.ndarray, theta: np.
         i = int(np.flatnonzero(~np.isfinite(action).all(axis=1))[0])
         raise ValueError(f"action must be finite (normalised world twist v_x, v_y, omega; clipped to [-1, 1]), "
                          f"got {action[i].tolist()} for robot {i}")
-    u = wheel_speeds_batch(robot, theta, np.clip(action, -1.0, 1.0) * twist_scale)
-    size = np.abs(u)
-    peak = np.maximum(np.maximum(size[:, 0], size[:, 1]), size[:, 2])  # the fastest wheel of each row
-    over = peak > robot.u_max
-    u[over] *= (robot.u_max / peak[over])[:, None]
-    return u
+    clipped = np.clip(action, -1.0, 1.0)
+    return _world_to_wheels(robot.g0_inv, np.asarray(theta, dtype=float), clipped,
+                            np.asarray(twist_scale, dtype=float), robot.u_max, clipped)
 
 
 def step_batch(robot: OmniRobot, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
@@ -80,17 +121,5 @@ def step_batch(robot: OmniRobot, state: np.ndarray, u: np.ndarray, dt: float) ->
     Returns:
         The next states (N, 3), theta wrapped to [-pi, pi).
     """
-    body = u @ _body_maps(robot)[0].T  # body-frame twist, constant under ZOH
-    vx, vy, w = body[:, 0], body[:, 1], body[:, 2]
-    wdt = w * dt
-    small = np.abs(wdt) < 1e-9
-    w_turning = np.where(small, 1.0, w)
-    # sin(wdt)/w and (1 - cos wdt)/w; to second order where the turn is tiny.
-    a = np.where(small, dt * (1.0 - wdt * wdt / 6.0), np.sin(wdt) / w_turning)
-    b = np.where(small, dt * wdt / 2.0, 2.0 * np.sin(wdt / 2.0) ** 2 / w_turning)  # no cancellation in slow turns
-    # Integral of Rot(th + w s) over s in [0, dt] = Rot(th) @ [[a, -b], [b, a]].
-    dx_b, dy_b = a * vx - b * vy, b * vx + a * vy
-    th = state[:, 2]
-    c, s = np.cos(th), np.sin(th)
-    th_next = (th + wdt + np.pi) % (2.0 * np.pi) - np.pi
-    return np.column_stack([state[:, 0] + c * dx_b - s * dy_b, state[:, 1] + s * dx_b + c * dy_b, th_next])
+    state = np.asarray(state, dtype=float)
+    return _integrate(robot.g0, state, np.asarray(u, dtype=float), float(dt), np.empty_like(state))

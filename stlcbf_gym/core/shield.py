@@ -23,6 +23,7 @@ import math
 import numba
 import numpy as np
 
+from ..interrupts import interruptible
 from ..scenario import Scenario
 from ..shield import SafetyFilter, active_set, active_set3
 from ..shield.active_set import MAX_ITER, SOLVED
@@ -103,6 +104,7 @@ class BatchShield:
         self._keep_out2 = (self.robot.body_radius + radii + self.params.obstacle_margin) ** 2
 
     # ------------------------------------------------------------------ per step
+    @interruptible
     def __call__(self, state: np.ndarray, t: np.ndarray, u_ref: np.ndarray,
                  activated: np.ndarray) -> tuple[np.ndarray, dict]:
         """Filter ``u_ref`` for every robot.
@@ -126,7 +128,7 @@ class BatchShield:
         if changed.any():
             self.barrier.rebuild_adaptive(changed, t, p, v_max)
         self._last_v_max = v_max.copy()  # reset() writes into it; the report keeps v_max
-        omega_ref = np.abs(u_ref @ self.robot._g0[2])
+        omega_ref = np.abs(u_ref @ self.robot.g0[2])
         pos, vel, radii = world.obstacles(t)
         u_target = u_ref
         if self.stall.escaping.any():  # the escape's bias joins the reference (its omega is 0)
@@ -172,7 +174,7 @@ class BatchShield:
         norm, stl = np.empty(n), np.empty(n)
         _intervention_and_slack(u, u_ref, rows.A, rows.lower, rows.stl, norm, stl)
         P_c = (self.barrier._state["P_c"] * self.mission._active).max(axis=0, initial=0)  # over active tasks (T, N)
-        body = u @ self.robot._g0[:2].T  # the planar twist in the body frame: the same speed
+        body = u @ self.robot.g0[:2].T  # the planar twist in the body frame: the same speed
         stalled = self.stall.update(t, np.hypot(body[:, 0], body[:, 1]), stl, self.mission.active, p, pos, radii)
         report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,
                   "b": b, "v_max": v_max, "P_c": P_c, "stl_slack": stl, "intervention_norm": norm,

@@ -70,7 +70,9 @@ from ..checks import finite_vector
 from ..core.observation import (GOAL_OFFSET, HEAD, HEADING, POSITION, SLOT, SLOT_OFFSET, SLOT_PRESENT, SLOT_RADIUS,
                                 SLOT_VELOCITY, SPEED_LIMIT, TASK_ACTIVE, TIME, TIME_TO_END, TIME_TO_START, USER_OFFSET,
                                 USER_VELOCITY)
+from ..core.robot import action_to_wheels_batch
 from ..core.user import user_report
+from ..interrupts import interruptible
 from ..metrics import disc_gaps
 from ..mission import Mission
 from ..robot import OmniRobot
@@ -171,15 +173,10 @@ class StationEnv(gym.Env):
     def action_to_wheels(self, action) -> np.ndarray:
         """Normalised world twist (3,) -> wheel speeds (3,) rad/s (clipped, saturated)."""
         a = finite_vector(action, "action", 3, "normalised world twist v_x, v_y, omega; clipped to [-1, 1]")
-        sx, sy, sw = self.twist_scale
-        vx, vy, w = (min(1.0, max(-1.0, float(v))) for v in a)
-        u = self.robot.wheel_speeds(self.state[2], (vx * sx, vy * sy, w * sw))
-        peak = max(map(abs, u.tolist()))
-        if peak > self.robot.u_max:
-            u *= self.robot.u_max / peak
-        return u
+        return action_to_wheels_batch(self.robot, self.twist_scale, self.state[2:], a[None])[0]
 
     # ------------------------------------------------------------------ gym API
+    @interruptible
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         sc = self.scenario
@@ -216,6 +213,7 @@ class StationEnv(gym.Env):
             info["user"] = self._user_info()
         return self._observation(), info
 
+    @interruptible
     def step(self, action):
         """Gymnasium's step: ``action`` (normalised world twist) -> wheel speeds -> robot.
 
@@ -232,6 +230,7 @@ class StationEnv(gym.Env):
             wheels = self.action_to_wheels(action)
         return self._advance(wheels)
 
+    @interruptible
     def step_wheels(self, u):
         """Step with wheel speeds ``u`` (3,) rad/s, executed as given: no clipping, no
         scaling. ``|u_i|`` may exceed ``u_max`` by at most the filter's ``feasibility_tol``

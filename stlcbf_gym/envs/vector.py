@@ -43,6 +43,7 @@ from ..core.robot import action_to_wheels_batch, step_batch, twist_batch
 from ..core.shield import BatchShield
 from ..core.user import user_report
 from ..core.world import BatchWorld
+from ..interrupts import interruptible
 from ..reward import RewardTerms, goal_distance
 from ..scenario import Scenario
 from ..shield.filter import MODES
@@ -121,6 +122,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
         return self.step_index * self.dt
 
     # ------------------------------------------------------------------ gym API
+    @interruptible
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         """Reset every sub-env; ``seed`` int gives sub-env i ``seed + i``, a list one each.
 
@@ -146,6 +148,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
             self.reward_terms.reset(np.arange(n), self.state[:, :2], goal_distance(obs))
         return obs, {}
 
+    @interruptible
     def step(self, actions):
         actions = np.asarray(actions, dtype=float)
         n = self.num_envs

@@ -71,6 +71,7 @@ import numpy as np
 from ..barrier import MODES, STLBarrier
 from ..checks import finite_float, finite_vector
 from ..core.stall import StallMonitor, reach_goals
+from ..interrupts import interruptible, raise_if_interrupted
 from ..mission import Mission
 from ..robot import OmniRobot
 from ..scenario import FilterSpec, Scenario, check_reach_tolerances
@@ -215,6 +216,7 @@ class SafetyFilter:
         """The paper's minimum-norm controller: the filter applied to ``u_ref = 0``."""
         return self(state, t, np.zeros(3))
 
+    @interruptible
     def __call__(self, state, t: float, u_ref) -> tuple[np.ndarray, dict]:
         """Filter ``u_ref``.
 
@@ -373,6 +375,7 @@ class SafetyFilter:
                 return attempt
             exact = self._accept(qp, qp.certify(*data), checked, lower, upper)
         except Exception as err:  # a solver fault must not crash the control loop
+            raise_if_interrupted(err)
             return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
         exact.result.status = f"exact {exact.result.status} (osqp: {attempt.result.status})"
         exact.result.solve_time += attempt.result.solve_time
