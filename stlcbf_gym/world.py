@@ -15,54 +15,18 @@ The guided user (a scenario's ``user:`` section) walks in the world too:
 :attr:`World.user` is a :class:`~stlcbf_gym.core.user.GuidedUser` of one user (None
 without a section), avoiding this layout's static obstacles; random placement keeps the
 obstacles off the user's start box as it keeps them off the places.
+
+The polygons, the zone rule and the rose curves are :mod:`stlcbf_gym.core.geometry`'s,
+which :class:`~stlcbf_gym.core.world.BatchWorld` calls for N robots; here N = 1.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from .core.geometry import Polygon, Regions, rose, speed_limits
 from .core.user import GuidedUser
 from .scenario import (MovingObstacle, ObstaclesSpec, Scenario, StaticObstacle, UserSpec, ZonesSpec, box_distance,
                        place_boxes, user_start_box)
-
-
-class Polygon:
-    """A simple polygon with vertices (n, 2) in m.
-
-    The per-step queries run on a handful of vertices, so they are plain float
-    arithmetic: faster here than numpy's per-call overhead.
-    """
-
-    def __init__(self, vertices):
-        self.vertices = np.asarray(vertices, dtype=float)
-        pts = [tuple(map(float, v)) for v in self.vertices]
-        self._edges = [(ax, ay, bx - ax, by - ay, (bx - ax) ** 2 + (by - ay) ** 2)
-                       for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])]
-
-    def contains(self, p) -> bool:
-        """Point-in-polygon by ray casting; p (2,)."""
-        x, y = float(p[0]), float(p[1])
-        inside = False
-        for ax, ay, dx, dy, _ in self._edges:
-            by = ay + dy
-            if (ay > y) != (by > y) and x < ax + (y - ay) * dx / dy:
-                inside = not inside
-        return inside
-
-    def boundary_distance(self, p) -> float:
-        """Distance (m) from p (2,) to the polygon's boundary."""
-        x, y = float(p[0]), float(p[1])
-        best = math.inf
-        for ax, ay, dx, dy, dd in self._edges:
-            s = min(1.0, max(0.0, ((x - ax) * dx + (y - ay) * dy) / dd))
-            best = min(best, math.hypot(x - ax - s * dx, y - ay - s * dy))
-        return best
-
-    def signed_distance(self, p) -> float:
-        """Signed distance (m): negative inside, positive outside."""
-        d = self.boundary_distance(p)
-        return -d if self.contains(p) else d
 
 
 class World:
@@ -100,7 +64,10 @@ class World:
         self.crowd_radius = zones.crowd.radius if zones.crowd else 0.0
         self.crowd_limit = zones.crowd.limit if zones.crowd else np.inf
         self.regions = [Polygon(r.polygon) for r in zones.regions]
+        self._regions = Regions(self.regions)
         self.region_limits = [r.limit for r in zones.regions]
+        self._region_limits = np.array(self.region_limits, dtype=float)
+        self._reaches = np.zeros(3)  # speed_limit's reach, obstacle reach and answer (m, m, m/s)
         self.highest_limit = max([self.default_limit] + self.region_limits)
         self.reset(rng)
 
@@ -207,13 +174,8 @@ class World:
         """
         if self.n_moving and t != self._obstacles_t:
             self._obstacles_t = t
-            # p = c + a cos(ks) e^{is},  dp/dt = a w e^{is} (i cos(ks) - k sin(ks))
-            s = self.mov_w * t + self.mov_phase
-            e = np.exp(1j * s)
-            ks = self.mov_k * s
-            ck = np.cos(ks)
-            self._z[self.n_static:] = self._mov_c + self.mov_amp * ck * e
-            self._zv[self.n_static:] = self._mov_aw * e * (1j * ck - self.mov_k * np.sin(ks))
+            self._z[self.n_static:], self._zv[self.n_static:] = rose(
+                self._mov_c, self.mov_amp, self._mov_aw, self.mov_k, self.mov_w, self.mov_phase, t)
         return self._positions, self._velocities, self.radii
 
     # ----------------------------------------------------------------------- user
@@ -237,34 +199,25 @@ class World:
             reach: how far the robot may move before the limit is next evaluated, m.
             obstacle_reach: how far any obstacle may move meanwhile, m (widens the crowd).
         """
-        x, y = float(p[0]), float(p[1])
-        signed, nearest = self._geometry(x, y, t)
-        limit = np.inf
-        fully_inside_region = False
-        for sd, region_limit in zip(signed, self.region_limits):
-            if sd <= reach:  # the reach disk touches the (closed) region
-                limit = min(limit, region_limit)
-            if sd < -reach:  # the reach disk lies strictly inside it (a boundary point is in both zones)
-                fully_inside_region = True
-        if not fully_inside_region:
-            limit = min(limit, self.default_limit)
-        if nearest < self.crowd_radius + reach + obstacle_reach:
-            limit = min(limit, self.crowd_limit)
-        return float(limit)
+        signed, nearest = self._geometry(float(p[0]), float(p[1]), t)
+        reaches = self._reaches
+        reaches[0], reaches[1] = reach, obstacle_reach
+        return float(speed_limits(signed, self._region_limits, self.default_limit, nearest, self.crowd_radius,
+                                  self.crowd_limit, reaches[:1], reaches[1:], reaches[2:])[0])
 
-    def _geometry(self, x: float, y: float, t: float) -> tuple[list[float], float]:
-        """Signed distances (m) to every region and the distance (m) to the nearest
+    def _geometry(self, x: float, y: float, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distances (R, 1) m to every region and the distance (1,) m to the nearest
         obstacle centre (inf if none, or no crowd zone), cached for the last few points:
         the env and the filter ask about the same point with different reaches."""
         key = (x, y, t)
         cached = self._geometry_cache.get(key)
         if cached is not None:
             return cached
-        signed = [poly.signed_distance((x, y)) for poly in self.regions]
-        nearest = np.inf
+        signed = self._regions.signed_distances(np.array([[x, y]]))
+        nearest = np.full(1, np.inf)
         if self.n_obstacles and self.crowd_radius > 0.0:
             positions, _, _ = self.obstacles(t)
-            nearest = float(np.min(np.hypot(positions[:, 0] - x, positions[:, 1] - y)))
+            nearest[0] = np.min(np.hypot(positions[:, 0] - x, positions[:, 1] - y))
         if len(self._geometry_cache) > 16:
             self._geometry_cache.clear()
         self._geometry_cache[key] = result = (signed, nearest)

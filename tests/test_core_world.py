@@ -1,10 +1,11 @@
-"""The batched world (stlcbf_gym.core.world) against the single-robot World and StationEnv."""
+"""The batched world (stlcbf_gym.core.world) against the single-robot World and StationEnv (which
+share its geometry, stlcbf_gym.core.geometry, with N = 1), and the geometry against references."""
 import numpy as np
 import pytest
 
 import stlcbf_gym as sg
+from stlcbf_gym.core.geometry import Regions
 from stlcbf_gym.core.world import BatchWorld, Polygon
-from stlcbf_gym.world import Polygon as SinglePolygon
 from stlcbf_gym.world import World
 
 from helpers import minimal_dict
@@ -37,20 +38,45 @@ POLYGONS = [
 ]
 
 
+def segment_distances(v, p):
+    """Distance (N,) from points p (N, 2) to the closed polyline through v (E, 2), by projecting
+    onto each segment (an independent form: numpy's norm of the foot's offset)."""
+    a, b = v, np.roll(v, -1, axis=0)
+    d = b - a  # (E, 2)
+    s = np.clip(np.einsum("nej,ej->ne", p[:, None] - a, d) / np.einsum("ej,ej->e", d, d), 0.0, 1.0)
+    return np.min(np.linalg.norm(p[:, None] - (a + s[..., None] * d), axis=2), axis=1)
+
+
 @pytest.mark.parametrize("vertices", POLYGONS)
-def test_polygon_queries_agree_with_single_polygon(vertices, rng):
-    single, batch = SinglePolygon(vertices), Polygon(vertices)
+def test_polygon_queries_against_matplotlib_and_segment_distances(vertices, rng):
+    """Containment against matplotlib's Path (points off the boundary, where the two
+    conventions may differ), distances against projection onto the segments; a point
+    (2,) gets the same answers as a row of (N, 2)."""
+    from matplotlib.path import Path
+
+    poly = Polygon(vertices)
     v = np.asarray(vertices, dtype=float)
     lo, hi = v.min(axis=0) - 1.0, v.max(axis=0) + 1.0
     p = rng.uniform(lo, hi, (500, 2))
-    # on the vertices, on edge midpoints and just off them
-    mids = (v + np.roll(v, -1, axis=0)) / 2
-    p = np.vstack([p, v, mids, mids + 1e-9, mids - 1e-9])
-    inside = batch.contains(p)
-    assert inside.tolist() == [single.contains(q) for q in p]
+    dist = segment_distances(v, p)
+    off = dist > 1e-6
+    inside = poly.contains(p)
+    np.testing.assert_array_equal(inside[off], Path(v).contains_points(p[off]))
     assert 0 < inside.sum() < len(p)
-    np.testing.assert_allclose(batch.boundary_distance(p), [single.boundary_distance(q) for q in p], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(batch.signed_distance(p), [single.signed_distance(q) for q in p], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(poly.boundary_distance(p), dist, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(poly.signed_distance(p), np.where(inside, -dist, dist), rtol=0, atol=1e-12)
+    mids = (v + np.roll(v, -1, axis=0)) / 2  # on the vertices, on edge midpoints and just off them
+    q = np.vstack([v, mids, mids + 1e-9, mids - 1e-9, p[:20]])
+    assert poly.contains(q).tolist() == [poly.contains(x) for x in q]
+    assert poly.signed_distance(q).tolist() == [poly.signed_distance(x) for x in q]
+    np.testing.assert_allclose(poly.boundary_distance(q), segment_distances(v, q), rtol=0, atol=1e-12)
+
+
+def test_regions_stack_their_polygons_signed_distances(rng):
+    polys = [Polygon(v) for v in POLYGONS]
+    p = rng.uniform(-2.0, 34.0, (300, 2))
+    np.testing.assert_array_equal(Regions(polys).signed_distances(p), [poly.signed_distance(p) for poly in polys])
+    assert Regions([]).signed_distances(p).shape == (0, 300)
 
 
 def test_polygon_hand_values():

@@ -10,53 +10,17 @@ robot's generator, so a robot and a single env seeded alike get the same layout.
 With a guided user (the scenario's ``user:`` section), :attr:`BatchWorld.user` is the
 :class:`~stlcbf_gym.core.user.GuidedUser` of all N robots, each avoiding its own layout.
 
-:class:`Polygon` is the region geometry over N points at once (ray casting and segment
-distances over all edges in one array expression).
+The polygons, the zone rule and the rose curves are :mod:`stlcbf_gym.core.geometry`'s,
+which the single robot's World calls with N = 1.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..scenario import MovingObstacle, Scenario, StaticObstacle
+from .geometry import Polygon, Regions, rose, speed_limits
 from .user import GuidedUser
 from ..world import World
-
-
-class Polygon:
-    """A simple polygon with vertices (E, 2) m, queried at N points at once.
-
-    The edges ``(a_x, a_y, d_x, d_y, |d|^2)`` are formed in float64 exactly as
-    :class:`stlcbf_gym.world.Polygon` forms them, so the answers agree with it. They are
-    columns (E, 1) against points as rows (N,): the per-edge terms are (E, N) arrays,
-    reduced over the edges along axis 0 (elementwise across N, the fast direction).
-    """
-
-    def __init__(self, vertices):
-        self.vertices = np.asarray(vertices, dtype=float)
-        pts = [tuple(map(float, v)) for v in self.vertices]
-        edges = np.array([(ax, ay, bx - ax, by - ay, (bx - ax) ** 2 + (by - ay) ** 2)
-                          for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])])
-        self._ax, self._ay, self._dx, self._dy, self._dd = edges.T[:, :, None]
-        self._by = self._ay + self._dy  # the end's y as the ray test forms it
-        self._dy_nonzero = np.where(self._dy == 0.0, 1.0, self._dy)  # horizontal edges never cross a ray
-
-    def contains(self, p: np.ndarray) -> np.ndarray:
-        """Point-in-polygon by ray casting: (N,) bool for points p (N, 2) m."""
-        x, y = p[:, 0], p[:, 1]
-        crosses = (self._ay > y) != (self._by > y)
-        crosses &= x < self._ax + (y - self._ay) * self._dx / self._dy_nonzero
-        return np.logical_xor.reduce(crosses, axis=0)
-
-    def boundary_distance(self, p: np.ndarray) -> np.ndarray:
-        """Distance (N,) m from each point p (N, 2) m to the polygon's boundary."""
-        rx, ry = p[:, 0] - self._ax, p[:, 1] - self._ay
-        s = np.clip((rx * self._dx + ry * self._dy) / self._dd, 0.0, 1.0)
-        return np.min(np.hypot(rx - s * self._dx, ry - s * self._dy), axis=0)
-
-    def signed_distance(self, p: np.ndarray) -> np.ndarray:
-        """Signed distance (N,) m of points p (N, 2) m: negative inside, positive outside."""
-        d = self.boundary_distance(p)
-        return np.where(self.contains(p), -d, d)
 
 
 def robot_index(index, n: int) -> np.ndarray:
@@ -97,8 +61,10 @@ class BatchWorld:
         self.n_obstacles = w.n_obstacles
         self.highest_limit = w.highest_limit
         self.default_limit, self.region_limits = w.default_limit, list(w.region_limits)
+        self._region_limits = np.array(self.region_limits, dtype=float)
         self.crowd_radius, self.crowd_limit = w.crowd_radius, w.crowd_limit
         self.regions = [Polygon(poly.vertices) for poly in w.regions]
+        self._regions = Regions(self.regions)
         self.body_radius = w.body_radius
         m = scenario.map
         self.map_bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
@@ -242,13 +208,9 @@ class BatchWorld:
     def _rose(self, rows, t: np.ndarray, z: np.ndarray, zv: np.ndarray) -> None:
         """Write the movers of robots ``rows`` at times t into z, zv (complex, (k, M)):
         p = c + a cos(ks) e^{is}, dp/dt = a w e^{is} (i cos(ks) - k sin(ks))."""
-        w, k = self.mov_w[rows], self.mov_k[rows]
-        s = w * t[:, None] + self.mov_phase[rows]
-        e = np.exp(1j * s)
-        ks = k * s
-        ck = np.cos(ks)
-        z[:, self.n_static:] = self._mov_c[rows] + self.mov_amp[rows] * ck * e
-        zv[:, self.n_static:] = self._mov_aw[rows] * e * (1j * ck - k * np.sin(ks))
+        z[:, self.n_static:], zv[:, self.n_static:] = rose(
+            self._mov_c[rows], self.mov_amp[rows], self._mov_aw[rows], self.mov_k[rows], self.mov_w[rows],
+            self.mov_phase[rows], t[:, None])
 
     def _times(self, t) -> np.ndarray:
         """t as a float array (N,): each robot's time, s (a scalar is every robot's)."""
@@ -302,18 +264,13 @@ class BatchWorld:
             nearest = np.min(centre, axis=0)
         else:
             nearest = np.full(self.n, np.inf)
-        limit = np.full(self.n, np.inf)
-        fully_inside_region = np.zeros(self.n, dtype=bool)
-        reach = np.asarray(reach, dtype=float)
-        for sd, region_limit in zip(signed, self.region_limits):
-            np.minimum(limit, region_limit, out=limit, where=sd <= reach)  # the disc touches the (closed) region
-            fully_inside_region |= sd < -reach  # strictly inside (a boundary point is in both zones)
-        np.minimum(limit, self.default_limit, out=limit, where=~fully_inside_region)
-        np.minimum(limit, self.crowd_limit, out=limit, where=nearest < self.crowd_radius + reach + obstacle_reach)
-        return limit
+        n = self.n
+        return speed_limits(signed, self._region_limits, self.default_limit, nearest, self.crowd_radius,
+                            self.crowd_limit, np.broadcast_to(np.asarray(reach, dtype=float), (n,)),
+                            np.broadcast_to(np.asarray(obstacle_reach, dtype=float), (n,)), np.empty(n))
 
     def _geometry(self, p: np.ndarray, t: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Signed distances (N,) m to every region and the distances (M, N) m of each
+        """Signed distances (R, N) m to the R regions and the distances (M, N) m of each
         robot's obstacle centres, kept for the last (p, t): the env, the filter and the
         observation ask about the same points with different reaches."""
         t = self._times(t)
@@ -322,7 +279,7 @@ class BatchWorld:
         key = self._geometry_key
         if key is not None and np.array_equal(key[0], p) and np.array_equal(key[1], t):
             return self._geometry_value
-        signed = [poly.signed_distance(p) for poly in self.regions]
+        signed = self._regions.signed_distances(p)
         centre = _centre_distances(self.obstacles(t)[0], p, self._centre_scratch, self._centre)
         self._geometry_key = (np.array(p, dtype=float), t.copy())
         self._geometry_value = (signed, centre)
