@@ -118,3 +118,25 @@ def assert_same_pose(pose, expected, atol: float) -> None:
     pose, expected = np.asarray(pose, dtype=float), np.asarray(expected, dtype=float)
     np.testing.assert_allclose(pose[:2], expected[:2], rtol=0, atol=atol)
     assert abs(np.remainder(pose[2] - expected[2] + np.pi, 2 * np.pi) - np.pi) <= atol, (pose[2], expected[2])
+
+
+def g_definition(robot, theta):
+    """``R inv(B(theta).T)`` per heading theta (N,), (N, 3, 3), from OmniRobot.B (the paper's matrix)."""
+    return robot.wheel_radius * np.linalg.inv(np.stack([robot.B(th).T for th in np.atleast_1d(theta)]))
+
+
+def rk4_rows(robot, x, u, dt, n=1000):
+    """Fine RK4 of ``xdot = g(theta) u`` (u held over dt) for rows x (N, 3), u (N, 3), g from its definition."""
+    h = dt / n
+
+    def f(s):
+        return np.einsum("nij,nj->ni", g_definition(robot, s[:, 2]), u)
+
+    x = np.array(x, dtype=float)
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x

@@ -10,33 +10,13 @@ import stlcbf_gym as sg
 from stlcbf_gym.core.robot import action_to_wheels_batch, step_batch, twist_batch, wheel_speeds_batch
 from stlcbf_gym.robot import OmniRobot
 
+from helpers import g_definition, rk4_rows
+
 ROBOTS = [OmniRobot(), OmniRobot(wheel_radius=0.05, body_radius=0.35, u_max=40.0)]
 
 
 def random_states(rng, n):
     return np.column_stack([rng.uniform(-30, 30, n), rng.uniform(-30, 30, n), rng.uniform(-np.pi, np.pi, n)])
-
-
-def g_definition(robot, theta):
-    """``R inv(B(theta).T)`` per heading, (N, 3, 3), from OmniRobot.B (the paper's matrix)."""
-    return robot.wheel_radius * np.linalg.inv(np.stack([robot.B(th).T for th in theta]))
-
-
-def rk4_rows(robot, x, u, dt, n=1000):
-    """Fine RK4 of ``xdot = g(theta) u`` (u held) for every row at once, g from its definition."""
-    h = dt / n
-
-    def f(s):
-        return np.einsum("nij,nj->ni", g_definition(robot, s[:, 2]), u)
-
-    x = np.array(x, dtype=float)
-    for _ in range(n):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 def wrap(a):

@@ -4,7 +4,7 @@ import pytest
 
 from stlcbf_gym.robot import OmniRobot
 
-from helpers import rot
+from helpers import rk4_rows, rot
 
 SQ3 = np.sqrt(3.0)
 
@@ -78,20 +78,8 @@ def test_max_planar_speed_reachable_in_every_direction():
 
 
 def rk4(robot, x, u, dt, n=2000):
-    """Fine RK4 integration of xdot = g(theta) u (u held)."""
-    h = dt / n
-
-    def f(s):
-        return robot.g(s[2]) @ u
-
-    x = np.array(x, dtype=float)
-    for _ in range(n):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
+    """Fine RK4 of xdot = g(theta) u for one robot (u held), g from its definition."""
+    return rk4_rows(robot, np.asarray(x, dtype=float)[None], np.asarray(u, dtype=float)[None], dt, n)[0]
 
 
 def wrap(a):
