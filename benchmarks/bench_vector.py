@@ -150,7 +150,10 @@ def fallback_cost(n: int, repeats: int) -> dict:
     activated = np.zeros_like(venv._activated)
     falling = state.copy()
     some = rng.choice(n, max(1, n // 100), replace=False)
-    falling[some, :2] = venv.world.obstacles(t)[0][some, 0]  # at the centre of their first obstacle
+    pos, _, radii = venv.world.obstacles(t)
+    angle = rng.uniform(0.0, 2.0 * np.pi, len(some))  # inside their first obstacle, half way out from its
+    falling[some, :2] = pos[some, 0] + 0.5 * radii[some, 0, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    # centre (at the centre itself a row's normal is undefined and its bounds of order 1e11)
     samples: dict[str, list[float]] = {"none": [], "1pct": []}
     rungs = {}
     for call in range(repeats + 1):  # the two batches alternate; the first call of each warms up
