@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import stlcbf_gym as sg
-from stlcbf_gym.core.geometry import Regions
-from stlcbf_gym.core.world import BatchWorld, Polygon
+from stlcbf_gym.core.geometry import Polygon, Regions
+from stlcbf_gym.core.world import BatchWorld
 from stlcbf_gym.world import World
 
 from helpers import minimal_dict

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scenario import MovingObstacle, Scenario, StaticObstacle
-from .geometry import Polygon, Regions, rose, speed_limits
+from .geometry import rose, speed_limits
 from .user import GuidedUser
 from ..world import World
 
@@ -61,10 +61,8 @@ class BatchWorld:
         self.n_obstacles = w.n_obstacles
         self.highest_limit = w.highest_limit
         self.default_limit, self.region_limits = w.default_limit, list(w.region_limits)
-        self._region_limits = np.array(self.region_limits, dtype=float)
         self.crowd_radius, self.crowd_limit = w.crowd_radius, w.crowd_limit
-        self.regions = [Polygon(poly.vertices) for poly in w.regions]
-        self._regions = Regions(self.regions)
+        self.regions, self._regions, self._region_limits = w.regions, w._regions, w._region_limits  # the zones
         self.body_radius = w.body_radius
         m = scenario.map
         self.map_bounds = (m.x.low, m.x.high, m.y.low, m.y.high)
@@ -269,7 +267,7 @@ class BatchWorld:
                             self.crowd_limit, np.broadcast_to(np.asarray(reach, dtype=float), (n,)),
                             np.broadcast_to(np.asarray(obstacle_reach, dtype=float), (n,)), np.empty(n))
 
-    def _geometry(self, p: np.ndarray, t: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    def _geometry(self, p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distances (R, N) m to the R regions and the distances (M, N) m of each
         robot's obstacle centres, kept for the last (p, t): the env, the filter and the
         observation ask about the same points with different reaches."""
