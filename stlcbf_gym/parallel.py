@@ -62,9 +62,9 @@ def _alive(pid: int) -> bool:
 
 def _worker_setup(owner: int, initializer: Callable | None, *initargs) -> None:
     _die_with_parent(owner)
-    # The main process handles Ctrl-C. Blocked, not only ignored: OSQP's C code installs
-    # its own SIGINT handler while it solves, and would otherwise turn a Ctrl-C into an
-    # "interrupted" solve inside the episode that is running.
+    # The main process handles Ctrl-C. Ignored, and blocked in this thread: OSQP's C code
+    # installs its own SIGINT handler while it solves; a signal that reaches it through
+    # another thread is solved through (shield.backend._sigint_deferred).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):  # absent on Windows
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})

@@ -60,8 +60,9 @@ def _run_job(token: str, setup: list, job):
         import ray
 
         fn, initializer, initargs = ray.get(setup[0])
-        # The caller handles Ctrl-C (module docstring); here SIGINT would turn into an
-        # "interrupted" OSQP solve inside the running episode.
+        # The caller handles Ctrl-C (module docstring); here it would stop the running
+        # episode half way. Ignored, a SIGINT that OSQP's handler takes is solved through
+        # (shield.backend._sigint_deferred).
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         _RUN.clear()
         if initializer is not None:

@@ -9,9 +9,12 @@ names the backends a filter can use.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import signal
+import sys
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -42,6 +45,7 @@ class QPResult:
 
 OSQP_INFINITY = active_set.NO_BOUND  # OSQP treats bounds beyond this as absent (its 1e30)
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED  # "solved inaccurate" does not count (METHOD.md §5)
+_STOPPED_BY_SIGINT = osqp.SolverStatus.OSQP_SIGINT
 _POLISHED = 1  # info.status_polish: the active set was identified and solved exactly
 _CAN_BLOCK = hasattr(signal, "pthread_sigmask")
 _SIGINT_ONLY = {signal.SIGINT}
@@ -51,12 +55,16 @@ _SIGINT_ONLY = {signal.SIGINT}
 def _sigint_deferred():
     """Hold Ctrl-C back from OSQP's C code and deliver it to Python afterwards.
 
-    OSQP installs its own SIGINT handler while it works and, when the signal lands,
-    stops with status "interrupted", or finishes without noticing: either way the
-    user's Ctrl-C is swallowed (and the filter would see a solver fault). With SIGINT
-    blocked in this thread the signal stays pending and reaches Python's handler
-    (``KeyboardInterrupt``) as soon as the call returns. Two ``pthread_sigmask``
-    calls, about 1 us; where the platform has none (Windows), OSQP keeps the signal.
+    OSQP installs its own SIGINT handler (process-wide) while it solves and, when the
+    signal lands, stops with status "interrupted", or finishes without noticing: either
+    way the user's Ctrl-C is swallowed (and the filter would see a solver fault). SIGINT
+    is blocked in this thread, so that a signal sent meanwhile stays pending and reaches
+    Python's handler (``KeyboardInterrupt``) as the call returns. Blocking one thread is
+    not enough: the kernel hands a process's signal to any thread that does not block it
+    (BLAS's, tqdm's), where OSQP's handler, while installed, takes it; :meth:`QPBackend.solve`
+    therefore asks OSQP afterwards (:func:`_osqp_caught_sigint`) and raises the signal
+    again in this thread, still blocked, so that it too is delivered on leaving. Where the
+    platform has no ``pthread_sigmask`` (Windows), OSQP keeps the signal.
     """
     if not _CAN_BLOCK:
         yield
@@ -66,6 +74,25 @@ def _sigint_deferred():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _interrupt_probe(solver) -> Callable[[], int] | None:
+    """OSQP's own "a SIGINT landed in my handler" flag for ``solver``'s build (the C
+    function ``osqp_is_interrupted`` that the extension module exports; it is reset when
+    a solve starts), or None where the build does not export it."""
+    module = sys.modules.get(type(solver).__module__)
+    try:
+        probe = ctypes.CDLL(module.__file__).osqp_is_interrupted
+    except (AttributeError, OSError, TypeError):
+        return None
+    probe.argtypes, probe.restype = [], ctypes.c_int
+    return probe
+
+
+def _osqp_caught_sigint(info, probe: Callable[[], int] | None) -> bool:
+    """Whether OSQP's handler took a SIGINT during the solve just finished: it stopped
+    for it, or (``probe``) it noted one and finished anyway."""
+    return info.status_val == _STOPPED_BY_SIGINT or (probe is not None and probe() != 0)
 
 
 class QPBackend:
@@ -100,6 +127,7 @@ class QPBackend:
             wrapper.setup(P, np.zeros(self.n), A, l, u, **self._settings)
         self._wrapper = wrapper
         self._solver = wrapper._solver
+        self._caught_sigint = _interrupt_probe(self._solver)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
         """Update the problem in place and solve it. Absent bounds are +-``OSQP_INFINITY``.
@@ -109,7 +137,8 @@ class QPBackend:
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
         every later solve): such a call returns status ``"invalid data"`` instead.
         A Ctrl-C during the solve raises ``KeyboardInterrupt`` when it returns
-        (:func:`_sigint_deferred`), never an "interrupted" status.
+        (:func:`_sigint_deferred`), never an "interrupted" status; where SIGINT is
+        ignored, a solve it cut short is solved again (from where it stopped).
         """
         # A sum of squares is finite iff every entry is (absent bounds are +-1e30).
         if not math.isfinite(q @ q + Ax @ Ax + l @ l + u @ u):
@@ -117,11 +146,19 @@ class QPBackend:
         solver = self._solver
         solver.update_data_vec(q=q, l=l, u=u)
         solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
-        with _sigint_deferred():
-            tic = time.perf_counter()  # OSQP's own time, without the signal-mask calls
-            solver.solve()
-            elapsed = time.perf_counter() - tic
-        info = solver.info
+        while True:
+            with _sigint_deferred():
+                tic = time.perf_counter()  # OSQP's own time, without the signal-mask calls
+                solver.solve()
+                elapsed = time.perf_counter() - tic
+                info = solver.info
+                caught = _osqp_caught_sigint(info, self._caught_sigint)
+                if caught:
+                    signal.raise_signal(signal.SIGINT)  # pending until the mask is restored
+            # Here only if Python's handler did not raise (a pool worker ignores SIGINT):
+            # a solve OSQP cut short for the signal is done again, never reported.
+            if not (caught and info.status_val == _STOPPED_BY_SIGINT):
+                break
         if info.status_val != _SOLVED:
             return QPResult(None, info.status, int(info.iter), elapsed)
         if info.status_polish != _POLISHED:  # ADMM's point, accurate to eps only: not the minimiser

@@ -10,8 +10,17 @@ in flight recorded "interrupted" solves. Now SIGINT is blocked around OSQP's cal
 delivered to Python as they return, and pool workers block it (the main process stops
 them).
 
-The first test fails without the fix; the second guards what an interrupted pooled soak
-keeps: the journal resumes to the same totals as an uninterrupted run.
+Second regression: blocking SIGINT in the solving thread is not enough. The kernel gives a
+process's signal to any thread that does not block it (BLAS's, tqdm's monitor), and there
+OSQP's handler took it: ``evaluate --workers 1`` ran on after a Ctrl-C in 2 of 30 tries
+(CI failed on ``test_sigint_keeps_partial_summary.py``). Now the solve asks OSQP whether
+its handler took a SIGINT and raises it again, to be delivered as the mask is restored;
+where SIGINT is ignored (a pool worker), a solve it cut short is solved again.
+
+The first test fails without the first fix, the two with a second thread without the
+second (9 of 10 Ctrl-Cs lost or turned into "interrupted" solves); the last guards what an
+interrupted pooled soak keeps: the journal resumes to the same totals as an uninterrupted
+run.
 """
 import json
 import os
@@ -58,6 +67,65 @@ def test_ctrl_c_during_a_solve_raises_keyboard_interrupt_after_it():
         backend.solve(np.zeros(1), np.array([-1.0]), np.array([1.0]), np.array([1.0]))
     # and the signal mask is as it was: a later Ctrl-C is not held back
     assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+
+
+# A process that solves a QP big enough (80 unknowns, 400 rows) for a signal to land inside
+# OSQP, with a second thread that does not block SIGINT. It prints "ready", then solves
+# until interrupted (exit 130), or exits 3 at the first solve that is not solved.
+_SOLVING_CHILD = """
+import signal, sys, threading, time
+import numpy as np, scipy.sparse as sp
+from stlcbf_gym.shield.backend import QPBackend
+if sys.argv[1] == "ignore":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
+rng = np.random.default_rng(0)
+n, m = 80, 400
+M = rng.standard_normal((n, n))
+P, A = sp.csc_matrix(M @ M.T + n * np.eye(n)), sp.csc_matrix(rng.standard_normal((m, n)))
+l, u, q = -np.ones(m), np.ones(m), 50 * rng.standard_normal(n)
+backend = QPBackend(P, A, l, u)
+print("ready", flush=True)
+solves = 0
+try:
+    while sys.argv[1] != "ignore" or solves < 400:
+        result = backend.solve(q if solves % 2 else -q, l, u, A.data)  # alternating: never a warm finish
+        solves += 1
+        if result.x is None:
+            print(result.status, flush=True)
+            sys.exit(3)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+def _solving_child(mode):
+    proc = subprocess.Popen([sys.executable, "-c", _SOLVING_CHILD, mode], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "ready\n", proc.communicate()
+    return proc
+
+
+@pytest.mark.parametrize("trial", range(3))
+def test_ctrl_c_taken_by_another_thread_during_a_solve_raises_keyboard_interrupt(trial):
+    proc = _solving_child("default")
+    time.sleep(0.1 + 0.1 * trial)
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("the Ctrl-C was lost: the solves went on")
+    assert proc.returncode == 130, out + err
+
+
+def test_a_solve_cut_short_by_an_ignored_sigint_is_solved_again():
+    proc = _solving_child("ignore")
+    for _ in range(5):
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out + err  # 400 solves, every one solved
 
 
 def _soak(journal, episodes):
