@@ -35,7 +35,7 @@ def test_sigint_keeps_finished_episodes_as_partial(tmp_path, workers):
         proc.wait(timeout=120)
     err = log.read_text()
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["partial"] is True, err
+    assert summary.get("partial") is True, err
     assert 1 <= summary["episodes"] < 400
     assert len(summary["per_episode"]) == summary["episodes"]
     assert not [f for f in os.listdir(out) if f.startswith(".")]  # no temporary files left behind
