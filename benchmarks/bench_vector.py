@@ -21,8 +21,8 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
   batch without them (the two calls alternate);
 * ``bytes_per_robot``: what one more robot adds to the peak memory traced (``tracemalloc``, numpy's
   buffers included) over building, resetting and stepping a shielded vector env: the slope of
-  that peak between N = 8192 and N = 65,536 (the plain rungs form their rows 64 robots at a
-  time and the slack rungs ``CHUNK`` at a time, so the per-robot peak at small N, which
+  that peak between N = 8192 and N = 65,536 (the rungs form their rows 64 robots at a
+  time, so the per-robot peak at small N, which
   carries the fixed part, overstates a large batch);
   ``bytes_at_1e6_robots``, the peak at N = 10^6 on that line, and ``robots_in_4GB`` follow;
 * ``ppo_fps_vector`` and ``ppo_fps_subproc`` (``--ppo-steps`` > 0): SB3 PPO's env steps/s under the

@@ -28,6 +28,7 @@ from ..scenario import Scenario
 from ..shield import SafetyFilter, active_set, active_set3
 from ..shield.active_set import MAX_ITER, SOLVED
 from ..shield.active_set3_numba import kernel
+from ..shield.active_set_numba import kernel as general_kernel
 from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
 from .barrier import BatchBarrier
@@ -42,12 +43,13 @@ from .world import BatchWorld
 REFERENCE_FEASIBLE, BRAKE = -1, -2
 STATUS_NAMES = {REFERENCE_FEASIBLE: "reference_feasible", BRAKE: "brake",
                 **dict(enumerate(active_set.STATUS_NAMES))}
-#: Robots a compiled plain rung forms and solves at a time: their rows (about 1 kB a
-#: robot) stay in cache between the forming, the solve and the check.
+#: Robots a compiled rung forms and solves at a time: their rows (about 1 kB a robot,
+#: 5 kB with the emergency rung's slacks) stay in cache between the forming, the solve
+#: and the check.
 BLOCK = 64
-#: Robots per call of a slack rung or a rung on a torch device: bounds its temporaries
-#: (its rows in z, the solver's outputs: about 3 kB per robot), formed per chunk rather
-#: than kept for all N.
+#: Robots per call of a plain rung on a torch device: bounds its temporaries (its rows
+#: in z, the solver's outputs: about 3 kB per robot), formed per chunk rather than kept
+#: for all N.
 CHUNK = 16_384
 
 
@@ -195,22 +197,18 @@ class BatchShield:
                     vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
         return b
 
-    def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray, two_Q: np.ndarray, check: bool, checked_from: int = 0):
-        """The tightened rows of robots ``sub`` (k,) in z = u / u_max, formed as the single
-        filter forms them: A (k', m, 3), lo, hi (k', m), the linear term of their objective
-        in z, f = -2 Q z_ref (k', 3) (z_ref = u_ref / u_max; u_ref (N, 3) rad/s, two_Q
-        (3, 3)), and ``inside`` (k,) bool.
-
-        With ``check``, in the same pass: ``inside[i]``, robot ``sub[i]``'s reference
-        satisfies its tightened rows from ``checked_from`` on, and only the other k'
-        robots' rows are formed, in order; without, all k (``inside`` False)."""
+    def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray, two_Q: np.ndarray, checked_from: int):
+        """The tightened rows in z = u / u_max of the robots ``sub`` (k,) whose reference
+        does not satisfy them from ``checked_from`` on, formed as the single filter forms
+        them: A (k', m, 3), lo, hi (k', m), the linear term of their objective in z,
+        f = -2 Q z_ref (k', 3) (z_ref = u_ref / u_max; u_ref (N, 3) rad/s, two_Q (3, 3)),
+        and ``inside`` (k,) bool, the robots whose reference does (not formed)."""
         rows, k = self.rows, len(sub)
         Az, lo, hi, f = np.empty((k, rows.m, 3)), np.empty((k, rows.m)), np.empty((k, rows.m)), np.empty((k, 3))
         inside = np.zeros(k, dtype=bool)
-        formed = _gather_qp_rows(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
-                                 self.robot.u_max, self._Az_wheels, self.params.tightening, self._row_scale,
-                                 check, np.ascontiguousarray(u_ref, dtype=float), two_Q, checked_from, Az, lo, hi, f,
-                                 inside)
+        formed = _gather_qp_rows(rows.A, rows.lower, rows.upper, sub, rows.wheel.start, self.robot.u_max,
+                                 self._Az_wheels, self.params.tightening, self._row_scale, True, u_ref, two_Q,
+                                 checked_from, Az, lo, hi, f, inside)
         return Az[:formed], lo[:formed], hi[:formed], f[:formed], inside
 
     def _user_state(self, rows_of) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -222,57 +220,49 @@ class BatchShield:
 
     def _rung(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
               stl_off: bool = False) -> np.ndarray:
-        """Solve ``qp`` for robots ``sub`` (k,), :data:`CHUNK` robots at a time; write
-        accepted inputs into ``u`` (and ``status``, ``iterations``). Returns the robots of
-        ``sub`` that failed."""
-        return np.concatenate([self._rung_chunk(qp, sub[i:i + CHUNK], u_ref, u, status, iterations, checked_from, stl_off)
-                               for i in range(0, len(sub), CHUNK)] or [sub])
+        """Solve ``qp`` for robots ``sub`` (k,); write accepted inputs into ``u`` (and
+        ``status``, ``iterations``). Returns the robots of ``sub`` that failed.
 
-    def _rung_chunk(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
-                    stl_off: bool) -> np.ndarray:
-        """:meth:`_rung` for at most :data:`CHUNK` robots."""
-        rows, tight = self.rows, self.params.tightening
-        plain = qp.n_s == 0  # u_ref inside the tightened rows (the checked ones) is its own minimiser
-        if plain and self.device is None:  # formed, solved and checked in blocks that stay in cache
-            failed = np.empty(len(sub), dtype=bool)
-            _plain_rung(rows.A, rows.lower, rows.upper, np.asarray(sub, dtype=np.int64), rows.wheel.start,
-                        self.robot.u_max, self._Az_wheels, tight, self._row_scale, np.ascontiguousarray(u_ref, dtype=float),
-                        qp._two_Q, checked_from, stl_off, rows.stl, *self._plain_factor, active_set3.TOL,
-                        active_set3.max_iterations(rows.m), self.params.feasibility_tol, u, status, iterations, failed)
-            return sub[failed]
-        Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, qp._two_Q, plain, checked_from)
-        if plain:
-            u[sub[inside]] = u_ref[sub[inside]]
-            status[sub[inside]] = REFERENCE_FEASIBLE
-            sub = sub[~inside]
-            if not sub.size:
-                return sub
-        if stl_off:
-            lo[:, rows.stl] = -NO_BOUND
-        A, lo_full, hi_full, own = Az, lo, hi, np.zeros(len(sub))
-        if qp.n_s:
-            k, m, n_x = len(sub), rows.m, 3 + qp.n_s
-            f = np.concatenate([f, np.broadcast_to(qp._q[3:], (k, qp.n_s))], axis=1)
-            A, lo_full, hi_full = np.empty((k, m + qp.n_s, n_x)), np.empty((k, m + qp.n_s)), np.empty((k, m + qp.n_s))
-            _with_slacks(Az, lo, hi, qp._S_rows, A, lo_full, hi_full)
-        result = self._solve(qp, f, A, lo_full, hi_full)
-        if qp.n_s:  # the rung's own rows with its slacks, against the untightened bounds
-            x = np.where((result.solved & np.all(np.isfinite(result.x), axis=1))[:, None], result.x, 0.0)
-            _slack_row_violation(Az, lo, hi, qp._S_rows, x, tight, self._row_scale, own)
+        On the CPU (and slack rungs always) one compiled pass forms, solves and checks
+        them in blocks of :data:`BLOCK` robots that stay in cache: plain rungs by the
+        closed-form kernel, slack rungs by the general one on their metric factored once.
+        Plain rungs on a torch device go :data:`CHUNK` robots at a time."""
+        sub = np.asarray(sub, dtype=np.int64)
+        u_ref = np.ascontiguousarray(u_ref, dtype=float)
+        if not qp.n_s and self.device is not None:
+            return np.concatenate([self._rung_on_device(qp, sub[i:i + CHUNK], u_ref, u, status, iterations,
+                                                        checked_from, stl_off)
+                                   for i in range(0, len(sub), CHUNK)] or [sub])
+        rows, p = self.rows, self.params
         failed = np.empty(len(sub), dtype=bool)
-        _accept(result.x, result.solved, result.status, result.iterations, sub, self.robot.u_max, rows.A, rows.lower,
-                rows.upper, checked_from, own, self.params.feasibility_tol, u, status, iterations, failed)
+        common = (rows.A, rows.lower, rows.upper, sub, rows.wheel.start, self.robot.u_max, self._Az_wheels,
+                  p.tightening, self._row_scale, u_ref, qp._two_Q, checked_from, stl_off, rows.stl)
+        if qp.n_s:
+            H, L_inv = self._slack_factors[qp]
+            _slack_rung(*common, qp._q[3:], qp._S_rows, L_inv[None], H[None], active_set.TOL,
+                        4 * (3 + qp.n_s + rows.m + qp.n_s), p.feasibility_tol, u, status, iterations, failed)
+        else:
+            _plain_rung(*common, *self._plain_factor, active_set3.TOL, active_set3.max_iterations(rows.m),
+                        p.feasibility_tol, u, status, iterations, failed)
         return sub[failed]
 
-    def _solve(self, qp: SlackQP, f, A, lo, hi) -> active_set.ActiveSetResult:
-        """The rung's QPs: plain rungs (3 unknowns, by the closed forms) on ``self.device``;
-        slack rungs by the general solver's compiled kernel on their metric factored once,
-        without re-checking the arrays built here (its cost per call, not per robot, is
-        what a few falling-back robots add)."""
-        H = qp.certifier._H
-        if qp.n_s:
-            return active_set.solve_factored(self._slack_factors[qp], f, A, lo, hi)
-        return self._solve_on_device(H, f, A, lo, hi)  # plain rungs on numpy: _plain_rung
+    def _rung_on_device(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
+                        stl_off: bool) -> np.ndarray:
+        """A plain rung for at most :data:`CHUNK` robots on the torch device (:meth:`_rung`)."""
+        rows = self.rows
+        Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, qp._two_Q, checked_from)
+        u[sub[inside]] = u_ref[sub[inside]]
+        status[sub[inside]] = REFERENCE_FEASIBLE
+        sub = sub[~inside]
+        if not sub.size:
+            return sub
+        if stl_off:
+            lo[:, rows.stl] = -NO_BOUND
+        result = self._solve_on_device(qp.certifier._H, f, Az, lo, hi)
+        failed = np.empty(len(sub), dtype=bool)
+        _accept(result.x, result.solved, result.status, result.iterations, sub, self.robot.u_max, rows.A, rows.lower,
+                rows.upper, checked_from, np.zeros(len(sub)), self.params.feasibility_tol, u, status, iterations, failed)
+        return sub[failed]
 
     def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
         """solve_batch3 on torch tensors on ``self.device``; the result back in numpy."""
@@ -373,6 +363,52 @@ def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
             else:
                 failed[start + i] = fail[j]
                 j += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
+                stl, q_slack, S_rows, L_inv, H, tol, max_iter, feasibility_tol, u, status, iterations, failed):
+    """A slack rung for robots ``sub`` (k,): :data:`BLOCK` robots at a time, their
+    tightened rows in z formed (:func:`_gather_qp_rows`; with ``stl_off`` row ``stl``
+    unbounded), extended by the slacks (:func:`_with_slacks`: S_rows (m, n_s), their
+    linear costs ``q_slack`` (n_s,)), solved by the general active-set kernel (H, L_inv
+    (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter) and checked
+    against the rows and the rung's own slack rows (:func:`_slack_row_violation`,
+    :func:`_accept`). Writes u, status, iterations (N, ...) and ``failed`` (k,) bool."""
+    m, n_s = A.shape[1], S_rows.shape[1]
+    n_x, m_x = 3 + n_s, m + n_s
+    Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
+    A_x, lo_x, hi_x, f_x = np.empty((BLOCK, m_x, n_x)), np.empty((BLOCK, m_x)), np.empty((BLOCK, m_x)), np.empty((BLOCK, n_x))
+    x, obj, y = np.empty((BLOCK, n_x)), np.empty(BLOCK), np.empty((BLOCK, m_x))
+    block_status, block_iterations = np.empty(BLOCK, dtype=np.int8), np.empty(BLOCK, dtype=np.int64)
+    active, inside = np.empty((BLOCK, m_x), dtype=np.int8), np.zeros(BLOCK, dtype=np.bool_)
+    x_checked, own = np.empty((BLOCK, n_x)), np.empty(BLOCK)
+    for start in range(0, sub.shape[0], BLOCK):
+        block = sub[start:start + BLOCK]
+        k = _gather_qp_rows(A, lower, upper, block, scaled, u_max, A_fixed, tight, row_scale, False, u_ref, two_Q,
+                            checked_from, Az, lo, hi, f, inside)
+        if stl_off:
+            lo[:k, stl] = -NO_BOUND
+        _with_slacks(Az[:k], lo[:k], hi[:k], S_rows, A_x[:k], lo_x[:k], hi_x[:k])
+        for i in range(k):
+            f_x[i, :3] = f[i]
+            f_x[i, 3:] = q_slack
+        x[:k] = np.nan
+        block_status[:k] = MAX_ITER
+        block_iterations[:k] = 0
+        y[:k] = np.nan
+        active[:k] = 0
+        general_kernel(L_inv, H, f_x[:k], A_x[:k], lo_x[:k], hi_x[:k], tol, max_iter, x[:k], block_status[:k],
+                        block_iterations[:k], obj[:k], y[:k], active[:k])
+        for i in range(k):  # the candidate the slack rows are checked at: 0 unless solved and finite
+            usable = block_status[i] == SOLVED
+            for c in range(n_x):
+                usable = usable and math.isfinite(x[i, c])
+            for c in range(n_x):
+                x_checked[i, c] = x[i, c] if usable else 0.0
+        _slack_row_violation(Az[:k], lo[:k], hi[:k], S_rows, x_checked[:k], tight, row_scale, own[:k])
+        _accept(x[:k], block_status[:k] == SOLVED, block_status[:k], block_iterations[:k], block, u_max, A, lower,
+                upper, checked_from, own[:k], feasibility_tol, u, status, iterations, failed[start:start + k])
 
 
 @numba.njit(cache=True, nogil=True)

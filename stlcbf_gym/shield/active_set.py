@@ -46,6 +46,8 @@ import numpy as np
 
 SOLVED, INFEASIBLE, MAX_ITER = 0, 1, 2
 STATUS_NAMES = ("solved", "infeasible", "max_iter")
+#: The default feasibility tolerance (units of the rows) of every solve.
+TOL = 1e-9
 #: A bound of at least this magnitude is absent (OSQP's infinity; inf works too).
 NO_BOUND = 1e30
 #: A row's residual ``C_j x - b_j`` is computed to about ``eps |C_j| |x|`` (transformed
@@ -87,7 +89,7 @@ class ActiveSetResult:
         return self.status == SOLVED
 
 
-def solve(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+def solve(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None) -> ActiveSetResult:
     """One problem: H (n, n), f (n,), A (m, n), lo and hi (m,). :func:`solve_batch` on
     N = 1; the result's fields lose the batch axis (x (n,), status a 0-d int8, ...)."""
     f, A, lo, hi = (np.asarray(v, dtype=float) for v in (f, A, lo, hi))
@@ -98,7 +100,7 @@ def solve(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None) ->
     return ActiveSetResult(*(getattr(result, fld.name)[0] for fld in dataclasses.fields(result)))
 
 
-def solve_batch(H, f, A, lo, hi, *, tol: float = 1e-9, max_iter: int | None = None,
+def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None,
                 compiled: bool = False) -> ActiveSetResult:
     """Solve N problems ``min 1/2 x'Hx + f'x  s.t.  lo <= A x <= hi``.
 
@@ -258,7 +260,7 @@ def factor(H) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve_factored(factor: tuple[np.ndarray, np.ndarray], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
-                   hi: np.ndarray, tol: float = 1e-9, max_iter: int | None = None) -> ActiveSetResult:
+                   hi: np.ndarray, tol: float = TOL, max_iter: int | None = None) -> ActiveSetResult:
     """:func:`solve_batch` by the compiled kernel, without its input checks: for a caller
     that builds the problems itself and vouches for them (the shield's slack rungs, every
     step), where the checks would cost more than the few solves.

@@ -38,7 +38,7 @@ def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np
     objective = np.empty(N)
     y = np.full((N, m), np.nan)
     active = np.zeros((N, m), dtype=np.int8)
-    _kernel(np.ascontiguousarray(L_inv.reshape(-1, n, n)), np.ascontiguousarray(H.reshape(-1, n, n)),
+    kernel(np.ascontiguousarray(L_inv.reshape(-1, n, n)), np.ascontiguousarray(H.reshape(-1, n, n)),
             np.ascontiguousarray(f), np.ascontiguousarray(A), np.ascontiguousarray(lo), np.ascontiguousarray(hi),
             float(tol), int(max_iter), x, status, iterations, objective, y, active)
     return x, status, iterations, objective, y, active
@@ -67,7 +67,10 @@ def _max0(a):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+    """The N problems solved into the outputs, which :func:`solve` initialises (x and y
+    NaN, status ``MAX_ITER``, iterations and active 0); arguments as :func:`solve`'s,
+    contiguous, with L_inv and H (1, n, n) or (N, n, n)."""
     N, m, n = A.shape
     shared = L_inv.shape[0] == 1
     A_t = np.empty((m, n))
