@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import stlcbf_gym as sg
-from stlcbf_gym.core.geometry import Polygon, Regions
+from stlcbf_gym.core.geometry import Polygon, Regions, inside_walls
 from stlcbf_gym.core.world import BatchWorld
 from stlcbf_gym.world import World
 
@@ -282,3 +282,12 @@ def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match=r"t must be a scalar or an array of shape \(2,\) \(the time of each robot in index"):
         batch.obstacles(np.zeros(3), np.array([0, 2]))
     np.testing.assert_array_equal(batch.obstacles(1.5, np.array([0, 2]))[0], batch.obstacles(1.5)[0][[0, 2]])
+
+
+def test_inside_walls_keeps_the_whole_disc_inside_for_a_point_or_rows():
+    bounds, L = (0.0, 10.0, -2.0, 3.0), 0.5  # the disc may touch a wall (<=), not cross it
+    rows = np.array([[5.0, 0.0], [0.5, -1.5], [9.5, 2.5], [0.49, 0.0], [5.0, 2.51], [10.2, 0.0]])
+    expected = [True, True, True, False, False, False]
+    assert inside_walls(rows, bounds, L).tolist() == expected
+    for point, inside in zip(rows, expected):
+        assert bool(inside_walls(point, bounds, L)) is inside

@@ -1,5 +1,6 @@
 """The world's geometry, written once for one point or N: polygons (the speed zones'
-regions), the zone rule (METHOD.md §6) and the movers' rose curves (METHOD.md §7).
+regions), the zone rule (METHOD.md §6), the movers' rose curves (METHOD.md §7) and the
+walls' test.
 
 :class:`~stlcbf_gym.world.World` (one robot) and
 :class:`~stlcbf_gym.core.world.BatchWorld` (N robots) both call these; the polygon
@@ -134,3 +135,11 @@ def rose(centre, amplitude, amp_speed, petals, angular_speed, phase, t):
     ks = petals * s
     ck = np.cos(ks)
     return centre + amplitude * ck * e, amp_speed * e * (1j * ck - petals * np.sin(ks))
+
+
+def inside_walls(p: np.ndarray, bounds: tuple[float, float, float, float], body_radius: float) -> np.ndarray:
+    """Whether the robot's disc (centre p (..., 2) m, radius ``body_radius`` m) lies inside
+    the walls ``bounds = (x_low, x_high, y_low, y_high)`` m: bool (...,)."""
+    x0, x1, y0, y1 = bounds
+    x, y = p[..., 0], p[..., 1]
+    return (x0 + body_radius <= x) & (x <= x1 - body_radius) & (y0 + body_radius <= y) & (y <= y1 - body_radius)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scenario import MovingObstacle, Scenario, StaticObstacle
-from .geometry import rose, speed_limits
+from .geometry import inside_walls, rose, speed_limits
 from .user import GuidedUser
 from ..world import World
 
@@ -242,10 +242,7 @@ class BatchWorld:
 
     def inside_walls(self, p: np.ndarray) -> np.ndarray:
         """(N,) bool: each robot's disc (centre p (N, 2) m, radius L) lies inside the map's walls."""
-        x0, x1, y0, y1 = self.map_bounds
-        L = self.body_radius
-        x, y = p[:, 0], p[:, 1]
-        return (x0 + L <= x) & (x <= x1 - L) & (y0 + L <= y) & (y <= y1 - L)
+        return inside_walls(p, self.map_bounds, self.body_radius)
 
     # ------------------------------------------------------------------- zones
     def speed_limit(self, p: np.ndarray, t: np.ndarray, reach: float | np.ndarray = 0.0,

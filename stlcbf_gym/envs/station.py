@@ -70,6 +70,7 @@ from ..checks import finite_vector
 from ..core.observation import (GOAL_OFFSET, HEAD, HEADING, POSITION, SLOT, SLOT_OFFSET, SLOT_PRESENT, SLOT_RADIUS,
                                 SLOT_VELOCITY, SPEED_LIMIT, TASK_ACTIVE, TIME, TIME_TO_END, TIME_TO_START, USER_OFFSET,
                                 USER_VELOCITY)
+from ..core.geometry import inside_walls
 from ..core.robot import action_to_wheels_batch
 from ..core.user import user_report
 from ..interrupts import interruptible
@@ -333,9 +334,7 @@ class StationEnv(gym.Env):
         return float(np.min(disc_gaps(p, pos, radii, self.robot.body_radius)))
 
     def _inside_walls(self, p: np.ndarray) -> bool:
-        x0, x1, y0, y1 = self._bounds
-        L = self.robot.body_radius
-        return x0 + L <= p[0] <= x1 - L and y0 + L <= p[1] <= y1 - L
+        return bool(inside_walls(p, self._bounds, self.robot.body_radius))
 
     def _observation(self) -> np.ndarray:
         p, th, t = self.state[:2], self.state[2], self.time
