@@ -1,16 +1,50 @@
-"""BatchRows equals ConstraintSet robot by robot (the same rows, float for float)."""
+"""BatchRows against the definition (the module docstring's table, in numpy, one robot
+at a time), and ConstraintSet as its N = 1 view."""
+import math
+
 import numpy as np
 import pytest
 
 from stlcbf_gym import OmniRobot
 from stlcbf_gym.core.rows import BatchRows
-from stlcbf_gym.shield.constraints import ConstraintSet
+from stlcbf_gym.shield.constraints import NO_BOUND, ConstraintSet
 
 ARGS = (OmniRobot(), 32, 5, (0.0, 20.0, 0.0, 10.0), 1.0, 2.0, 2.0, 0.05)
 
 
+def reference_rows(p, theta, b, db_dp, db_dt, v_max, pos, vel, radius, margin):
+    """One robot's A (m, 3), lower, upper (m,) from the table: planar rows N G(theta),
+    G = the first two rows of g(theta); then the wheel rows."""
+    robot, n_sides, M, (x0, x1, y0, y1), k_alpha, k_obstacle, k_wall, obstacle_margin = ARGS
+    L, G = robot.body_radius, robot.g(theta)[:2]
+    normals, lower, upper = [], [], []
+    normals.append(db_dp if b < np.inf else np.zeros(2))  # STL
+    lower.append(-k_alpha * b - db_dt + margin if b < np.inf else -NO_BOUND)
+    upper.append(NO_BOUND)
+    for k in range(n_sides):  # the inscribed speed polygon
+        normals.append([math.cos(2 * math.pi * k / n_sides), math.sin(2 * math.pi * k / n_sides)])
+        lower.append(-NO_BOUND)
+        upper.append(v_max * math.cos(math.pi / n_sides))
+    for o in range(M):
+        d = p - pos[o]
+        dist = np.linalg.norm(d)
+        if dist < 1e-12:
+            d, dist = np.array([1e-12, 0.0]), 1e-12
+        n = d / dist
+        h = dist ** 2 - (L + radius[o] + obstacle_margin) ** 2
+        normals.append(n)
+        lower.append(n @ vel[o] - k_obstacle * h / (2 * dist))
+        upper.append(NO_BOUND)
+    for n, gap in (([1, 0], p[0] - x0), ([-1, 0], x1 - p[0]), ([0, 1], p[1] - y0), ([0, -1], y1 - p[1])):
+        normals.append(n)
+        lower.append(-k_wall * (gap - L))
+        upper.append(NO_BOUND)
+    A = np.vstack([np.array(normals, dtype=float) @ G, np.eye(3)])
+    return A, np.array(lower + [-robot.u_max] * 3), np.array(upper + [robot.u_max] * 3)
+
+
 @pytest.mark.parametrize("order", ["indices", "all", "shuffled"])
-def test_rows_of_every_robot_equal_the_single_robot_rows(order):
+def test_rows_of_every_robot_follow_the_table(order):
     rng = np.random.default_rng(0)
     n, M = 64, ARGS[2]
     rows, single = BatchRows(n, *ARGS), ConstraintSet(*ARGS)
@@ -27,13 +61,21 @@ def test_rows_of_every_robot_equal_the_single_robot_rows(order):
     j = np.arange(n)[robots]  # robot j[i] gets the i-th entry of each array
     rows.update(robots, p[j], theta[j], b[j], db_dp[j], db_dt[j], v_max[j], pos[j], vel[j], keep_out2[j], margin[j])
     for i in range(n):
+        A, lower, upper = reference_rows(p[i], theta[i], b[i], db_dp[i], db_dt[i], v_max[i], pos[i], vel[i],
+                                         radius[i], margin[i])
+        np.testing.assert_allclose(rows.A[i], A, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(rows.lower[i], lower, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(rows.upper[i], upper)
+        # the single robot's rows are the batch's with N = 1, bit for bit
         single.update(p[i], theta[i], b[i], db_dp[i], db_dt[i], v_max[i], pos[i], vel[i], radius[i], stl_margin=margin[i])
-        np.testing.assert_allclose(rows.A[i], single.A, rtol=0, atol=1e-13)
-        np.testing.assert_array_equal(rows.lower[i], single.lower)
-        np.testing.assert_array_equal(rows.upper[i], single.upper)
-        np.testing.assert_array_equal(rows.h_obstacles[i], single.h_obstacles)
+        np.testing.assert_array_equal(single.A, rows.A[i])
+        np.testing.assert_array_equal(single.lower, rows.lower[i])
+        np.testing.assert_array_equal(single.h_obstacles, rows.h_obstacles[i])
         u = rng.normal(size=3) * 100
-        assert rows.violation(np.array([i]), u[None], slice(0, rows.m))[0] == pytest.approx(single.violation(u), abs=1e-11)
+        Au = A @ u
+        assert rows.violation(np.array([i]), u[None], slice(0, rows.m))[0] == pytest.approx(
+            max(0.0, np.max(np.maximum(lower - Au, Au - upper))), rel=1e-12, abs=1e-11)
+        assert single.violation(u) == rows.violation(np.array([i]), u[None], slice(0, rows.m))[0]
 
 
 def test_a_subset_update_leaves_the_other_robots_alone():

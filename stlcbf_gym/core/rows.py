@@ -1,9 +1,28 @@
-"""The safety QP's rows and bounds for N robots at once (METHOD.md §5).
+"""The safety QP's rows and bounds (METHOD.md §5), for N robots at once, in physical units.
 
-The batched twin of :class:`~stlcbf_gym.shield.constraints.ConstraintSet`, row for row
-and float for float (its docstring gives the table of rows): STL (1), speed polygon
-(n), obstacles (M), walls (4), the guided user's (5, if any; :mod:`stlcbf_gym.core.user`),
-wheels (3), in physical units (m/s; wheel rows rad/s).
+Written once: the single robot's :class:`~stlcbf_gym.shield.constraints.ConstraintSet`
+is this with N = 1. Every constraint except the wheel bounds acts on the planar velocity
+``v = G(theta) u`` (``G`` = first two rows of ``g``, m/s per rad/s), so the top block of
+a robot's ``A`` is ``N @ G`` with one unit-free 2-vector per row in ``N``:
+
+=============  =====================================  =========================================
+rows           N row                                  bounds (on ``N_row . v``)
+=============  =====================================  =========================================
+STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt + mu``
+speed (n)      ``[cos 2pi k/n, sin 2pi k/n]``         ``<= v_max cos(pi/n)`` (inscribed polygon)
+obstacle (M)   ``(p - p_o) / |p - p_o|``              ``>= n . v_o - k_o h_o / (2 |p - p_o|)``
+wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L)``
+user (5 or 0)  (view, band, personal space: rows in u) :mod:`stlcbf_gym.core.user`'s table
+wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
+=============  =====================================  =========================================
+
+``mu`` is the STL row's discrete-time margin (see :class:`~stlcbf_gym.shield.SafetyFilter`).
+The obstacle row is ``dh_o/dx g u + dh_o/dt >= -k_o h_o`` with
+``h_o = |p - p_o|^2 - (L + r_o + margin)^2`` divided by ``2 |p - p_o|`` so that it is in
+m/s like the others (the same half-space); at an obstacle's centre, where the normal is
+undefined, it is ``e_x`` (the row is then infeasible, and the ladder reports it). Units
+of the rows: m/s, wheel rows rad/s. An absent bound is ``NO_BOUND`` = 1e30 (OSQP's
+infinity: finite, so bounds need no clipping).
 """
 from __future__ import annotations
 
@@ -13,42 +32,63 @@ import numba
 import numpy as np
 
 from ..robot import OmniRobot
-from ..shield.constraints import NO_BOUND, ConstraintSet
-from .user import UserRows, user_rows
+from ..shield.active_set import NO_BOUND
+from .user import N_ROWS as N_USER_ROWS, UserRows, user_rows
 
 
 class BatchRows:
     """Preallocated ``A`` (N, m, 3) and hard bounds ``lower, upper`` (N, m) of N robots.
 
-    The layout (``stl``, ``speed``, ``obstacle``, ``wall``, ``wheel`` slices), the fixed
-    normals and the speed scale are those of a :class:`ConstraintSet` built with the same
-    arguments (it is kept as ``template``). :meth:`update` forms the rows in one compiled
-    pass per robot (no (N, m) temporaries), with the single robot's formulas and order of
-    operations.
+    The layout is the slices ``stl``, ``speed``, ``obstacle``, ``wall``, ``user`` (empty
+    without a user) and ``wheel`` over the m rows (``n_planar`` = ``wall.stop`` rows act
+    on v). :meth:`update` forms the rows in one compiled pass per robot (no (N, m)
+    temporaries).
 
     Args:
-        n: robots. The rest as :class:`ConstraintSet`.
+        n: robots. robot: kinematics and wheel bound. n_sides: polygon sides.
+        n_obstacles: M. map_bounds: ``(x_low, x_high, y_low, y_high)``, m.
+        k_alpha, k_obstacle, k_wall: CBF gains, 1/s. margin: obstacle margin, m.
+        user: the guided user's row constants, or None (no user: no user rows).
     """
 
     def __init__(self, n: int, robot: OmniRobot, n_sides: int, n_obstacles: int,
                  map_bounds: tuple[float, float, float, float], k_alpha: float, k_obstacle: float, k_wall: float,
                  margin: float, user: UserRows | None = None):
-        t = ConstraintSet(robot, n_sides, n_obstacles, map_bounds, k_alpha, k_obstacle, k_wall, margin, user)
-        self.template, self.robot, self.n = t, robot, n
-        self.stl, self.speed, self.obstacle, self.wall, self.wheel = t.stl, t.speed, t.obstacle, t.wall, t.wheel
-        self.user, self.user_rows = t.user, user
-        self.n_planar, self.m = t.n_planar, t.m
-        self.A = np.repeat(t.A[None], n, axis=0)          # (N, m, 3)
-        self.lower = np.repeat(t.lower[None], n, axis=0)  # (N, m)
-        self.upper = np.repeat(t.upper[None], n, axis=0)
-        self.h_obstacles = np.zeros((n, n_obstacles))     # (N, M) m^2
-        self.h_user = np.zeros((n, t.user.stop - t.user.start))  # (N, 5) m, m^2 (no user: (N, 0))
-        # the kernel's constants: fixed normals (n_planar, 2), G(0)'s planar rows (2, 3),
-        # gains (k_alpha, k_obstacle, -k_wall, speed scale) and the walls' inner bounds (4,) m
-        self._normals = np.ascontiguousarray(t.N)
-        self._G0 = np.ascontiguousarray(t._G0)
-        self._gains = np.array([t.k_alpha, t.k_obstacle, -t.k_wall, t.speed_scale])
-        self._walls = np.array(t._walls)
+        self.robot, self.n = robot, n
+        self.k_alpha, self.k_obstacle, self.k_wall, self.margin = k_alpha, k_obstacle, k_wall, margin
+        self.n_sides, self.n_obstacles = n_sides, n_obstacles
+        self.stl = 0
+        self.speed = slice(1, 1 + n_sides)
+        self.obstacle = slice(self.speed.stop, self.speed.stop + n_obstacles)
+        self.wall = slice(self.obstacle.stop, self.obstacle.stop + 4)
+        self.n_planar = self.wall.stop
+        self.user_rows = user
+        self.user = slice(self.n_planar, self.n_planar + (N_USER_ROWS if user is not None else 0))
+        self.wheel = slice(self.user.stop, self.user.stop + 3)
+        self.m = self.wheel.stop
+        self.speed_scale = math.cos(math.pi / n_sides)
+
+        A = np.zeros((self.m, 3))
+        A[self.wheel] = np.eye(3)
+        lower, upper = np.full(self.m, -NO_BOUND), np.full(self.m, NO_BOUND)
+        lower[self.wheel], upper[self.wheel] = -robot.u_max, robot.u_max
+        self.A = np.repeat(A[None], n, axis=0)          # (N, m, 3)
+        self.lower = np.repeat(lower[None], n, axis=0)  # (N, m)
+        self.upper = np.repeat(upper[None], n, axis=0)
+        self.h_obstacles = np.zeros((n, n_obstacles))   # (N, M) m^2
+        self.h_user = np.zeros((n, self.user.stop - self.user.start))  # (N, 5) m, m^2 (no user: (N, 0))
+        # the kernel's constants: the fixed normals (n_planar, 2) of the speed polygon and
+        # the walls, G(0)'s planar rows (2, 3), the gains (k_alpha, k_obstacle, -k_wall,
+        # speed scale) and the walls' inner bounds (4,) m
+        angles = 2.0 * np.pi * np.arange(n_sides) / n_sides
+        self._normals = np.zeros((self.n_planar, 2))
+        self._normals[self.speed] = np.column_stack([np.cos(angles), np.sin(angles)])
+        self._normals[self.wall] = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]
+        self._G0 = np.ascontiguousarray(robot.g0[:2])
+        self._gains = np.array([k_alpha, k_obstacle, -k_wall, self.speed_scale])
+        L = robot.body_radius
+        x0, x1, y0, y1 = map_bounds
+        self._walls = np.array([x0 + L, x1 - L, y0 + L, y1 - L])
 
     def update(self, robots: np.ndarray | slice, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
                db_dt: np.ndarray, v_max: np.ndarray, obs_pos: np.ndarray, obs_vel: np.ndarray,
@@ -64,10 +104,9 @@ class BatchRows:
         """
         index = np.arange(self.n)[robots] if isinstance(robots, slice) else np.asarray(robots, dtype=np.int64)
         f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
-        t = self.template
         _fill_rows(index, f(p), f(theta), f(b), f(db_dp), f(db_dt), f(v_max), f(obs_pos), f(obs_vel), f(keep_out2),
-                   f(stl_margin), self._normals, self._G0, self._gains, self._walls, t.speed.start, t.speed.stop,
-                   t.obstacle.start, t.wall.start, self.A, self.lower, self.upper, self.h_obstacles)
+                   f(stl_margin), self._normals, self._G0, self._gains, self._walls, self.speed.start, self.speed.stop,
+                   self.obstacle.start, self.wall.start, self.A, self.lower, self.upper, self.h_obstacles)
         if self.user_rows is not None:
             k, m_user = len(index), self.user.stop - self.user.start
             A_user, low_user, h_user = np.empty((k, m_user, 3)), np.empty((k, m_user)), np.empty((k, m_user))
@@ -125,8 +164,7 @@ def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_
                gains, walls, speed_start, speed_stop, obstacle_start, wall_start, A, lower, upper, h_obstacles):
     """Rows ``[0, n_planar)`` of robot ``robots[i]`` from entry i of the inputs (see
     :meth:`BatchRows.update`; the STL row, the speed polygon, the obstacles, the walls), by
-    :meth:`ConstraintSet.update`'s formulas in its order of operations: ``A = N G(theta)``
-    with ``G(theta) = Rot(theta) G(0)``."""
+    the module's table: ``A = N G(theta)`` with ``G(theta) = Rot(theta) G(0)``."""
     k_alpha, k_obstacle, k_wall, speed_scale = gains[0], gains[1], gains[2], gains[3]
     n_obstacles = obs_pos.shape[1]
     G = np.empty((2, 3))

@@ -257,7 +257,7 @@ class SafetyFilter:
         ladder, attempt = self._ladder(u_target, p, theta, t, v_max, active, b)
         b, b_tasks = self._last_b
         u = attempt.u
-        v = self.cons.G @ u
+        v = self.robot.g0[:2] @ u  # the planar twist in the body frame: the same speed
         speed = math.hypot(v[0], v[1])
         pos, _, radii = world.obstacles(t)
         stalled = bool(self.stall.update(np.array([t]), np.array([speed]), np.array([attempt.slack]), self._active,

@@ -14,7 +14,9 @@ def test_at_the_centre_the_normal_is_a_unit_vector_and_no_wheel_speed_satisfies_
     centre = np.array([[5.0, 8.0]])
     cons.update(centre[0], 0.3, np.inf, np.zeros(2), 0.0, 1.5, centre, np.zeros((1, 2)), np.array([0.3]))
     row = cons.obstacle.start
-    assert np.linalg.norm(cons.N[row]) == 1.0
+    G = robot.g(0.3)[:2]  # the row is n' G(theta): recover its normal n
+    normal = np.linalg.solve(G @ G.T, G @ cons.A[row])
+    np.testing.assert_allclose(normal, [1.0, 0.0], atol=1e-12)  # e_x, a unit vector
     # the most any wheel speeds within the box can give the row: u_max * |A_row|_1
     best = robot.u_max * np.abs(cons.A[row]).sum()
     assert best < cons.lower[row]
