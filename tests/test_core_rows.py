@@ -1,6 +1,8 @@
 """BatchRows against the definition (the module docstring's table, in numpy, one robot
 at a time), and ConstraintSet as its N = 1 view."""
+import copy
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -66,10 +68,14 @@ def test_rows_of_every_robot_follow_the_table(order):
         np.testing.assert_allclose(rows.A[i], A, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(rows.lower[i], lower, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(rows.upper[i], upper)
+        dist = np.linalg.norm(np.where(np.linalg.norm(p[i] - pos[i], axis=1)[:, None] < 1e-12, [1e-12, 0.0],
+                                       p[i] - pos[i]), axis=1)
+        np.testing.assert_allclose(rows.h_obstacles[i], dist ** 2 - keep_out2[i], rtol=1e-12, atol=1e-12)
         # the single robot's rows are the batch's with N = 1, bit for bit
         single.update(p[i], theta[i], b[i], db_dp[i], db_dt[i], v_max[i], pos[i], vel[i], radius[i], stl_margin=margin[i])
         np.testing.assert_array_equal(single.A, rows.A[i])
         np.testing.assert_array_equal(single.lower, rows.lower[i])
+        np.testing.assert_array_equal(single.upper, rows.upper[i])
         np.testing.assert_array_equal(single.h_obstacles, rows.h_obstacles[i])
         u = rng.normal(size=3) * 100
         Au = A @ u
@@ -88,3 +94,17 @@ def test_a_subset_update_leaves_the_other_robots_alone():
     for arr, old in zip((rows.A, rows.lower, rows.upper), before):
         np.testing.assert_array_equal(np.delete(arr, 2, axis=0), np.delete(old, 2, axis=0))
         assert not np.array_equal(arr[2], old[2])
+
+
+@pytest.mark.parametrize("copy_of", [copy.deepcopy, lambda c: pickle.loads(pickle.dumps(c))], ids=["deepcopy", "pickle"])
+def test_a_copied_constraint_set_keeps_its_rows_tied_to_its_batch(copy_of):
+    cons = copy_of(ConstraintSet(*ARGS))
+    M = ARGS[2]
+    pos, radius = np.full((M, 2), 8.0), np.full(M, 0.3)
+    cons.update(np.array([3.0, 4.0]), 0.3, 1.0, np.ones(2), 0.0, 2.0, pos, np.zeros((M, 2)), radius)
+    for name in ("A", "lower", "upper", "h_obstacles", "h_user"):
+        view = getattr(cons, name)
+        assert view.size == 0 or np.shares_memory(view, getattr(cons.batch, name)), name
+    want = reference_rows(np.array([3.0, 4.0]), 0.3, 1.0, np.ones(2), 0.0, 2.0, pos, np.zeros((M, 2)), radius, 0.0)
+    np.testing.assert_allclose(cons.A, want[0], rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(cons.lower, want[1], rtol=1e-12, atol=1e-12)

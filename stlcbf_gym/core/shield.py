@@ -64,7 +64,7 @@ class BatchShield:
         device: where the plain rungs' QPs are solved: None (numpy, the default) or a
             torch device (``"cpu"``, ``"cuda"``): the same solver on torch tensors
             (:func:`~stlcbf_gym.shield.active_set3.solve_batch3` is written once for both).
-            The rest of the step, and the rare slack rungs, stay in numpy.
+            The rest of the step, and the rare slack rungs, stay on the CPU.
     """
 
     def __init__(self, scenario: Scenario, world: BatchWorld, mission: BatchMission, mode: str = "adaptive",

@@ -69,14 +69,11 @@ class BatchWorld:
         N, S, Mm, M = self.n, self.n_static, self.n_moving, self.n_obstacles
         # Positions and velocities live in complex buffers (x + iy), as in World; the
         # (N, M, 2) float arrays handed out are views of them, and so are the static centres
-        # (the positions' first S columns) and the movers' centres.
+        # (the positions' first S columns) and the movers' centres (properties, so that a
+        # copy's views are of the copy's buffers).
         self._z = np.zeros((N, M), dtype=complex)
         self._zv = np.zeros((N, M), dtype=complex)
-        self._positions = self._z.view(np.float64).reshape(N, M, 2)
-        self._velocities = self._zv.view(np.float64).reshape(N, M, 2)
-        self.static_centers = self._positions[:, :S]
         self._mov_c = np.zeros((N, Mm), dtype=complex)
-        self.mov_center = self._mov_c.view(np.float64).reshape(N, Mm, 2)
         self.radii = np.zeros((N, M))
         self.mov_amp, self.mov_k, self.mov_w, self.mov_phase = (np.zeros((N, Mm)) for _ in range(4))
         self.max_obstacle_speed = np.zeros(N)
@@ -88,6 +85,11 @@ class BatchWorld:
             self.user = GuidedUser(scenario.user, N, scenario.dt, scenario.horizon, self.map_bounds)
             self.user.set_obstacles(np.zeros((N, S, 2)), np.zeros((N, S)))
         self._copy_layout(np.arange(N), w)
+
+    _positions = property(lambda self: self._z.view(np.float64).reshape(self.n, self.n_obstacles, 2))
+    _velocities = property(lambda self: self._zv.view(np.float64).reshape(self.n, self.n_obstacles, 2))
+    static_centers = property(lambda self: self._positions[:, :self.n_static])
+    mov_center = property(lambda self: self._mov_c.view(np.float64).reshape(self.n, self.n_moving, 2))
 
     # ----------------------------------------------------------------- layouts
     def reset(self, index, rngs: list[np.random.Generator]) -> None:

@@ -262,8 +262,8 @@ def factor(H) -> tuple[np.ndarray, np.ndarray]:
 def solve_factored(factor: tuple[np.ndarray, np.ndarray], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
                    hi: np.ndarray, tol: float = TOL, max_iter: int | None = None) -> ActiveSetResult:
     """:func:`solve_batch` by the compiled kernel, without its input checks: for a caller
-    that builds the problems itself and vouches for them (the shield's slack rungs, every
-    step), where the checks would cost more than the few solves.
+    that builds the problems itself and vouches for them, where the checks would cost
+    more than the few solves (:func:`solve_batch` after its checks).
 
     factor: :func:`factor`'s, for H (n, n) or (N, n, n). f (N, n), A (N, m, n) finite
     float64; lo, hi (N, m) float64 without NaN. tol > 0; max_iter default ``4 (n + m)``.

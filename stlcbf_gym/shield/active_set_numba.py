@@ -11,8 +11,8 @@ dropped one and those after it), and the numbers are those of a QR of all the ac
 columns at once (no updates that build up rounding). Q is never formed: products with
 Q_1 and Q_1' apply the reflections. It exists for the per-call cost alone: the array code
 takes ~50 array operations an iteration whatever the batch, which is most of a rung's time
-when a few robots fall back. The shield's slack rungs call it
-(:func:`~stlcbf_gym.shield.active_set.solve_factored`); ``tests/test_active_set.py``
+when a few robots fall back. :func:`~stlcbf_gym.shield.active_set.solve_factored` and
+the shield's compiled slack rungs call it (:func:`kernel`); ``tests/test_active_set.py``
 checks it against the array code and quadprog.
 """
 from __future__ import annotations

@@ -10,7 +10,9 @@ names the backends a filter can use.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
+import os
 import signal
 import sys
 import time
@@ -62,9 +64,9 @@ def _sigint_deferred():
     Python's handler (``KeyboardInterrupt``) as the call returns. Blocking one thread is
     not enough: the kernel hands a process's signal to any thread that does not block it
     (BLAS's, tqdm's), where OSQP's handler, while installed, takes it; :meth:`QPBackend.solve`
-    therefore asks OSQP afterwards (:func:`_osqp_caught_sigint`) and raises the signal
-    again in this thread, still blocked, so that it too is delivered on leaving. Where the
-    platform has no ``pthread_sigmask`` (Windows), OSQP keeps the signal.
+    therefore asks OSQP afterwards (:func:`_osqp_caught_sigint`) and hands such a signal
+    on (:func:`_hand_on_sigint`). Where the platform has no ``pthread_sigmask``
+    (Windows) only the second half applies.
     """
     if not _CAN_BLOCK:
         yield
@@ -76,17 +78,27 @@ def _sigint_deferred():
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _interrupt_probe(solver) -> Callable[[], int] | None:
-    """OSQP's own "a SIGINT landed in my handler" flag for ``solver``'s build (the C
-    function ``osqp_is_interrupted`` that the extension module exports; it is reset when
-    a solve starts), or None where the build does not export it."""
-    module = sys.modules.get(type(solver).__module__)
+@functools.lru_cache(maxsize=None)
+def _interrupt_probe(module_name: str) -> Callable[[], int] | None:
+    """OSQP's own "a SIGINT landed in my handler" flag for the build in extension module
+    ``module_name`` (the C function ``osqp_is_interrupted`` it exports; reset when a
+    solve starts), or None where the build does not export it."""
+    module = sys.modules.get(module_name)
     try:
         probe = ctypes.CDLL(module.__file__).osqp_is_interrupted
     except (AttributeError, OSError, TypeError):
         return None
     probe.argtypes, probe.restype = [], ctypes.c_int
     return probe
+
+
+def _hand_on_sigint() -> None:
+    """Send a SIGINT that OSQP's handler took to the process again, now that Python's
+    handler (or whatever disposition the process had) is back: the kernel hands it to a
+    thread that does not block it (the main thread, normally: ``KeyboardInterrupt``),
+    or keeps it pending until this thread's mask is restored. Not to this thread alone:
+    a thread that leaves Ctrl-C to the main thread blocks SIGINT for good."""
+    os.kill(os.getpid(), signal.SIGINT)
 
 
 def _osqp_caught_sigint(info, probe: Callable[[], int] | None) -> bool:
@@ -127,7 +139,7 @@ class QPBackend:
             wrapper.setup(P, np.zeros(self.n), A, l, u, **self._settings)
         self._wrapper = wrapper
         self._solver = wrapper._solver
-        self._caught_sigint = _interrupt_probe(self._solver)
+        self._caught_sigint = _interrupt_probe(type(self._solver).__module__)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
         """Update the problem in place and solve it. Absent bounds are +-``OSQP_INFINITY``.
@@ -154,7 +166,7 @@ class QPBackend:
                 info = solver.info
                 caught = _osqp_caught_sigint(info, self._caught_sigint)
                 if caught:
-                    signal.raise_signal(signal.SIGINT)  # pending until the mask is restored
+                    _hand_on_sigint()  # raised as the mask is restored
             # Here only if Python's handler did not raise (a pool worker ignores SIGINT):
             # a solve OSQP cut short for the signal is done again, never reported.
             if not (caught and info.status_val == _STOPPED_BY_SIGINT):

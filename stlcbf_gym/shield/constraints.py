@@ -29,9 +29,15 @@ class ConstraintSet:
                                       user)
         for name in _LAYOUT:
             setattr(self, name, getattr(rows, name))
-        self.A, self.lower, self.upper = rows.A[0], rows.lower[0], rows.upper[0]
-        self.h_obstacles, self.h_user = rows.h_obstacles[0], rows.h_user[0]
         self._radius_ref, self._keep_out2 = None, None
+
+    # the batch's arrays of its one robot, looked up on every access (so that a copy or a
+    # pickle of this object, which copies the batch, stays tied to the copied batch)
+    A = property(lambda self: self.batch.A[0])
+    lower = property(lambda self: self.batch.lower[0])
+    upper = property(lambda self: self.batch.upper[0])
+    h_obstacles = property(lambda self: self.batch.h_obstacles[0])
+    h_user = property(lambda self: self.batch.h_user[0])
 
     def update(self, p: np.ndarray, theta: float, b: float, db_dp: np.ndarray, db_dt: float, v_max: float,
                obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray, stl_margin: float = 0.0,
@@ -51,5 +57,6 @@ class ConstraintSet:
                           np.array([stl_margin]), *user)
 
     def violation(self, u: np.ndarray, rows: slice | None = None) -> float:
-        """Largest violation (>= 0) of the hard bounds by input u (3,), over ``rows``."""
+        """Largest violation (>= 0; NaN where ``A u`` is) of the hard bounds by input u (3,),
+        over ``rows`` (a contiguous slice; all rows by default)."""
         return float(self.batch.violation(_ONE, u[None], slice(0, self.m) if rows is None else rows)[0])

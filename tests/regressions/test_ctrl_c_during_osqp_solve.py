@@ -17,8 +17,10 @@ OSQP's handler took it: ``evaluate --workers 1`` ran on after a Ctrl-C in 2 of 3
 its handler took a SIGINT and raises it again, to be delivered as the mask is restored;
 where SIGINT is ignored (a pool worker), a solve it cut short is solved again.
 
-The first test fails without the first fix, the two with a second thread without the
-second (9 of 10 Ctrl-Cs lost or turned into "interrupted" solves); the last guards what an
+The first test fails without the first fix, those with a second thread without the
+second (9 of 10 Ctrl-Cs lost or turned into "interrupted" solves; in a solving thread
+that blocks SIGINT, 3 of 4 were lost while the signal was raised again in that thread
+only); the last guards what an
 interrupted pooled soak keeps: the journal resumes to the same totals as an uninterrupted
 run.
 """
@@ -71,29 +73,59 @@ def test_ctrl_c_during_a_solve_raises_keyboard_interrupt_after_it():
 
 # A process that solves a QP big enough (80 unknowns, 400 rows) for a signal to land inside
 # OSQP, with a second thread that does not block SIGINT. It prints "ready", then solves
-# until interrupted (exit 130), or exits 3 at the first solve that is not solved.
+# until interrupted (exit 130), or exits 3 at the first solve that is not solved. Modes:
+# "default"; "thread", the solves in a thread that blocks SIGINT (the main thread waits);
+# "ignore", SIGINT ignored: 400 solves, then how many signals OSQP's handler took.
 _SOLVING_CHILD = """
-import signal, sys, threading, time
+import gc, signal, sys, threading, time
 import numpy as np, scipy.sparse as sp
-from stlcbf_gym.shield.backend import QPBackend
-if sys.argv[1] == "ignore":
+import stlcbf_gym.shield.backend as backend
+mode = sys.argv[1]
+if mode == "ignore":
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
+caught, taken = [0], backend._osqp_caught_sigint
+def counting(*args):  # how many signals OSQP's handler took
+    hit = taken(*args)
+    caught[0] += hit
+    return hit
+backend._osqp_caught_sigint = counting
 rng = np.random.default_rng(0)
 n, m = 80, 400
 M = rng.standard_normal((n, n))
 P, A = sp.csc_matrix(M @ M.T + n * np.eye(n)), sp.csc_matrix(rng.standard_normal((m, n)))
 l, u, q = -np.ones(m), np.ones(m), 50 * rng.standard_normal(n)
-backend = QPBackend(P, A, l, u)
-print("ready", flush=True)
-solves = 0
-try:
-    while sys.argv[1] != "ignore" or solves < 400:
-        result = backend.solve(q if solves % 2 else -q, l, u, A.data)  # alternating: never a warm finish
-        solves += 1
+qp = backend.QPBackend(P, A, l, u)
+stop = threading.Event()
+def solve_on(count):
+    if mode == "thread":  # a worker thread that leaves Ctrl-C to the main thread
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    for k in range(count):
+        if stop.is_set():
+            return
+        result = qp.solve(q if k % 2 else -q, l, u, A.data)  # alternating: never a warm finish
         if result.x is None:
             print(result.status, flush=True)
             sys.exit(3)
+print("ready", flush=True)
+try:
+    if mode == "ignore":
+        threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
+        solve_on(400)
+        print("caught", caught[0], flush=True)
+    elif mode == "thread":
+        worker = threading.Thread(target=solve_on, args=(10 ** 9,), daemon=True)
+        worker.start()
+        try:
+            while worker.is_alive():
+                worker.join(0.1)
+        finally:
+            stop.set()
+            worker.join()
+            del qp  # freed before the interpreter ends: an OSQP solver whose handler fired in
+            gc.collect()  # another thread aborts ("terminate called") when finalisation frees it
+    else:
+        threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
+        solve_on(10 ** 9)
 except KeyboardInterrupt:
     sys.exit(130)
 """
@@ -106,9 +138,10 @@ def _solving_child(mode):
     return proc
 
 
+@pytest.mark.parametrize("mode", ["default", "thread"])
 @pytest.mark.parametrize("trial", range(3))
-def test_ctrl_c_taken_by_another_thread_during_a_solve_raises_keyboard_interrupt(trial):
-    proc = _solving_child("default")
+def test_ctrl_c_taken_by_another_thread_during_a_solve_raises_keyboard_interrupt(trial, mode):
+    proc = _solving_child(mode)
     time.sleep(0.1 + 0.1 * trial)
     proc.send_signal(signal.SIGINT)
     try:
@@ -126,6 +159,7 @@ def test_a_solve_cut_short_by_an_ignored_sigint_is_solved_again():
         proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, out + err  # 400 solves, every one solved
+    assert int(out.split()[-1]) >= 1, out  # and OSQP's handler took at least one of the signals
 
 
 def _soak(journal, episodes):
