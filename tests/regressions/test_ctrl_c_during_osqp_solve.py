@@ -77,7 +77,7 @@ def test_ctrl_c_during_a_solve_raises_keyboard_interrupt_after_it():
 # "default"; "thread", the solves in a thread that blocks SIGINT (the main thread waits);
 # "ignore", SIGINT ignored: 400 solves, then how many signals OSQP's handler took.
 _SOLVING_CHILD = """
-import gc, signal, sys, threading, time
+import os, signal, sys, threading, time
 import numpy as np, scipy.sparse as sp
 import stlcbf_gym.shield.backend as backend
 mode = sys.argv[1]
@@ -118,11 +118,8 @@ try:
         try:
             while worker.is_alive():
                 worker.join(0.1)
-        finally:
-            stop.set()
-            worker.join()
-            del qp  # freed before the interpreter ends: an OSQP solver whose handler fired in
-            gc.collect()  # another thread aborts ("terminate called") when finalisation frees it
+        except KeyboardInterrupt:  # what the test asks for; then out at once: a daemon thread still
+            os._exit(130)  # in OSQP's C++ code when the interpreter ends aborts it ("terminate called")
     else:
         threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
         solve_on(10 ** 9)
