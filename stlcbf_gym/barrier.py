@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mission import Task
+from .core.tasks import Task
 
 #: The barrier's modes: ``"adaptive"`` (the paper's deadline ``t*`` rebuilt as the robot
 #: goes) and ``"fixed"`` (Lindemann 2018: ``t* = b``, never rebuilt). The first is the default.

@@ -51,7 +51,7 @@ from scipy.stats import binomtest
 from .atomic import write_json  # noqa: F401  (re-exported: evaluation.write_json)
 from .envs import StationEnv
 from .metrics import disc_gaps, jerk
-from .mission import Entry, task_row, total_time
+from .core.tasks import Entry, task_row, total_time
 from .stl import Always, monitor
 from .user_evaluation import failure_reason, summarize_user, user_metrics
 

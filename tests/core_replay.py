@@ -1,5 +1,6 @@
-"""Drive single-robot Mission/STLBarrier objects and one BatchMission/BatchBarrier along the
-same trajectories, with the calls SafetyFilter makes per step, and compare every output.
+"""Drive single-robot ReferenceMission (tests/reference_mission.py, the per-robot rules in
+plain Python) and STLBarrier objects and one BatchMission/BatchBarrier along the same
+trajectories, with the calls SafetyFilter makes per step, and compare every output.
 
 A trajectory is sampled every dt: times (n,) s, positions (n, 2) m, the filter's speed
 limit v_max (n,) m/s and the steps at which it took the P_c rung (bool (n,)). Robot i of
@@ -19,9 +20,10 @@ from stlcbf_gym import StationEnv, load_scenario
 from stlcbf_gym.barrier import STLBarrier
 from stlcbf_gym.core.barrier import BatchBarrier
 from stlcbf_gym.core.mission import BatchMission
-from stlcbf_gym.mission import Mission
 from stlcbf_gym.policies import make_policy
 from stlcbf_gym.wrappers import ShieldWrapper
+
+from reference_mission import ReferenceMission
 
 TOL = 1e-12
 
@@ -86,10 +88,10 @@ def wandering(places: dict, rng: np.random.Generator, n: int, dt: float) -> Traj
 
 
 class Single:
-    """One robot's Mission and STLBarrier, called as SafetyFilter.__call__ and _ladder call them."""
+    """One robot's ReferenceMission and STLBarrier, called as SafetyFilter.__call__ and _ladder call them."""
 
     def __init__(self, formula, places, eta, mode, barrier_args):
-        self.mission = Mission(formula, places, eta)
+        self.mission = ReferenceMission(formula, places, eta)
         self.barrier = STLBarrier(mode, eta, *barrier_args)
         self.mode = mode
 
@@ -114,7 +116,7 @@ class Single:
             self.barrier.rebuild_adaptive(active, t, p, v)
 
 
-def _events(single: Mission, name: str) -> np.ndarray:
+def _events(single: ReferenceMission, name: str) -> np.ndarray:
     return np.array([np.nan if getattr(t, name) is None else getattr(t, name) for t in single.tasks])
 
 
@@ -222,7 +224,7 @@ class Compare:
 
 
 def check_mission(bm: BatchMission, singles: list[Single], alive, t, p, tables: bool) -> None:
-    """Every mission output of the alive robots equals the single Mission's (events exactly)."""
+    """Every mission output of the alive robots equals the reference's (events exactly)."""
     idx = np.flatnonzero(alive)
     ms = [singles[i].mission for i in idx]
     _same = Compare()

@@ -5,7 +5,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stlcbf_gym.barrier import STLBarrier
-from stlcbf_gym.mission import Literals, Mission
+from stlcbf_gym.core.tasks import Literals
+from stlcbf_gym.mission import Mission
 from stlcbf_gym.stl import parse
 
 PLACES = {"A": np.array([2.0, 3.0]), "B": np.array([8.0, 1.0]), "C": np.array([5.0, 6.0]),

@@ -1,4 +1,5 @@
-"""BatchMission: the literals and the event logic of N robots equal Mission's, robot for robot;
+"""BatchMission (and so Mission, its N = 1 view): the literals and the event logic of N
+robots equal the per-robot reference's (tests/reference_mission.py), robot for robot;
 hand-derived events for chains of activations, failures and the left side of an until."""
 import math
 
@@ -6,9 +7,9 @@ import numpy as np
 import pytest
 from core_replay import replay, wandering
 from helpers import MISSION_FORMULAS, MISSION_PLACES
+from reference_mission import ReferenceMission
 
 from stlcbf_gym.core.mission import BatchMission
-from stlcbf_gym.mission import Mission
 from stlcbf_gym.stl import parse
 
 PLACES, FORMULAS = MISSION_PLACES, MISSION_FORMULAS
@@ -18,7 +19,7 @@ ETA = 20.0
 def test_literal_values_equal_literals_of_every_task():
     rng = np.random.default_rng(3)
     for text in FORMULAS:
-        mission = Mission(parse(text), PLACES, ETA)
+        mission = ReferenceMission(parse(text), PLACES, ETA)
         batch = BatchMission(parse(text), PLACES, ETA, 64)
         p = rng.uniform(0.0, 10.0, (64, 2))
         p[:4] = [PLACES["A"], PLACES["D"], PLACES["C"], PLACES["B"] + 1e-13]  # at goals' centres

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from stlcbf_gym.mission import Literals
+from stlcbf_gym.core.tasks import Literals
 from stlcbf_gym.stl import Not, Predicate, parse
 from stlcbf_gym.stl.formula import literal, literal_slope, literal_sup, literal_value
 

@@ -1,5 +1,5 @@
 """Test files share code through helper modules (``tests/helpers.py``, ``tests/qp_helpers.py``,
-``tests/core_replay.py``), never by importing another test file or conftest."""
+``tests/core_replay.py``, ``tests/reference_mission.py``), never by importing another test file or conftest."""
 import ast
 from pathlib import Path
 

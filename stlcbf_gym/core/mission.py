@@ -1,14 +1,41 @@
-"""Mission bookkeeping of N robots over one shared formula: :class:`~stlcbf_gym.mission.Mission`'s
-semantics (METHOD.md §3, §9) over arrays with a robot axis N.
+"""Mission bookkeeping: which temporal task is active, satisfied or failed (METHOD.md §3, §9),
+for N robots over one shared formula; the single robot's :class:`~stlcbf_gym.mission.Mission`
+is this with N = 1.
 
-The task template (names, kinds, windows, literals, the written-order entries) is the one
-:class:`~stlcbf_gym.mission.Mission` builds; only the per-robot state is batched: event
-times ``activated_at``, ``satisfied_at``, ``failed_at`` (N, T) s (``nan`` for none), the
-index of each robot's next sequenced task, and the monitor's folded robustness per entry.
+The mission is the top-level conjunction of the formula's temporal tasks
+(:class:`~stlcbf_gym.core.tasks.TaskLayout`):
 
-Literals of all tasks are stacked (L of them) and evaluated for all robots in one vector
-op; ``_members`` (W, T) gathers each task's literals, padded with a sentinel row (+inf for
-minima, 0 for maxima and weights), as ``Mission._build_monitor`` lays them out.
+* ``F[a,b] psi`` and ``psi1 U[a,b] psi2`` tasks are *sequenced*: activated one after
+  another in order of deadline ``b``. The first is activated at ``t = 0``; each next one
+  at the later of (the time the previous one was satisfied, its own ``a``). Until then
+  the robot holds at the previous goal (the paper's pauses).
+* A sequenced task is satisfied at the first sample time ``t`` in ``[a, b]`` at which its
+  inner formula's robustness is ``> 0``, and switched off then. Reaching the goal before
+  ``a`` does not count: the robot holds there until ``a``. It fails if ``b`` passes first.
+  The left side of an ``U`` must have robustness ``> 0`` at every sample from ``t = 0``
+  up to and including the one at which the right side is satisfied.
+* ``G[a,b] psi`` tasks are active from ``t = 0`` until ``b``; they fail at a sample in
+  ``[a, b]`` with robustness ``<= 0``, and count as satisfied at ``b``.
+
+A failure does not freeze the other tasks: each event follows its own rule at every
+sample (the env ends the episode on a failure). Events use the exact robustness of the
+inner formula (the monitor's, with its strict ``> 0``); the barrier uses the smooth
+lower bound ``h_psi`` of :class:`~stlcbf_gym.core.tasks.Literals`.
+
+Alongside, every sample is folded into the robustness of each temporal task at time 0
+(F: max, G: min, U: max-min over its window, as the monitor defines them), so
+:attr:`BatchMission.robustness` is what :func:`stlcbf_gym.stl.monitor.robustness` gives
+on the trajectory so far, and :attr:`BatchMission.satisfied` is that robustness ``> 0``:
+the one definition of satisfaction. The *phase duration* of an ``F`` or ``U`` task is
+its satisfaction time minus its activation time; the mission's *total time* is the sum
+of those (what Table I reports).
+
+The per-robot state: event times ``activated_at``, ``satisfied_at``, ``failed_at`` (N, T)
+s (``nan`` for none), the index of each robot's next sequenced task, and the monitor's
+folded robustness per entry; one compiled pass per robot over its tasks advances it
+(:func:`_advance`). Literals of all tasks are stacked (L of them); ``_members`` (W, T)
+gathers each task's literals, padded with a sentinel row (+inf for minima, 0 for maxima
+and weights), as :class:`~stlcbf_gym.core.tasks.TaskLayout` lays them out.
 
 Layout: the state is stored task-major, (T, N) and (E, N), so that the reductions over
 tasks and literals run over the leading axis (contiguous rows, one vector op each); the
@@ -21,10 +48,10 @@ import math
 import numba
 import numpy as np
 
-from ..mission import Mission, task_row
 from ..stl import Formula
 from ..stl.formula import CENTRE_DISTANCE, literal_value
 from ..stl.monitor import TIME_TOL  # s
+from .tasks import TaskLayout, task_row
 
 
 def _none_if_nan(x: float) -> float | None:
@@ -72,8 +99,9 @@ class BatchMission:
         n: number of robots N (>= 1).
 
     Attributes:
-        tasks: the template task list of :class:`~stlcbf_gym.mission.Mission` (T tasks; the
-            event fields of these Task objects stay None: the events are the arrays below).
+        tasks: the template task list of :class:`~stlcbf_gym.core.tasks.TaskLayout` (T
+            tasks; the events are the arrays below: a batch leaves the Task objects' event
+            fields alone).
         entries: the temporal tasks as written (E of them).
         activated_at, satisfied_at, failed_at: (N, T) s, ``nan`` = not (yet).
         active: (N, T) bool, activated and neither satisfied nor failed (``o_l = 1``);
@@ -83,7 +111,7 @@ class BatchMission:
     def __init__(self, formula: Formula, places: dict[str, np.ndarray], eta: float, n: int):
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n (the number of robots) must be an integer >= 1, got {n!r}")
-        template = Mission(formula, places, eta)
+        template = TaskLayout(formula, places, eta)
         self.n, self.eta = int(n), float(eta)
         self.tasks, self.entries = template.tasks, template.entries
         self.T = T = len(self.tasks)
@@ -97,26 +125,23 @@ class BatchMission:
         #: every task is one literal, in order: per-task arrays are the per-literal ones
         self._one_each = bool((count == 1).all())
         self._multi = _column(count >= 2)  # the smooth minimum's own bend applies
-        # task template (T, 1)
-        self._is_G = _column([t.kind == "G" for t in tasks])
-        self._is_sequenced = ~self._is_G
-        self._a = np.array([t.a for t in tasks])
-        self._a_lo = _column(self._a - TIME_TOL)
-        self._b_lo = _column([t.b - TIME_TOL for t in tasks])
-        self._b_hi = _column([t.b + TIME_TOL for t in tasks])
-        self._has_until = _column([t.until_of is not None for t in tasks])
-        self._plain_G = self._is_G & ~self._has_until
-        self._until_of = np.array([t.index if t.until_of is None else t.until_of for t in tasks])
-        self._any_until = bool(self._has_until.any())
+        # the tasks' and entries' constants of the compiled update (:func:`_advance`)
+        is_G = np.array([t.kind == "G" for t in tasks])
+        has_until = np.array([t.until_of is not None for t in tasks])
         self._sequence = np.array([t.index for t in template.sequence], dtype=np.int64)
-        # entries (E, 1); windows already widened by TIME_TOL, as Mission folds them
-        self._main, self._left = template._main, template._left
-        self._always = _column(template._always)
-        self._entry_a, self._entry_b = _column(template._a), _column(template._b)
+        self._always = _column(template._always)  # (E, 1)
+        self._advance_constants = (
+            self._qx[:, 0].copy(), self._qy[:, 0].copy(), self._sign[:, 0].copy(), self._c[:, 0].copy(),
+            self._members, is_G, np.array([t.a for t in tasks], dtype=float),
+            np.array([t.b - TIME_TOL for t in tasks]), np.array([t.b + TIME_TOL for t in tasks]), has_until,
+            np.array([t.index if t.until_of is None else t.until_of for t in tasks], dtype=np.int64), self._sequence,
+            template._main.astype(np.int64), template._left.astype(np.int64), template._always.astype(np.bool_),
+            template._a.astype(float), template._b.astype(float), bool(has_until.any()))
         E = len(self.entries)
         self._act, self._sat, self._fail = (np.full((T, self.n), np.nan) for _ in range(3))
         self._active = np.zeros((T, self.n), dtype=bool)
         self._next = np.zeros(self.n, dtype=np.int64)
+        self._all = np.arange(self.n)
         self._rho, self._prefix, self._left_until = (np.empty((E, self.n)) for _ in range(3))
         self.reset(slice(None))
 
@@ -206,85 +231,24 @@ class BatchMission:
     # ------------------------------------------------------------ events
     def update(self, t: np.ndarray, p: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """Advance robots (all, or those of the bool mask (N,)) to the sample at t (N,) s with
-        positions p (N, 2) m, as :meth:`Mission.update` does for each.
+        positions p (N, 2) m (the module docstring's rules). Call it at every sample, from
+        t = 0.
 
         Returns activated (N, T) bool: tasks activated by this call (their barriers must be
         built now); False for robots outside ``robots``.
         """
         rows, t, p = select(self.n, robots, t=t, p=p)
-        k = len(t)
-        values = self._inner(p)  # (T, k)
-        act, sat, fail, active = self._act[:, rows], self._sat[:, rows], self._fail[:, rows], self._active[:, rows]
-        self._observe(rows, t, values, sat)
-        in_window = (self._a_lo <= t) & (t <= self._b_hi)
-        late = t > self._b_hi
-        met_now = in_window & (values > 0.0)
-        activated = self._is_G & np.isnan(act) & np.isnan(fail)
-        act[activated] = 0.0
-        active |= activated
-        # sequenced tasks: check the active ones, activate the next, check it at once, ...
-        nxt = self._next[rows]
-        going = np.ones(k, dtype=bool)
-        n_seq = len(self._sequence)
-        while True:
-            live = active & self._is_sequenced & going
-            hit, lost = live & met_now, live & late
-            np.copyto(sat, t, where=hit)
-            np.copyto(fail, t, where=lost)
-            active &= ~(hit | lost)
-            if n_seq == 0:
-                break
-            cand = self._sequence[np.minimum(nxt, n_seq - 1)]
-            prev = self._sequence[np.maximum(nxt - 1, 0)]
-            ready = (nxt == 0) | (~np.isnan(sat[prev, np.arange(k)]) & (t >= self._a[cand] - TIME_TOL))
-            going &= (nxt < n_seq) & ready
-            if not going.any():
-                break
-            j = np.flatnonzero(going)
-            act[cand[j], j] = t[j]
-            activated[cand[j], j] = active[cand[j], j] = True
-            nxt[j] += 1
-        # G tasks (and the left sides of U)
-        live = active & self._is_G
-        broken = live & in_window & (values <= 0.0)
-        rest = live & ~broken
-        ended = rest & self._plain_G & (t >= self._b_lo)
-        np.copyto(sat, t, where=ended)
-        np.copyto(fail, t, where=broken)
-        active &= ~(broken | ended)
-        if self._any_until:
-            right_sat, right_fail = sat[self._until_of], fail[self._until_of]
-            hold = rest & self._has_until
-            right_met, right_lost = hold & ~np.isnan(right_sat), hold & np.isnan(right_sat) & ~np.isnan(right_fail)
-            np.copyto(sat, right_sat, where=right_met)
-            np.copyto(fail, right_fail, where=right_lost)
-            active &= ~(right_met | right_lost)
-        if robots is None:  # the views were written in place
-            return activated.T
-        self._act[:, rows], self._sat[:, rows], self._fail[:, rows], self._active[:, rows] = act, sat, fail, active
-        self._next[rows] = nxt
-        out = np.zeros((self.n, self.T), dtype=bool)
-        out[rows] = activated.T
-        return out
+        activated = np.zeros((self.n, self.T), dtype=bool)
+        self._advance(self._all if robots is None else rows, np.ascontiguousarray(t), np.ascontiguousarray(p),
+                      activated)
+        return activated
 
-    def _observe(self, rows, t: np.ndarray, values: np.ndarray, sat: np.ndarray) -> None:
-        """Fold one sample (values (T, k) m at t (k,) s) into each entry's robustness at
-        time 0 (the monitor's recursion; ``sat`` (T, k) the satisfaction times before it)."""
-        main = values[self._main]
-        rho = self._rho[:, rows]
-        in_window = (self._entry_a <= t) & (t <= self._entry_b)
-        if self._any_until:
-            left = np.concatenate([values, np.full((1, len(t)), np.inf)])[self._left]
-            prefix = np.minimum(self._prefix[:, rows], left)
-            met = ~self._always & ~np.isnan(sat[self._main])
-            left_until = self._left_until[:, rows]
-            self._left_until[:, rows] = np.where((t <= self._entry_b) & ~met, np.minimum(left_until, left), left_until)
-            self._prefix[:, rows] = prefix
-            reached = np.minimum(main, prefix)
-        else:  # every left side is ``true``: prefix and left_until stay +inf
-            reached = main
-        hit = np.where(self._always, np.minimum(rho, main), np.maximum(rho, reached))
-        self._rho[:, rows] = np.where(in_window, hit, rho)
+    def _advance(self, robots: np.ndarray, t: np.ndarray, p: np.ndarray, activated: np.ndarray) -> None:
+        """:meth:`update` without its checks, for callers that hold the arrays already:
+        robots (k,) int64, t (k,) s, p (k, 2) m, contiguous float64; ``activated`` (N, T)
+        bool is set (not cleared) where a task is activated."""
+        _advance(robots, t, p, *self._advance_constants, self._act, self._sat, self._fail, self._active, self._next,
+                 self._rho, self._prefix, self._left_until, activated)
 
     # ------------------------------------------------------------ state
     @property
@@ -392,3 +356,100 @@ def _smooth_tasks(qx, qy, sign, c, members, multi, eta, p, step, with_loss, task
                 if multi[t]:
                     bend += eta * s * s * max(0.0, 1.0 - (g0 * g0 + g1 * g1)) / 2.0
                 loss[t, r] = bend
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance(robots, t, p, qx, qy, sign, c, members, is_G, a, b_lo, b_hi, has_until, until_of, sequence, e_main,
+             e_left, e_always, e_a, e_b, any_until, act, sat, fail, active, nxt, rho, prefix, left_until, activated):
+    """Advance robot ``robots[i]`` to the sample at ``t[i]`` s, position ``p[i]`` (2,) m (the
+    module docstring's rules), in place: event times act, sat, fail (T, N) s (NaN: none),
+    ``active`` (T, N), the next sequenced task ``nxt`` (N,), the entries' folded robustness
+    ``rho``, the until's left-side ``prefix`` minimum and ``left_until`` (its minimum up to
+    the right side's satisfaction) (E, N); ``activated[robots[i], task]`` marks the tasks
+    activated now.
+
+    Literals (L): centres (qx, qy), sign, threshold c; ``members`` (W, T) each task's
+    (index L pads). Tasks (T): is_G, window a, ``b_lo = b - TIME_TOL``, ``b_hi = b +
+    TIME_TOL`` s, has_until (a U's left side) and ``until_of`` (its right side; itself
+    otherwise); ``sequence`` the sequenced tasks in activation order. Entries (E): the
+    main task, the left side (T: none), always (G), windows e_a, e_b widened by TIME_TOL.
+    """
+    W, T = members.shape
+    L, E, n_seq = qx.shape[0], e_main.shape[0], sequence.shape[0]
+    values = np.empty(T)
+    rest = np.empty(T, dtype=np.bool_)
+    for i in range(robots.shape[0]):
+        r, now = robots[i], t[i]
+        # the exact robustness of every task's inner formula: min over its literals (+inf: true)
+        for task in range(T):
+            low = np.inf
+            for w in range(W):
+                j = members[w, task]
+                if j == L:
+                    continue
+                dx, dy = p[i, 0] - qx[j], p[i, 1] - qy[j]
+                value = sign[j] * (c[j] - math.sqrt(dx * dx + dy * dy))
+                low = value if (value < low or value != value) else low
+            values[task] = low
+        # fold the sample into each entry's robustness at time 0 (F max, G min, U max-min)
+        for e in range(E):
+            main = values[e_main[e]]
+            reached = main
+            if any_until:
+                left = values[e_left[e]] if e_left[e] < T else np.inf
+                met = (not e_always[e]) and sat[e_main[e], r] == sat[e_main[e], r]
+                if now <= e_b[e] and not met:
+                    left_until[e, r] = min(left_until[e, r], left)
+                prefix[e, r] = min(prefix[e, r], left)
+                reached = min(main, prefix[e, r])
+            if e_a[e] <= now <= e_b[e]:
+                rho[e, r] = min(rho[e, r], main) if e_always[e] else max(rho[e, r], reached)
+        # G tasks start at the first sample
+        for task in range(T):
+            if is_G[task] and act[task, r] != act[task, r] and fail[task, r] != fail[task, r]:
+                act[task, r] = 0.0
+                active[task, r] = True
+                activated[r, task] = True
+        # sequenced tasks: check the active ones, activate the next, check it at once, ...
+        k = nxt[r]
+        while True:
+            for task in range(T):
+                if active[task, r] and not is_G[task]:
+                    if a[task] - TIME_TOL <= now <= b_hi[task] and values[task] > 0.0:
+                        sat[task, r] = now
+                        active[task, r] = False
+                    elif now > b_hi[task]:
+                        fail[task, r] = now
+                        active[task, r] = False
+            if n_seq == 0 or k >= n_seq:
+                break
+            cand = sequence[k]
+            if k > 0 and not (sat[sequence[k - 1], r] == sat[sequence[k - 1], r] and now >= a[cand] - TIME_TOL):
+                break
+            act[cand, r] = now
+            active[cand, r] = True
+            activated[r, cand] = True
+            k += 1
+        nxt[r] = k
+        # G tasks (and the left sides of U): broken in the window, or over at b
+        for task in range(T):
+            rest[task] = False
+            if active[task, r] and is_G[task]:
+                if a[task] - TIME_TOL <= now <= b_hi[task] and values[task] <= 0.0:
+                    fail[task, r] = now
+                    active[task, r] = False
+                else:
+                    rest[task] = True
+                    if not has_until[task] and now >= b_lo[task]:
+                        sat[task, r] = now
+                        active[task, r] = False
+        if any_until:  # a U's left side ends with its right side
+            for task in range(T):
+                if rest[task] and has_until[task]:
+                    right_sat, right_fail = sat[until_of[task], r], fail[until_of[task], r]
+                    if right_sat == right_sat:
+                        sat[task, r] = right_sat
+                        active[task, r] = False
+                    elif right_fail == right_fail:
+                        fail[task, r] = right_fail
+                        active[task, r] = False

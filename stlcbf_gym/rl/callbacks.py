@@ -7,7 +7,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 from ..atomic import write_json
-from ..mission import total_time
+from ..core.tasks import total_time
 from .checkpoints import LATEST, save_model, save_vecnormalize, vecnormalize_path
 
 
