@@ -18,10 +18,7 @@ from .stl import Formula
 class Mission:
     """Task activation, satisfaction and failure over one episode, and its robustness.
 
-    Args:
-        formula: the parsed mission (a conjunction of tasks in the fragment).
-        places: name -> position (2,), m.
-        eta: smooth-minimum sharpness for conjunctions inside a task, 1/m.
+    Args: formula, places, eta: as :class:`~stlcbf_gym.core.tasks.TaskLayout`.
 
     Attributes:
         tasks: the barrier-carrying tasks, with the episode's event times.

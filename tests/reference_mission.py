@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from stlcbf_gym.core.tasks import Entry, Literals, Task, task_row
-from stlcbf_gym.stl import Eventually, Always, Formula, Until, tasks
+from stlcbf_gym.core.tasks import Task, TaskLayout, task_row
+from stlcbf_gym.stl import Formula
 from stlcbf_gym.stl.formula import literal_value
 from stlcbf_gym.stl.monitor import TIME_TOL
 
@@ -25,24 +25,8 @@ class ReferenceMission:
     """
 
     def __init__(self, formula: Formula, places: dict[str, np.ndarray], eta: float):
-        self.tasks: list[Task] = []
-        self.entries: list[Entry] = []
-        for i, task in enumerate(tasks(formula)):
-            name, main = f"phi_{i + 1}", len(self.tasks)
-            if isinstance(task, Until):
-                self.tasks.append(Task(main, name, str(task), "F", task.a, task.b,
-                                       Literals(task.right, places, eta), i))
-                self.tasks.append(Task(main + 1, name + "_hold", str(task), "G", 0.0, task.b,
-                                       Literals(task.left, places, eta), i, until_of=main))
-                self.entries.append(Entry(name, "U", task, main, main + 1))
-            elif isinstance(task, (Eventually, Always)):
-                kind = "F" if isinstance(task, Eventually) else "G"
-                self.tasks.append(Task(main, name, str(task), kind, task.a, task.b,
-                                       Literals(task.child, places, eta), i))
-                self.entries.append(Entry(name, kind, task, main))
-            else:  # pragma: no cover - the parser's fragment check excludes this
-                raise ValueError(f"{task} is not a temporal task")
-        self.sequence = sorted((t for t in self.tasks if t.sequenced), key=lambda t: (t.b, t.index))
+        layout = TaskLayout(formula, places, eta)  # the tasks themselves (what is checked is the events)
+        self.tasks, self.entries, self.sequence = layout.tasks, layout.entries, layout.sequence
         # per task, its literals as plain floats (qx, qy, sign, c); per entry, how a sample folds in
         self._lits = [[(float(q[0]), float(q[1]), float(sign), float(c))
                        for q, sign, c in zip(t.literals.q, t.literals.sign, t.literals.c)] for t in self.tasks]
