@@ -67,21 +67,21 @@ class Mission:
     def active_tasks(self) -> list[Task]:
         return [t for t in self.tasks if t.active]
 
+    # the state, read off the events on the Task objects (plain floats: no numpy call per query)
     @property
     def current(self) -> Task | None:
         """The sequenced task that is active, or else the next one to activate."""
-        index = int(self.batch.current[0])
-        return None if index < 0 else self.tasks[index]
+        return next((task for task in self.sequence if task.satisfied_at is None), None)
 
     @property
     def failed(self) -> bool:
         """The plan broke: a sequenced task missed its window or a ``G`` side was violated."""
-        return bool(self.batch.failed[0])
+        return any(task.failed_at is not None for task in self.tasks)
 
     @property
     def completed(self) -> bool:
         """Every task's events happened: each ``F``/``U`` met in its window, each ``G`` window over."""
-        return bool(self.batch.completed[0])
+        return all(task.satisfied_at is not None for task in self.tasks)
 
     @property
     def decided(self) -> bool:
@@ -90,7 +90,7 @@ class Mission:
     @property
     def robustness(self) -> float:
         """rho(formula, 0) (m) on the samples so far: what the monitor gives for that trajectory."""
-        return float(self.batch.robustness[0])
+        return min(self.batch._rho[:, 0].tolist())
 
     @property
     def satisfied(self) -> bool:

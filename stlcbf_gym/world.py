@@ -105,6 +105,7 @@ class World:
         self._z = np.zeros(self.n_obstacles, dtype=complex)
         self._z[: self.n_static] = self.static_centers[:, 0] + 1j * self.static_centers[:, 1]
         self._zv = np.zeros(self.n_obstacles, dtype=complex)
+        self._bind_views()
         self._mov_c = self.mov_center[:, 0] + 1j * self.mov_center[:, 1]
         self._mov_aw = self.mov_amp * self.mov_w
         self._obstacles_t = None
@@ -115,9 +116,15 @@ class World:
         if self.user is not None:
             self.user.set_obstacles(self.static_centers[None], self.radii[None, : self.n_static])
 
-    # the (M, 2) float views of the complex buffers (properties: a copy's views are of its buffers)
-    _positions = property(lambda self: self._z.view(np.float64).reshape(-1, 2))
-    _velocities = property(lambda self: self._zv.view(np.float64).reshape(-1, 2))
+    def _bind_views(self) -> None:
+        """The (M, 2) float views of the complex buffers handed out by :meth:`obstacles`."""
+        self._positions = self._z.view(np.float64).reshape(-1, 2)
+        self._velocities = self._zv.view(np.float64).reshape(-1, 2)
+
+    def __setstate__(self, state: dict) -> None:
+        """A copy's (or an unpickled world's) views are of its own buffers, not copies."""
+        self.__dict__.update(state)
+        self._bind_views()
 
     @property
     def n_obstacles(self) -> int:

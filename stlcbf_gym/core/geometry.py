@@ -141,5 +141,5 @@ def inside_walls(p: np.ndarray, bounds: tuple[float, float, float, float], body_
     """Whether the robot's disc (centre p (..., 2) m, radius ``body_radius`` m) lies inside
     the walls ``bounds = (x_low, x_high, y_low, y_high)`` m: bool (...,)."""
     x0, x1, y0, y1 = bounds
-    x, y = p[..., 0], p[..., 1]
+    x, y = (float(p[0]), float(p[1])) if np.ndim(p) == 1 else (p[..., 0], p[..., 1])  # one point: plain floats
     return (x0 + body_radius <= x) & (x <= x1 - body_radius) & (y0 + body_radius <= y) & (y <= y1 - body_radius)

@@ -69,11 +69,11 @@ class BatchWorld:
         N, S, Mm, M = self.n, self.n_static, self.n_moving, self.n_obstacles
         # Positions and velocities live in complex buffers (x + iy), as in World; the
         # (N, M, 2) float arrays handed out are views of them, and so are the static centres
-        # (the positions' first S columns) and the movers' centres (properties, so that a
-        # copy's views are of the copy's buffers).
+        # (the positions' first S columns) and the movers' centres (bound again in a copy).
         self._z = np.zeros((N, M), dtype=complex)
         self._zv = np.zeros((N, M), dtype=complex)
         self._mov_c = np.zeros((N, Mm), dtype=complex)
+        self._bind_views()
         self.radii = np.zeros((N, M))
         self.mov_amp, self.mov_k, self.mov_w, self.mov_phase = (np.zeros((N, Mm)) for _ in range(4))
         self.max_obstacle_speed = np.zeros(N)
@@ -86,10 +86,19 @@ class BatchWorld:
             self.user.set_obstacles(np.zeros((N, S, 2)), np.zeros((N, S)))
         self._copy_layout(np.arange(N), w)
 
-    _positions = property(lambda self: self._z.view(np.float64).reshape(self.n, self.n_obstacles, 2))
-    _velocities = property(lambda self: self._zv.view(np.float64).reshape(self.n, self.n_obstacles, 2))
-    static_centers = property(lambda self: self._positions[:, :self.n_static])
-    mov_center = property(lambda self: self._mov_c.view(np.float64).reshape(self.n, self.n_moving, 2))
+    def _bind_views(self) -> None:
+        """The (N, M, 2) float views of the complex buffers, the static centres (the
+        positions' first S columns) and the movers' centres."""
+        N, M = self.n, self.n_obstacles
+        self._positions = self._z.view(np.float64).reshape(N, M, 2)
+        self._velocities = self._zv.view(np.float64).reshape(N, M, 2)
+        self.static_centers = self._positions[:, :self.n_static]
+        self.mov_center = self._mov_c.view(np.float64).reshape(N, self.n_moving, 2)
+
+    def __setstate__(self, state: dict) -> None:
+        """A copy's (or an unpickled world's) views are of its own buffers, not copies."""
+        self.__dict__.update(state)
+        self._bind_views()
 
     # ----------------------------------------------------------------- layouts
     def reset(self, index, rngs: list[np.random.Generator]) -> None:

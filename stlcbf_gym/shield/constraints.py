@@ -30,14 +30,18 @@ class ConstraintSet:
         for name in _LAYOUT:
             setattr(self, name, getattr(rows, name))
         self._radius_ref, self._keep_out2 = None, None
+        self._bind_views()
 
-    # the batch's arrays of its one robot, looked up on every access (so that a copy or a
-    # pickle of this object, which copies the batch, stays tied to the copied batch)
-    A = property(lambda self: self.batch.A[0])
-    lower = property(lambda self: self.batch.lower[0])
-    upper = property(lambda self: self.batch.upper[0])
-    h_obstacles = property(lambda self: self.batch.h_obstacles[0])
-    h_user = property(lambda self: self.batch.h_user[0])
+    def _bind_views(self) -> None:
+        """A, lower, upper, h_obstacles, h_user: the batch's arrays of its one robot."""
+        b = self.batch
+        self.A, self.lower, self.upper = b.A[0], b.lower[0], b.upper[0]
+        self.h_obstacles, self.h_user = b.h_obstacles[0], b.h_user[0]
+
+    def __setstate__(self, state: dict) -> None:
+        """A copy's (or an unpickled set's) views are of its own batch, not copies."""
+        self.__dict__.update(state)
+        self._bind_views()
 
     def update(self, p: np.ndarray, theta: float, b: float, db_dp: np.ndarray, db_dt: float, v_max: float,
                obs_pos: np.ndarray, obs_vel: np.ndarray, obs_radius: np.ndarray, stl_margin: float = 0.0,
