@@ -71,7 +71,10 @@ class Mission:
     @property
     def current(self) -> Task | None:
         """The sequenced task that is active, or else the next one to activate."""
-        return next((task for task in self.sequence if task.satisfied_at is None), None)
+        for task in self.sequence:
+            if task.satisfied_at is None:
+                return task
+        return None
 
     @property
     def failed(self) -> bool:
