@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from stlcbf_gym.core.tasks import Task, TaskLayout, task_row
+from stlcbf_gym.mission import Mission
 from stlcbf_gym.stl import Formula
 from stlcbf_gym.stl.formula import literal_value
 from stlcbf_gym.stl.monitor import TIME_TOL
@@ -129,31 +130,10 @@ class ReferenceMission:
         elif t >= task.b - TIME_TOL:
             task.satisfied_at = t
 
-    @property
-    def active_tasks(self) -> list[Task]:
-        return [t for t in self.tasks if t.active]
-
-    @property
-    def current(self) -> Task | None:
-        """The sequenced task that is active, or else the next one to activate."""
-        for task in self.sequence:
-            if task.satisfied_at is None:
-                return task
-        return None
-
-    @property
-    def failed(self) -> bool:
-        """The plan broke: a sequenced task missed its window or a ``G`` side was violated."""
-        return any(t.failed_at is not None for t in self.tasks)
-
-    @property
-    def completed(self) -> bool:
-        """Every task's events happened: each ``F``/``U`` met in its window, each ``G`` window over."""
-        return all(t.satisfied_at is not None for t in self.tasks)
-
-    @property
-    def decided(self) -> bool:
-        return self.failed or self.completed
+    # the state derived from the events on the Task objects: the package's own definitions
+    # (what the replay checks is the events, and these against the batch's array versions)
+    active_tasks, current, failed, completed, decided = (
+        Mission.active_tasks, Mission.current, Mission.failed, Mission.completed, Mission.decided)
 
     @property
     def robustness(self) -> float:
