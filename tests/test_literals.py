@@ -1,5 +1,5 @@
 """Distance literals: one definition of h, its gradient and its sup (stl.formula), used by
-the predicates and by the mission's conjunctions (mission.Literals); hand-derived values."""
+the predicates and by the mission's conjunctions (core.tasks.Literals); hand-derived values."""
 import math
 
 import numpy as np

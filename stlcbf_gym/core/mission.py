@@ -210,8 +210,8 @@ class BatchMission:
     def inner_robustness(self, p: np.ndarray) -> np.ndarray:
         """Exact robustness (m) of every task's inner formula at positions p (k, 2): (k, T).
 
-        Min over the conjunction's literals, +inf for ``true``; the same floats as
-        :meth:`Mission.inner_robustness`."""
+        Min over the conjunction's literals, +inf for ``true`` (``sqrt(dx*dx + dy*dy)``, as
+        :func:`stlcbf_gym.stl.monitor.robustness_signal` computes it)."""
         return self._inner(np.asarray(p, dtype=float)).T
 
     def literal_values(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -285,7 +285,7 @@ class BatchMission:
         return self.robustness > 0.0
 
     def table(self, i: int) -> list[dict]:
-        """Robot i's :meth:`Mission.table`: one row per temporal task, in written order."""
+        """Robot i's report: one row per temporal task, in written order (:func:`~stlcbf_gym.core.tasks.task_row`)."""
         return [task_row(entry, float(self._rho[j, i]), _none_if_nan(self._act[entry.main, i]),
                          _none_if_nan(self._sat[entry.main, i]), bool(self._left_until[j, i] > 0.0))
                 for j, entry in enumerate(self.entries)]
@@ -294,7 +294,7 @@ class BatchMission:
 @numba.njit(cache=True, nogil=True)
 def _smooth_tasks(qx, qy, sign, c, members, multi, eta, p, step, with_loss, tasks, only, h, gx, gy, loss):
     """Each task's smooth ``h_psi``, its gradient and (``with_loss``) its linearisation loss
-    at every robot's p (k, 2) m, into h, gx, gy, loss (T, k), as :class:`Literals` forms
+    at every robot's p (k, 2) m, into h, gx, gy, loss (T, k), as :class:`~stlcbf_gym.core.tasks.Literals` forms
     them: literal L_j (centre (qx, qy)_j m, sign_j, threshold c_j m) has
     ``h_j = sign_j (c_j - d_j)`` and gradient ``-sign_j (p - q_j) / max(d_j, CENTRE_DISTANCE)``;
     a task is the smooth minimum (sharpness eta, 1/m) of its ``members`` (W, T) (index

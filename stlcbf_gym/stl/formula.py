@@ -64,7 +64,7 @@ def literal_value(sign, threshold, distance):
 
     ``sign`` is +1 for ``dist <= c`` and -1 for ``dist >= c`` (a negation flips it; see
     :func:`literal`). Floats or broadcasting arrays: the one definition that
-    :class:`Predicate` and the mission's conjunctions (:class:`stlcbf_gym.mission.Literals`) use.
+    :class:`Predicate` and the mission's conjunctions (:class:`stlcbf_gym.core.tasks.Literals`) use.
     """
     return sign * (threshold - distance)
 
