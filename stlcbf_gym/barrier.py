@@ -1,27 +1,11 @@
-"""Time-varying STL barrier ``b(x, t)``: Lindemann's construction, smooth minimum,
-switching, and the paper's adaptive deadline (METHOD.md §3-4).
+"""The time-varying STL barrier ``b(x, t)`` of one robot:
+:class:`~stlcbf_gym.core.barrier.BatchBarrier` with N = 1 (its module docstring gives the
+construction: Lindemann's ``gamma``, the smooth minimum, switching and the paper's
+adaptive deadline, METHOD.md §3-4), over the tasks of a :class:`~stlcbf_gym.mission.Mission`.
 
-Per task ``l``: ``b_l(x, t) = h_l(p) - gamma_l(t)`` with ``gamma_l`` linear from
-``gamma_0`` at the (re)build time ``t_k`` to ``gamma_inf`` at ``t*``, constant after.
-
-* ``gamma_0 = min(h_l(p(t_k)) - b0, gamma_inf)``: ``b_l = b0 > 0`` right after a build
-  (the clamp keeps ``gamma`` non-decreasing when the robot is already deep inside).
-* ``gamma_inf = 0.5 h_opt`` (inside ``(max(r, gamma_0), h_opt)`` with ``r = 0.25 h_opt``);
-  for a task whose ``h_opt`` is unbounded (only ``dist >= c`` literals) we choose
-  ``gamma_inf = 0.2 b0`` (0.1 m by default): a small robustness margin.
-* ``t*``: in ``fixed`` mode (Lindemann 2018) ``t* = b`` for ``F``, ``t* = a`` for ``G``,
-  built once at activation. In ``adaptive`` mode (the paper's Step 2) an ``F`` task gets
-  ``t*_new = t_k + Delta s / ((P_i - P_r P_c) v_max(t_k))``, capped at ``b`` (then the
-  task is marked *at risk*), and is rebuilt when activated, when ``v_max`` changes and
-  after an infeasible QP (``P_c += 1`` first, keeping ``P_i - P_r P_c >= P_c_floor``).
-  ``P_c`` is kept per task and starts at 0 when the task is activated (METHOD.md is
-  silent; a failure on one leg should not slow every later leg). ``G`` tasks
-  keep the fixed construction in both modes (the paper adapts the eventually operator).
-* Composite: ``b = -(1/eta) ln sum_l exp(-eta b_l)`` over the active tasks (``o_l = 1``);
-  it is a lower bound of ``min_l b_l``.
-
-Gradients are analytic: ``db/dp = sum_l w_l dh_l/dp`` with ``w = softmax(-eta b_l)``,
-``db/dtheta = 0`` and ``db/dt = -sum_l w_l gamma_l'(t)``.
+The methods take the tasks they work on as a list of :class:`~stlcbf_gym.core.tasks.Task`
+(the safety filter passes the mission's active ones) and plain floats; the batched engine
+runs the same code for N robots.
 """
 from __future__ import annotations
 
@@ -29,140 +13,116 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .core.barrier import MODES, BatchBarrier
 from .core.tasks import Task
+from .mission import Mission
 
-#: The barrier's modes: ``"adaptive"`` (the paper's deadline ``t*`` rebuilt as the robot
-#: goes) and ``"fixed"`` (Lindemann 2018: ``t* = b``, never rebuilt). The first is the default.
-MODES = ("adaptive", "fixed")
+__all__ = ["MODES", "STLBarrier", "TaskBarrier"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class TaskBarrier:
-    """The ``gamma`` of one task since its last build (times s, values m)."""
+    """One task's ``gamma`` as its last build left it (times s, values m, slope m/s):
+    ``gamma(t) = gamma_0 + slope (t - t_k)`` before ``t_star``, ``gamma_inf`` after."""
 
     t_k: float
     t_star: float
     gamma_0: float
     gamma_inf: float
-    at_risk: bool = False
-    P_c: int = 0
-
-    @property
-    def slope(self) -> float:
-        """gamma'(t) for t < t*, m/s."""
-        span = self.t_star - self.t_k
-        return (self.gamma_inf - self.gamma_0) / span if span > 0.0 else 0.0
-
-    def gamma(self, t: float) -> tuple[float, float]:
-        """gamma(t) (m) and gamma'(t) (m/s)."""
-        if t < self.t_star:
-            slope = self.slope
-            return self.gamma_0 + slope * (t - self.t_k), slope
-        return self.gamma_inf, 0.0
+    slope: float
+    at_risk: bool
+    P_c: int
 
 
 class STLBarrier:
-    """Builds and evaluates ``b(x, t)`` over the active tasks of a :class:`~stlcbf_gym.mission.Mission`.
+    """Builds and evaluates ``b(x, t)`` over tasks of one robot's mission.
 
     Args:
+        mission: the robot's mission (its tasks; its batch of one carries the state).
         mode: ``"adaptive"`` or ``"fixed"``.
         eta: smooth-minimum sharpness, 1/m. b0: build margin, m.
         P_i, P_r, P_c_floor: the adaptive deadline's percentages.
+
+    Attributes:
+        batch: the :class:`~stlcbf_gym.core.barrier.BatchBarrier` of one robot behind it.
+        t_star, P_c, at_risk: (T,) per task of ``mission.tasks``, as the last build left them.
     """
 
-    def __init__(self, mode: str, eta: float, b0: float, P_i: float, P_r: float, P_c_floor: float):
-        if mode not in MODES:
-            raise ValueError(f"mode must be {' or '.join(map(repr, MODES))}, got {mode!r}")
-        self.mode, self.eta, self.b0 = mode, eta, b0
-        self.P_i, self.P_r = P_i, P_r
-        self.P_c_max = int(np.floor((P_i - P_c_floor) / P_r + 1e-9))
-        self.reset()
+    def __init__(self, mission: Mission, mode: str, eta: float, b0: float, P_i: float, P_r: float,
+                 P_c_floor: float):
+        self.batch = BatchBarrier(mission.batch, mode, eta, b0, P_i, P_r, P_c_floor)
+        self.mission, self.mode, self.eta, self.b0 = mission, mode, eta, b0
+        self.P_c_max = self.batch.P_c_max
+        self._row = np.zeros(1, dtype=np.int64)
+        self._mask = np.zeros((len(mission.tasks), 1), dtype=bool)
+        self._indices: list[int] = []
+        self._index = np.zeros(0, dtype=np.int64)  # the same, as an array
+        self._t, self._p, self._v, self._step = np.zeros(1), np.zeros((1, 2)), np.zeros(1), np.zeros(1)
+
+    t_star = property(lambda self: self.batch._gamma[1, :, 0])
+    P_c = property(lambda self: self.batch._P_c[:, 0])
+    at_risk = property(lambda self: self.batch._at_risk[:, 0])
 
     def reset(self) -> None:
-        self.barriers: dict[int, TaskBarrier] = {}
+        self.batch.reset(slice(None))
 
-    def increment_counter(self, tasks: list[Task]) -> None:
-        """P_c += 1 for every active ``F`` task, unless that would cross the floor."""
-        for task in tasks:
-            barrier = self.barriers[task.index]
-            if task.kind == "F" and barrier.P_c < self.P_c_max:
-                barrier.P_c += 1
+    def task_barrier(self, index: int) -> TaskBarrier:
+        """The ``gamma`` of task ``index`` (of ``mission.tasks``) as its last build left it."""
+        batch = self.batch
+        return TaskBarrier(*batch._gamma[:, index, 0].tolist(), bool(batch._at_risk[index, 0]),
+                           int(batch._P_c[index, 0]))
 
-    def build(self, task: Task, t: float, p: np.ndarray, v_max: float) -> None:
-        """(Re)build task's gamma at time t (s) from position p (2,) with limit v_max (m/s).
+    def _select(self, tasks: list[Task]) -> np.ndarray:
+        """The mask (T, 1) of ``tasks`` (kept while the list's indices stay the same)."""
+        indices = [task.index for task in tasks]
+        if indices != self._indices:
+            self._indices, self._index = indices, np.array(indices, dtype=np.int64)
+            self._mask[:] = False
+            self._mask[indices, 0] = True
+        return self._mask
 
-        A rebuild keeps the task's ``P_c``; a first build (activation) starts it at 0.
-        """
-        previous = self.barriers.get(task.index)
-        P_c = previous.P_c if previous is not None else 0
-        lits = task.literals
-        h, _ = lits.value_and_grad(p)
-        gamma_inf = 0.5 * lits.h_opt if np.isfinite(lits.h_opt) else 0.2 * self.b0
-        gamma_0 = min(h - self.b0, gamma_inf)
-        at_risk = False
-        if task.kind == "G":
-            t_star = max(task.a, t)
-        elif self.mode == "fixed":
-            t_star = task.b
-        else:
-            t_star = t + lits.remaining_distance(p) / ((self.P_i - self.P_r * P_c) * v_max)
-            if t_star > task.b:
-                t_star, at_risk = task.b, True
-        self.barriers[task.index] = TaskBarrier(t, t_star, gamma_0, gamma_inf, at_risk, P_c)
+    def _point(self, t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self._t[0] = t
+        self._p[0] = p
+        return self._t, self._p
+
+    def build(self, tasks: Task | list[Task], t: float, p: np.ndarray, v_max: float) -> None:
+        """(Re)build the ``gamma`` of a task, or of a list of tasks, at time t (s) from position
+        p (2,) with limit v_max (m/s). A rebuild keeps the task's ``P_c``; :meth:`reset`
+        starts every task's at 0."""
+        mask = self._select([tasks] if isinstance(tasks, Task) else tasks)
+        if mask.any():
+            self._v[0] = v_max
+            self.batch._build(self._row, mask, *self._point(t, p), self._v)
 
     def rebuild_adaptive(self, tasks: list[Task], t: float, p: np.ndarray, v_max: float) -> None:
-        """Rebuild every active ``F`` task (adaptive mode only; no-op in fixed mode)."""
-        if self.mode != "adaptive":
-            return
-        for task in tasks:
-            if task.kind == "F":
-                self.build(task, t, p, v_max)
+        """Rebuild every ``F`` task of ``tasks`` (adaptive mode only; no-op in fixed mode)."""
+        mask = self.batch.adaptive_tasks(self._select(tasks))
+        if mask.any():
+            self._v[0] = v_max
+            self.batch._build(self._row, mask, *self._point(t, p), self._v)
+
+    def increment_counter(self, tasks: list[Task]) -> None:
+        """P_c += 1 for every ``F`` task of ``tasks``, unless that would cross the floor."""
+        self.batch._increment(self._select(tasks))
+
+    def evaluate(self, tasks: list[Task], t: float, p: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
+        """Composite barrier over ``tasks`` at (p (2,) m, t s).
+
+        Returns:
+            b (m; +inf with no task), db/dp (2,), db/dt (m/s), and the per-task ``b_l``
+            (n_tasks,), in the order of ``tasks``.
+        """
+        return self.evaluate_with_loss(tasks, t, p, 0.0)[:4]
 
     def linearisation_loss(self, tasks: list[Task], t: float, p: np.ndarray, step: float) -> float:
         """How far ``b`` can fall below its linear prediction over one step that moves the
-        robot at most ``step`` m (m): the weighted losses of the tasks' predicates plus the
-        smooth minimum's own bend (``gamma`` is concave in t, which only helps). With one
-        task and one literal this is a bound; the smooth minimum's part is a first-order
-        estimate (weights of the current point, spatial gradients only), accurate while
-        ``eta * step`` is small; see :meth:`Literals.linearisation_loss`."""
-        n = len(tasks)
-        if n == 0:
-            return 0.0
-        if n == 1:
-            return tasks[0].literals.linearisation_loss(p, step)
-        losses = np.array([task.literals.linearisation_loss(p, step) for task in tasks])
-        b_l = np.empty(n)
-        grads = np.empty((n, 2))
-        for i, task in enumerate(tasks):
-            h, grads[i] = task.literals.value_and_grad(p)
-            b_l[i] = h - self.barriers[task.index].gamma(t)[0]
-        w = np.exp(-self.eta * (b_l - b_l.min()))
-        w /= w.sum()
-        g = w @ grads
-        spread = float(w @ np.einsum("ij,ij->i", grads, grads) - g @ g)  # sum_l w_l |g_l - g|^2
-        return float(w @ losses) + self.eta * step * step * max(spread, 0.0) / 2.0
+        robot at most ``step`` m (m; :meth:`BatchBarrier.linearisation_loss`)."""
+        return self.evaluate_with_loss(tasks, t, p, step)[4]
 
-    def evaluate(self, tasks: list[Task], t: float, p: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
-        """Composite barrier over ``tasks`` at (p (2,), t s).
-
-        Returns:
-            b (m; +inf with no active task), db/dp (2,), db/dt (m/s), and the per-task
-            ``b_l`` (n_tasks,), in the order of ``tasks``.
-        """
-        n = len(tasks)
-        if n == 0:
-            return np.inf, np.zeros(2), 0.0, np.zeros(0)
-        b_l = np.empty(n)
-        grads = np.empty((n, 2))
-        dgam = np.empty(n)
-        for i, task in enumerate(tasks):
-            h, dh = task.literals.value_and_grad(p)
-            gam, slope = self.barriers[task.index].gamma(t)
-            b_l[i], grads[i], dgam[i] = h - gam, dh, slope
-        if n == 1:
-            return float(b_l[0]), grads[0], float(-dgam[0]), b_l
-        m = b_l.min()
-        w = np.exp(-self.eta * (b_l - m))
-        total = w.sum()
-        w /= total
-        return float(m - np.log(total) / self.eta), w @ grads, float(-(w @ dgam)), b_l
+    def evaluate_with_loss(self, tasks: list[Task], t: float, p: np.ndarray, step: float):
+        """:meth:`evaluate` and :meth:`linearisation_loss` at once: b, db/dp, db/dt, b_tasks, loss."""
+        mask = self._select(tasks)
+        self._step[0] = step
+        b, db_dp, db_dt, b_l, loss = self.batch._evaluate(self._row, *self._point(t, p), self._step, mask)
+        return b.item(), db_dp[0], db_dt.item(), b_l[0, self._index], loss.item()

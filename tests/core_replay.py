@@ -1,5 +1,5 @@
 """Drive single-robot ReferenceMission (tests/reference_mission.py, the per-robot rules in
-plain Python) and STLBarrier objects and one BatchMission/BatchBarrier along the same
+plain Python) and ReferenceBarrier objects and one BatchMission/BatchBarrier along the same
 trajectories, with the calls SafetyFilter makes per step, and compare every output.
 
 A trajectory is sampled every dt: times (n,) s, positions (n, 2) m, the filter's speed
@@ -17,12 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from stlcbf_gym import StationEnv, load_scenario
-from stlcbf_gym.barrier import STLBarrier
 from stlcbf_gym.core.barrier import BatchBarrier
 from stlcbf_gym.core.mission import BatchMission
 from stlcbf_gym.policies import make_policy
 from stlcbf_gym.wrappers import ShieldWrapper
 
+from reference_barrier import ReferenceBarrier
 from reference_mission import ReferenceMission
 
 TOL = 1e-12
@@ -88,11 +88,11 @@ def wandering(places: dict, rng: np.random.Generator, n: int, dt: float) -> Traj
 
 
 class Single:
-    """One robot's ReferenceMission and STLBarrier, called as SafetyFilter.__call__ and _ladder call them."""
+    """One robot's ReferenceMission and ReferenceBarrier, called as SafetyFilter.__call__ and _ladder call them."""
 
     def __init__(self, formula, places, eta, mode, barrier_args):
         self.mission = ReferenceMission(formula, places, eta)
-        self.barrier = STLBarrier(mode, eta, *barrier_args)
+        self.barrier = ReferenceBarrier(mode, eta, *barrier_args)
         self.mode = mode
 
     def reset(self):
@@ -243,7 +243,7 @@ def check_mission(bm: BatchMission, singles: list[Single], alive, t, p, tables: 
 
 def check_barrier(bb: BatchBarrier, singles: list[Single], rows, t, p, v, masked: bool) -> None:
     """b, db/dp, db/dt, b_tasks, the loss and the build state of robots ``rows`` (bool (N,))
-    equal the single STLBarrier's, to TOL; with ``masked``, the masked evaluation also
+    equal the single ReferenceBarrier's, to TOL; with ``masked``, the masked evaluation also
     equals the rows of the full one."""
     idx = np.flatnonzero(rows)
     step = v * 0.05

@@ -1,13 +1,19 @@
 """STL barrier b(x, t), adaptive deadline (METHOD.md §3-4) and the mission bookkeeping."""
+import copy
+import pickle
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
+from helpers import MISSION_FORMULAS, MISSION_PLACES
 from hypothesis import strategies as st
+from reference_barrier import ReferenceBarrier
 
 from stlcbf_gym.barrier import STLBarrier
-from stlcbf_gym.core.tasks import Literals
+from stlcbf_gym.core.mission import BatchMission
 from stlcbf_gym.mission import Mission
 from stlcbf_gym.stl import parse
+from stlcbf_gym.stl.formula import literal, literal_value
 
 PLACES = {"A": np.array([2.0, 3.0]), "B": np.array([8.0, 1.0]), "C": np.array([5.0, 6.0]),
           "D": np.array([9.0, 8.0])}
@@ -17,7 +23,14 @@ B0 = 0.5
 
 def make(formula, mode="adaptive", eta=ETA, b0=B0, P_i=0.9, P_r=0.025, floor=0.5):
     mission = Mission(parse(formula), PLACES, eta)
-    return mission, STLBarrier(mode, eta, b0, P_i, P_r, floor)
+    return mission, STLBarrier(mission, mode, eta, b0, P_i, P_r, floor)
+
+
+def gamma_by_hand(tb, t):
+    """gamma(t) of a task's barrier: linear from gamma_0 at t_k to gamma_inf at t*, constant after."""
+    if t < tb.t_star:
+        return tb.gamma_0 + (tb.gamma_inf - tb.gamma_0) * (t - tb.t_k) / (tb.t_star - tb.t_k)
+    return tb.gamma_inf
 
 
 def dist(p, name):
@@ -74,11 +87,11 @@ def test_fixed_mode_t_star_is_window_end():
     f_task, g_task = mission.tasks
     bar.build(f_task, 0.0, np.array([8.0, 8.0]), 1.5)
     bar.build(g_task, 0.0, np.array([8.0, 8.0]), 1.5)
-    assert bar.barriers[f_task.index].t_star == 17.0
-    assert bar.barriers[g_task.index].t_star == 3.0
-    assert not bar.barriers[f_task.index].at_risk
+    assert bar.task_barrier(f_task.index).t_star == 17.0
+    assert bar.task_barrier(g_task.index).t_star == 3.0
+    assert not bar.task_barrier(f_task.index).at_risk
     bar.rebuild_adaptive([f_task], 4.0, np.array([1.0, 1.0]), 1.05)  # no-op in fixed mode
-    assert bar.barriers[f_task.index].t_k == 0.0
+    assert bar.task_barrier(f_task.index).t_k == 0.0
 
 
 def test_adaptive_t_star_by_hand():
@@ -86,14 +99,14 @@ def test_adaptive_t_star_by_hand():
     task = mission.tasks[0]
     p = np.array([2.0 + 3.0, 3.0 + 4.0])  # 5 m from A
     bar.build(task, 2.5, p, 1.5)
-    assert bar.barriers[task.index].t_star == pytest.approx(2.5 + 5.0 / (0.9 * 1.5), rel=1e-12)
-    assert not bar.barriers[task.index].at_risk
+    assert bar.task_barrier(task.index).t_star == pytest.approx(2.5 + 5.0 / (0.9 * 1.5), rel=1e-12)
+    assert not bar.task_barrier(task.index).at_risk
     # infeasible -> P_c = 1, rebuilt at a new time and place with a new v_max
     bar.increment_counter([task])
     q = np.array([2.0, 3.0 + 2.0])
     bar.build(task, 4.0, q, 1.05)
-    assert bar.barriers[task.index].P_c == 1
-    assert bar.barriers[task.index].t_star == pytest.approx(4.0 + 2.0 / ((0.9 - 0.025) * 1.05), rel=1e-12)
+    assert bar.task_barrier(task.index).P_c == 1
+    assert bar.task_barrier(task.index).t_star == pytest.approx(4.0 + 2.0 / ((0.9 - 0.025) * 1.05), rel=1e-12)
     b, _, _, _ = bar.evaluate([task], 4.0, q)
     assert b == pytest.approx(B0, abs=1e-12)
 
@@ -107,8 +120,8 @@ def test_adaptive_counter_floor():
         bar.increment_counter([task])
     bar.build(task, 0.0, p, 1.0)
     # P_i - P_r P_c never below the floor 0.5: P_c <= (0.9 - 0.5)/0.025 = 16
-    assert bar.barriers[task.index].P_c == 16
-    assert bar.barriers[task.index].t_star == pytest.approx(10.0 / 0.5, rel=1e-9)
+    assert bar.task_barrier(task.index).P_c == 16
+    assert bar.task_barrier(task.index).t_star == pytest.approx(10.0 / 0.5, rel=1e-9)
 
 
 def test_adaptive_cap_sets_at_risk():
@@ -116,11 +129,64 @@ def test_adaptive_cap_sets_at_risk():
     task = mission.tasks[0]
     p = np.array([2.0 + 17.0, 3.0])  # 17 m in 10 s needs 1.7 m/s (paper's Example 1)
     bar.build(task, 0.0, p, 1.5)
-    tb = bar.barriers[task.index]
+    tb = bar.task_barrier(task.index)
     assert tb.t_star == 10.0 and tb.at_risk
     bar.build(task, 0.0, np.array([2.0 + 9.0, 3.0]), 1.5)  # 9/(0.9*1.5) = 6.67 s < 10
-    assert not bar.barriers[task.index].at_risk
-    assert bar.barriers[task.index].t_star == pytest.approx(9.0 / 1.35)
+    assert not bar.task_barrier(task.index).at_risk
+    assert bar.task_barrier(task.index).t_star == pytest.approx(9.0 / 1.35)
+
+
+# ------------------------------------------------ against the per-task reference
+@pytest.mark.parametrize("mode", ["adaptive", "fixed"])
+@pytest.mark.parametrize("text", MISSION_FORMULAS)
+def test_random_calls_equal_the_per_task_reference(text, mode):
+    """Random builds (one task or a list, in any order), rebuilds, P_c increments and
+    evaluations over random subsets of the tasks, with copies and pickles of the barrier
+    on the way: STLBarrier (BatchBarrier with N = 1) equals tests/reference_barrier.py's
+    per-task code, state and outputs alike."""
+    rng = np.random.default_rng([len(text), len(mode)])
+    mission = Mission(parse(text), MISSION_PLACES, ETA)
+    tasks, bar = mission.tasks, STLBarrier(mission, mode, ETA, B0, 0.9, 0.025, 0.5)
+    ref = ReferenceBarrier(mode, ETA, B0, 0.9, 0.025, 0.5)
+    built, t = set(), 0.0
+    for _ in range(300):
+        t += rng.uniform(0.0, 0.3)
+        p, v = rng.uniform(-1.0, 11.0, 2), rng.uniform(0.3, 1.5)
+        some = [tasks[i] for i in rng.permutation(len(tasks))[: rng.integers(0, len(tasks) + 1)]]
+        op = rng.integers(5) if built else 0
+        if op == 0:
+            if some and rng.random() < 0.3:
+                some = some[:1]
+                bar.build(some[0], t, p, v)
+            else:
+                bar.build(some, t, p, v)
+            for task in some:
+                ref.build(task, t, p, v)
+                built.add(task.index)
+            continue
+        some = [task for task in some if task.index in built]
+        if op == 1:
+            bar.rebuild_adaptive(some, t, p, v)
+            ref.rebuild_adaptive(some, t, p, v)
+        elif op == 2:
+            bar.increment_counter(some)
+            ref.increment_counter(some)
+        elif op == 3:
+            step = 0.05 * v
+            got, want = bar.evaluate_with_loss(some, t, p, step), ref.evaluate(some, t, p)
+            for name, g, w in zip(("b", "db_dp", "db_dt", "b_tasks"), got, want):
+                np.testing.assert_allclose(g, w, rtol=0, atol=1e-12, err_msg=name)
+            assert got[4] == pytest.approx(ref.linearisation_loss(some, t, p, step), rel=0, abs=1e-12)
+            for g, w in zip(bar.evaluate(some, t, p), got):
+                np.testing.assert_array_equal(g, w)
+        else:
+            bar = pickle.loads(pickle.dumps(bar)) if rng.random() < 0.5 else copy.deepcopy(bar)
+        for index in built:
+            got, want = bar.task_barrier(index), ref.barriers[index]
+            np.testing.assert_allclose([got.t_k, got.t_star, got.gamma_0, got.gamma_inf, got.slope],
+                                       [want.t_k, want.t_star, want.gamma_0, want.gamma_inf, want.slope],
+                                       rtol=0, atol=1e-12)
+            assert (got.at_risk, got.P_c) == (want.at_risk, want.P_c)
 
 
 # ----------------------------------------------------- finite differences
@@ -154,7 +220,7 @@ def fd_check(bar, tasks, p, t):
 def away_from_kinks(bar, tasks, p, t):
     if any(np.linalg.norm(p - q) < 0.05 for q in PLACES.values()):
         return False
-    return all(abs(t - bar.barriers[k.index].t_star) > 1e-3 for k in tasks)
+    return all(abs(t - bar.task_barrier(k.index).t_star) > 1e-3 for k in tasks)
 
 
 @pytest.mark.parametrize("key", ["one", "several"])
@@ -184,8 +250,8 @@ def test_smooth_min_bounds(x, y, t, eta):
     p = np.array([x, y])
     b, _, _, b_l = bar.evaluate(mission.tasks, t, p)
     # b_l independently: h_l by hand minus gamma_l(t) by hand
-    assert b_l[0] == pytest.approx(0.3 - dist(p, "A") - bar.barriers[0].gamma(t)[0], abs=1e-12)
-    assert b_l[2] == pytest.approx(dist(p, "D") - 0.5 - bar.barriers[2].gamma(t)[0], abs=1e-12)
+    assert b_l[0] == pytest.approx(0.3 - dist(p, "A") - gamma_by_hand(bar.task_barrier(0), t), abs=1e-12)
+    assert b_l[2] == pytest.approx(dist(p, "D") - 0.5 - gamma_by_hand(bar.task_barrier(2), t), abs=1e-12)
     n = len(b_l)
     assert b <= b_l.min() + 1e-12
     assert b >= b_l.min() - np.log(n) / eta - 1e-12
@@ -202,7 +268,7 @@ def test_no_active_task_gives_infinite_barrier():
 
 def test_bad_mode_rejected():
     with pytest.raises(ValueError, match="mode"):
-        STLBarrier("sometimes", 20.0, 0.5, 0.9, 0.025, 0.5)
+        STLBarrier(Mission(parse(FORMULAS["one"]), PLACES, ETA), "sometimes", 20.0, 0.5, 0.9, 0.025, 0.5)
 
 
 # ------------------------------------------------------------------ mission
@@ -315,15 +381,19 @@ def test_until_left_side_must_hold():
 @pytest.mark.parametrize("text", ["dist(A) <= 0.2", "dist(A) <= 3", "dist(A) >= 1", "!(dist(A) <= 1)"])
 @pytest.mark.parametrize("step", [0.005, 0.05, 0.5])
 def test_one_literal_linearisation_loss_bounds_the_definition(text, step):
-    """``h(p) + dh/dp . D - h(p + D) <= loss`` for every ``|D| <= step``, computed from the
-    definition at random points, the cone's tip (p at the place) among them."""
-    lit = Literals(parse(text, fragment=False), PLACES, ETA)
+    """``h(p) + dh/dp . D - h(p + D) <= loss`` for every ``|D| <= step``, with h(p + D) from
+    the literal's definition, at random points, the cone's tip (p at the place) among them."""
+    psi = parse(text, fragment=False)
+    pred, sign = literal(psi)
+    mission = BatchMission(parse(f"F[0,1] ({text})"), PLACES, ETA, 1)
     rng = np.random.default_rng(7)
     points = np.vstack([PLACES["A"] + rng.normal(scale=2.0, size=(400, 2)),
                         PLACES["A"] + rng.normal(scale=step, size=(100, 2))])
-    for p in points:
-        h, grad = lit.value_and_grad(p)
-        loss = lit.linearisation_loss(p, step)
-        for D in rng.normal(size=(8, 2)):
-            D *= step / np.linalg.norm(D) * rng.uniform(0.5, 1.0)
-            assert h + grad @ D - lit.value_and_grad(p + D)[0] <= loss + 1e-12
+    h, grad = mission.literal_values(points)
+    loss = mission.linearisation_loss(points, np.full(len(points), step))[:, 0]
+    by_definition = literal_value(sign, pred.threshold, np.linalg.norm(points - PLACES["A"], axis=1))
+    np.testing.assert_allclose(h[:, 0], by_definition, atol=1e-12)
+    D = rng.normal(size=(len(points), 8, 2))
+    D *= (step * rng.uniform(0.5, 1.0, size=(len(points), 8)) / np.linalg.norm(D, axis=2))[..., None]
+    moved = literal_value(sign, pred.threshold, np.linalg.norm(points[:, None] + D - PLACES["A"], axis=2))
+    assert np.all(h + np.einsum("kj,kdj->kd", grad[:, 0], D) - moved <= loss[:, None] + 1e-12)

@@ -1,5 +1,5 @@
 """BatchMission (and so Mission, its N = 1 view): the literals and the event logic of N
-robots equal the per-robot reference's (tests/reference_mission.py), robot for robot;
+robots equal the per-robot references (tests/reference_mission.py, tests/reference_barrier.py), robot for robot;
 hand-derived events for chains of activations, failures and the left side of an until."""
 import math
 
@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from core_replay import replay, wandering
 from helpers import MISSION_FORMULAS, MISSION_PLACES
+import reference_barrier as reference
 from reference_mission import ReferenceMission
 
 from stlcbf_gym.core.mission import BatchMission
@@ -29,12 +30,12 @@ def test_literal_values_equal_literals_of_every_task():
         loss = batch.linearisation_loss(p, step)
         for i in range(64):
             for task in mission.tasks:
-                want_h, want_grad = task.literals.value_and_grad(p[i])
+                want_h, want_grad = reference.value_and_grad(task.literals, p[i])
                 assert h[i, task.index] == want_h or abs(h[i, task.index] - want_h) <= 1e-12
                 np.testing.assert_allclose(grad[i, task.index], want_grad, rtol=0, atol=1e-12)
-                want_remaining = task.literals.remaining_distance(p[i])
+                want_remaining = reference.remaining_distance(task.literals, p[i])
                 assert remaining[i, task.index] == pytest.approx(want_remaining, rel=0, abs=1e-12)
-                assert loss[i, task.index] == pytest.approx(task.literals.linearisation_loss(p[i], step[i]),
+                assert loss[i, task.index] == pytest.approx(reference.linearisation_loss(task.literals, p[i], step[i]),
                                                             rel=0, abs=1e-12)
             np.testing.assert_array_equal(batch.inner_robustness(p)[i], mission.inner_robustness(p[i]))
 

@@ -61,6 +61,25 @@ def test_monitor_counts_the_stop_time_by_the_definition():
     assert not monitor.stalled[0] and not monitor.escaping[0]
 
 
+def test_the_goal_straight_behind_the_obstacle_escapes_counter_clockwise_whatever_the_rounding():
+    """Robots stopped in front of an obstacle at (5, 5), the goal at (8, 5): on the axis
+    and 1e-13 m either side of it (rounding's size) the tie goes counter-clockwise about
+    the obstacle, which at its -x side is the direction (0, -1); 1 mm off the axis the
+    robot goes round on its own side (the shorter way: +y above the axis, -y below)."""
+    offsets = np.array([0.0, 1e-13, -1e-13, 1e-3, -1e-3])
+    n = len(offsets)
+    monitor = StallMonitor(n, np.array([[8.0, 5.0]]), stall_time=0.1, stall_speed=0.05, escape=True,
+                           escape_speed=0.5, keep_out=0.25)
+    p = np.column_stack([np.full(n, 4.45), 5.0 + offsets])
+    active, obstacles, radii = np.ones((n, 1), dtype=bool), np.tile([[[5.0, 5.0]]], (n, 1, 1)), np.full((n, 1), 0.3)
+    for k in range(3):  # stopped, the slack not falling: stalled from 0.1 s
+        monitor.update(np.full(n, 0.1 * k), np.zeros(n), np.ones(n), active, p, obstacles, radii)
+    assert monitor.escaping.all()
+    bias = monitor.bias(p, active, obstacles, radii)
+    np.testing.assert_allclose(bias[:3], [[0.0, -0.5]] * 3, atol=1e-9)  # the tie: counter-clockwise
+    assert bias[3, 1] > 0.45 and bias[4, 1] < -0.45
+
+
 def test_readme_deadlock_is_flagged_after_the_stall_time_and_not_before():
     shield = readme_filter()
     assert shield.params.stall_time == 1.0 and shield.params.stall_speed == 0.05  # the documented defaults

@@ -119,19 +119,21 @@ class BatchMission:
         # stacked literals, as columns (L, 1), and each task's members (T, W) padded with L
         self._qx, self._qy = _column(template._q[:, 0]), _column(template._q[:, 1])
         self._sign, self._c = _column(template._sign), _column(template._c)
-        self._reach = self._sign > 0
         self._members = template._members.T.copy()  # (W, T): reductions over members run over axis 0
         count = np.array([t.literals.n for t in tasks])
         #: every task is one literal, in order: per-task arrays are the per-literal ones
         self._one_each = bool((count == 1).all())
-        self._multi = _column(count >= 2)  # the smooth minimum's own bend applies
+        self._multi = count >= 2  # (T,): the smooth minimum's own bend applies
+        # the literals' constants of the compiled passes: centre x, y (m), sign, threshold (m), (4, L)
+        self._lit = np.ascontiguousarray(np.vstack([template._q[:, 0], template._q[:, 1], template._sign, template._c]))
+        self._every = np.ones((1, 1), dtype=bool)  # ``tasks`` of a pass over every task
         # the tasks' and entries' constants of the compiled update (:func:`_advance`)
         is_G = np.array([t.kind == "G" for t in tasks])
         has_until = np.array([t.until_of is not None for t in tasks])
         self._sequence = np.array([t.index for t in template.sequence], dtype=np.int64)
         self._always = _column(template._always)  # (E, 1)
         self._advance_constants = (
-            self._qx[:, 0].copy(), self._qy[:, 0].copy(), self._sign[:, 0].copy(), self._c[:, 0].copy(),
+            self._lit[0], self._lit[1], self._lit[2], self._lit[3],
             self._members, is_G, np.array([t.a for t in tasks], dtype=float),
             np.array([t.b - TIME_TOL for t in tasks]), np.array([t.b + TIME_TOL for t in tasks]), has_until,
             np.array([t.index if t.until_of is None else t.until_of for t in tasks], dtype=np.int64), self._sequence,
@@ -172,39 +174,29 @@ class BatchMission:
         pad = np.full((1, per_literal.shape[1]), fill)
         return np.concatenate([per_literal, pad])[self._members]
 
-    def _max_per_task(self, per_literal: np.ndarray) -> np.ndarray:
-        """Max over each task's literals (T, k) of a non-negative (L, k); 0 for ``true``."""
-        return per_literal if self._one_each else self._per_task(per_literal, 0.0).max(axis=0)
-
     def _inner(self, p: np.ndarray) -> np.ndarray:
         """Exact robustness of every task's inner formula (T, k) m at p (k, 2)."""
         h = literal_value(self._sign, self._c, self._geometry(p)[2])
         return h if self._one_each else self._per_task(h, np.inf).min(axis=0)
 
     def _smooth(self, p: np.ndarray, step: np.ndarray | None = None, tasks: np.ndarray | None = None):
-        """Each task's smooth h_psi (T, k) m and its gradient dh/dx, dh/dy (T, k), as
-        :meth:`Literals.value_and_grad` (h = +inf and gradient 0 for ``true``), at p (k, 2)
-        m; with ``step`` (k,) m also each task's linearisation loss (T, k) m for moves of
-        at most ``step`` (:meth:`Literals.linearisation_loss`), else None. With ``tasks``
+        """Each task's smooth ``h_psi`` (T, k) m and its gradient dh/dx, dh/dy (T, k) at p (k,
+        2) m (h = +inf and gradient 0 for ``true``); with ``step`` (k,) m also each task's
+        linearisation loss (T, k) m for moves of at most ``step``, else None. With ``tasks``
         (T, k) bool, only those (the others' entries 0). One compiled pass
         (:func:`_smooth_tasks`)."""
-        k, T = len(p), self.T
-        h, gx, gy, loss = (np.empty((T, k)) for _ in range(4))
-        _smooth_tasks(self._qx[:, 0], self._qy[:, 0], self._sign[:, 0], self._c[:, 0], self._members,
-                      self._multi[:, 0], self.eta, np.ascontiguousarray(p, dtype=float),
+        k = len(p)
+        out = np.empty((4, self.T, k))
+        _smooth_tasks(self._lit, self._members, self._multi, self.eta, np.ascontiguousarray(p, dtype=float),
                       np.zeros(k) if step is None else np.ascontiguousarray(step, dtype=float), step is not None,
-                      np.ones((1, 1), dtype=bool) if tasks is None else tasks, tasks is not None, h, gx, gy, loss)
-        return h, gx, gy, None if step is None else loss
+                      self._every if tasks is None else tasks, tasks is not None, out)
+        return out[0], out[1], out[2], None if step is None else out[3]
 
-    def _remaining(self, geometry) -> np.ndarray:
-        """Delta s (T, k) m: distance to the farthest reach goal's centre plus how far any
-        avoid literal is violated (:meth:`Literals.remaining_distance`)."""
-        d = geometry[2]
-        violation = np.maximum(self._sign * (d - self._c), 0.0)
-        if self._one_each:
-            return np.where(self._reach, d, violation)
-        return self._max_per_task(np.where(self._reach, d, 0.0)) + self._max_per_task(
-            np.where(self._reach, 0.0, violation))
+    def _remaining(self, p: np.ndarray) -> np.ndarray:
+        """Delta s (T, k) m at p (k, 2) m (:func:`_remaining_tasks`)."""
+        out = np.empty((self.T, len(p)))
+        _remaining_tasks(self._lit, self._members, np.ascontiguousarray(p, dtype=float), out)
+        return out
 
     # ------------------------------------------------------------ literals (robot-major API)
     def inner_robustness(self, p: np.ndarray) -> np.ndarray:
@@ -220,12 +212,13 @@ class BatchMission:
         return h.T, np.stack([gx.T, gy.T], axis=-1)
 
     def remaining_distance(self, p: np.ndarray) -> np.ndarray:
-        """Delta s (k, T) m at p (k, 2) (:meth:`Literals.remaining_distance`)."""
-        return self._remaining(self._geometry(np.asarray(p, dtype=float))).T
+        """Delta s (k, T) m at p (k, 2): each task's distance to its farthest reach goal's
+        centre plus how far any avoid literal is violated (:func:`_remaining_tasks`)."""
+        return self._remaining(np.asarray(p, dtype=float)).T
 
     def linearisation_loss(self, p: np.ndarray, step: np.ndarray) -> np.ndarray:
         """How far each task's ``h_psi(p + D)`` can fall below its linear prediction for
-        ``|D| <= step``: (k, T) m at p (k, 2), step (k,) m (:meth:`Literals.linearisation_loss`)."""
+        ``|D| <= step``: (k, T) m at p (k, 2), step (k,) m (:func:`_smooth_tasks`)."""
         return self._smooth(np.asarray(p, dtype=float), np.asarray(step, dtype=float))[3].T
 
     # ------------------------------------------------------------ events
@@ -292,10 +285,11 @@ class BatchMission:
 
 
 @numba.njit(cache=True, nogil=True)
-def _smooth_tasks(qx, qy, sign, c, members, multi, eta, p, step, with_loss, tasks, only, h, gx, gy, loss):
+def _smooth_tasks(lit, members, multi, eta, p, step, with_loss, tasks, only, out):
     """Each task's smooth ``h_psi``, its gradient and (``with_loss``) its linearisation loss
-    at every robot's p (k, 2) m, into h, gx, gy, loss (T, k), as :class:`~stlcbf_gym.core.tasks.Literals` forms
-    them: literal L_j (centre (qx, qy)_j m, sign_j, threshold c_j m) has
+    at every robot's p (k, 2) m, into out (4, T, k) = h, dh/dx, dh/dy, loss (0 without
+    ``with_loss``), as :class:`~stlcbf_gym.core.tasks.Literals` defines them: literal L_j
+    (``lit`` (4, L): centre (qx, qy)_j m, sign_j, threshold c_j m) has
     ``h_j = sign_j (c_j - d_j)`` and gradient ``-sign_j (p - q_j) / max(d_j, CENTRE_DISTANCE)``;
     a task is the smooth minimum (sharpness eta, 1/m) of its ``members`` (W, T) (index
     ``L`` pads; ``true``: +inf, gradient 0). The loss for moves of at most step (k,) m: the
@@ -304,7 +298,9 @@ def _smooth_tasks(qx, qy, sign, c, members, multi, eta, p, step, with_loss, task
     for a conjunction (``multi`` (T,)). With ``only``, the tasks of the mask ``tasks``
     (T, k) alone (the others' entries 0)."""
     W, T = members.shape
+    qx, qy, sign, c = lit[0], lit[1], lit[2], lit[3]
     L = qx.shape[0]
+    h, gx, gy, loss = out[0], out[1], out[2], out[3]
     value = np.empty(W)
     wx = np.empty(W)
     wy = np.empty(W)
@@ -352,10 +348,34 @@ def _smooth_tasks(qx, qy, sign, c, members, multi, eta, p, step, with_loss, task
                     g0 += weight * wx[w]
                     g1 += weight * wy[w]
                 h[t, r], gx[t, r], gy[t, r] = low - math.log(total) / eta, g0, g1
-            if with_loss:
-                if multi[t]:
-                    bend += eta * s * s * max(0.0, 1.0 - (g0 * g0 + g1 * g1)) / 2.0
-                loss[t, r] = bend
+            if with_loss and multi[t]:
+                bend += eta * s * s * max(0.0, 1.0 - (g0 * g0 + g1 * g1)) / 2.0
+            loss[t, r] = bend
+
+
+@numba.njit(cache=True, nogil=True)
+def _remaining_tasks(lit, members, p, out):
+    """Each task's Delta s at every robot's p (k, 2) m, into out (T, k) m: the distance to
+    the centre of its farthest reach literal (sign +1; 0 if none) plus the largest
+    violation ``max(sign (d - c), 0)`` of its avoid literals (``lit`` (4, L) and
+    ``members`` (W, T) as :func:`_smooth_tasks` reads them; 0 for ``true``)."""
+    W, T = members.shape
+    L = lit.shape[1]
+    for r in range(p.shape[0]):
+        for t in range(T):
+            far = violated = 0.0
+            for w in range(W):
+                j = members[w, t]
+                if j == L:
+                    continue
+                dx, dy = p[r, 0] - lit[0, j], p[r, 1] - lit[1, j]
+                d = math.sqrt(dx * dx + dy * dy)
+                if lit[2, j] > 0:
+                    far = d if d > far else far
+                else:
+                    v = lit[2, j] * (d - lit[3, j])
+                    violated = v if v > violated else violated
+            out[t, r] = far + violated
 
 
 @numba.njit(cache=True, nogil=True)

@@ -175,7 +175,7 @@ class BatchShield:
         rows = self.rows
         norm, stl = np.empty(n), np.empty(n)
         _intervention_and_slack(u, u_ref, rows.A, rows.lower, rows.stl, norm, stl)
-        P_c = (self.barrier._state["P_c"] * self.mission._active).max(axis=0, initial=0)  # over active tasks (T, N)
+        P_c = (self.barrier._P_c * self.mission._active).max(axis=0, initial=0)  # over active tasks (T, N)
         body = u @ self.robot.g0[:2].T  # the planar twist in the body frame: the same speed
         stalled = self.stall.update(t, np.hypot(body[:, 0], body[:, 1]), stl, self.mission.active, p, pos, radii)
         report = {"u_ref": u_ref, "u_safe": u, "ladder": ladder, "solver_status": status, "solver_iterations": iterations,

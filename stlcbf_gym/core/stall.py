@@ -27,7 +27,8 @@ lies within :data:`ESCAPE_RANGE` of the robot, each weighted by ``1 - gap / ESCA
 in front of one obstacle its tangent, in the notch between two touching obstacles the
 direction along the pair, so that the robot follows the cluster's outline. The sense is
 chosen when the robot stalls, towards the goal's side (counter-clockwise about the
-obstacles on a tie, the goal straight behind them), and kept. The escape ends when the
+obstacles on a tie, the goal straight behind them to within :data:`SENSE_TIE`, so that
+rounding does not pick the side), and kept. The escape ends when the
 straight segment from the robot to the goal clears the keep-out disc of every obstacle
 near, when no obstacle is near any more, or when the goal is no longer active; a new
 stall starts a new one. While a robot escapes, the filters' rung 2 drops the STL row
@@ -50,6 +51,10 @@ TIME_TOL = 1e-9
 #: m: obstacles whose keep-out disc lies within this of the robot's centre shape the
 #: escape's tangent.
 ESCAPE_RANGE = 0.5
+#: The goal counts as straight behind the obstacles (a tie: counter-clockwise) when its
+#: direction's component along the tangent is within this fraction of its distance:
+#: rounding, which would otherwise pick the side (about 1e-14 on a symmetric approach).
+SENSE_TIE = 1e-9
 
 
 def reach_goals(tasks) -> np.ndarray:
@@ -175,8 +180,9 @@ class StallMonitor:
         normal, near = self._surface(p[rows], obstacles[rows], radii[rows])
         found = near.any(axis=1)
         rows, normal = rows[found], normal[found]
-        along = np.einsum("ij,ij->i", _left_of(normal), goal[rows] - p[rows])
-        self._sense[rows] = np.where(along < 0.0, -1.0, 1.0)
+        to_goal = goal[rows] - p[rows]
+        along = np.einsum("ij,ij->i", _left_of(normal), to_goal)
+        self._sense[rows] = np.where(along < -SENSE_TIE * np.linalg.norm(to_goal, axis=1), -1.0, 1.0)
         self._goal[rows] = goal[rows]
         self.escaping[rows] = True
 

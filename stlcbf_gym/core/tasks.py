@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..stl import Always, And, Eventually, Formula, Not, Predicate, TrueFormula, Until, tasks
-from ..stl.formula import literal, literal_slope, literal_sup, literal_value
+from ..stl.formula import literal, literal_sup
 from ..stl.monitor import TIME_TOL  # s, for comparing sample times k * dt with window bounds
 
 
@@ -28,7 +28,9 @@ class Literals:
     ``dist(q) <= c`` has ``s = +1`` (a *reach* literal), ``dist(q) >= c`` or a negated
     reach literal has ``s = -1``. ``h_psi`` of the conjunction is the smooth minimum of
     the literals with sharpness ``eta`` (exact for one literal), a lower bound of their
-    minimum. Arrays: places ``q`` (n, 2) m, signs (n,), thresholds (n,) m.
+    minimum; :class:`~stlcbf_gym.core.mission.BatchMission` computes it, with its gradient,
+    its linearisation loss and the remaining distance, for every task at once. Arrays:
+    places ``q`` (n, 2) m, signs (n,), thresholds (n,) m.
     """
 
     def __init__(self, psi: Formula, places: dict[str, np.ndarray], eta: float):
@@ -40,68 +42,9 @@ class Literals:
         self.q, self.sign, self.c = arr[:, 0:2], arr[:, 2], arr[:, 3]
         self.eta = eta
         self.n = len(rows)
-        if self.n == 1:
-            self._q0 = (float(self.q[0, 0]), float(self.q[0, 1]))
-            self._s0, self._c0 = float(self.sign[0]), float(self.c[0])
         self.reach = self.sign > 0
         #: sup of h_psi over the plane, m (min of the literals' sups: an upper bound).
         self.h_opt = float(min((literal_sup(s, c) for s, c in zip(self.sign, self.c)), default=math.inf))
-
-    def value_and_grad(self, p: np.ndarray) -> tuple[float, np.ndarray]:
-        """h_psi(p) (m) and dh_psi/dp (2,) at position p (2,). h = +inf for ``true``."""
-        if self.n == 0:
-            return np.inf, np.zeros(2)
-        if self.n == 1:  # the common case, in plain floats (no numpy call overhead)
-            dx, dy = p[0] - self._q0[0], p[1] - self._q0[1]
-            d = math.hypot(dx, dy)
-            k = literal_slope(self._s0, d)
-            return literal_value(self._s0, self._c0, d), np.array([k * dx, k * dy])
-        diff = p - self.q
-        d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        h = literal_value(self.sign, self.c, d)
-        grads = literal_slope(self.sign, d)[:, None] * diff
-        m = h.min()
-        w = np.exp(-self.eta * (h - m))
-        total = w.sum()
-        return float(m - np.log(total) / self.eta), (w / total) @ grads
-
-    def linearisation_loss(self, p: np.ndarray, step: float) -> float:
-        """How far ``h(p + D)`` can fall below ``h(p) + dh/dp . D`` for ``|D| <= step`` (m).
-
-        ``h`` is concave where it matters: a reach literal ``c - |p - q|`` bends by
-        ``|D|^2 / (2 (d - |D|))`` at distance ``d`` (and never by more than ``2 |D|``, its
-        Lipschitz bound, e.g. at the cone's tip); ``dist >= c`` literals are convex (no
-        loss). For one literal this is a bound. The smooth minimum of several literals
-        adds ``eta |D|^2 (1 - |grad h|^2) / 2`` with the weights of the current point: a
-        first-order estimate that holds while ``eta * step`` is small against 1; near the
-        ridge between two literals it falls short once the weights change within the step.
-        """
-        if self.n == 0:
-            return 0.0
-        if self.n == 1:  # the common case, in plain floats
-            if self._s0 < 0:
-                return 0.0
-            room = math.hypot(p[0] - self._q0[0], p[1] - self._q0[1]) - step
-            return min(step * step / (2.0 * room), 2.0 * step) if room > 0.0 else 2.0 * step
-        d = np.hypot(p[0] - self.q[:, 0], p[1] - self.q[:, 1])
-        room = d - step
-        bend = np.where(room > 0.0, step * step / (2.0 * np.maximum(room, 1e-12)), 2.0 * step)
-        loss = float(np.max(np.where(self.reach, np.minimum(bend, 2.0 * step), 0.0)))
-        _, grad = self.value_and_grad(p)  # n >= 2: the smooth minimum's own bend
-        return loss + self.eta * step * step * max(0.0, 1.0 - float(grad @ grad)) / 2.0
-
-    def remaining_distance(self, p: np.ndarray) -> float:
-        """Delta s (m): straight-line distance to the farthest reach goal's centre, plus
-        how far any avoid literal is violated."""
-        if self.n == 0:
-            return 0.0
-        if self.n == 1:
-            d = math.hypot(p[0] - self._q0[0], p[1] - self._q0[1])
-            return d if self._s0 > 0 else max(0.0, self._c0 - d)
-        d = np.hypot(p[0] - self.q[:, 0], p[1] - self.q[:, 1])
-        h = literal_value(self.sign, self.c, d)
-        far = float(np.max(np.where(self.reach, d, 0.0)))
-        return far + float(np.max(np.where(self.reach, 0.0, np.maximum(-h, 0.0))))
 
 
 def _conjuncts(psi: Formula) -> list[Formula]:

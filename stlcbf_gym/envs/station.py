@@ -324,7 +324,7 @@ class StationEnv(gym.Env):
         task = self.mission.current
         if task is None:
             return 0.0
-        return task.literals.remaining_distance(self.state[:2])
+        return float(self.mission.batch.remaining_distance(self.state[None, :2])[0, task.index])
 
     def _clearance(self, p: np.ndarray, t: float) -> float:
         """Smallest distance between the robot's disc and an obstacle's disc, m (inf if none)."""

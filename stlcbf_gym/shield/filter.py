@@ -54,7 +54,7 @@ obstacle's tangent to the reference, which takes the robot around it
 Discrete time. The CBF conditions hold in continuous time, but the input is held for
 ``dt``. ``h`` of a reach predicate is concave and a held twist with ``omega != 0`` bends
 the path, so ``b`` can fall below its linear prediction by up to ``loss`` (m) over a step
-(:meth:`STLBarrier.linearisation_loss` for ``|D| <= v_max dt``, plus
+(:meth:`~stlcbf_gym.core.barrier.BatchBarrier.linearisation_loss` for ``|D| <= v_max dt``, plus
 ``v_max |omega_ref| dt^2 / 2``: the QP never raises ``|omega|`` above the reference's,
 its cost being separable in ``(v, omega)``). The STL row asks for ``mu = loss / dt``
 more, so that ``b_{k+1} >= (1 - k_alpha dt) b_k`` holds at the samples, not only in the
@@ -143,7 +143,8 @@ class SafetyFilter:
                              f"got {map_bounds!r}")
         check_reach_tolerances(formula, float(np.max(np.abs(bounds))), world.highest_limit, dt)
         self.mission = Mission(formula, self.places, params.eta)
-        self.barrier = STLBarrier(mode, params.eta, params.b0, params.P_i, params.P_r, params.P_c_floor)
+        self.barrier = STLBarrier(self.mission, mode, params.eta, params.b0, params.P_i, params.P_r,
+                                  params.P_c_floor)
         n_obs = world.n_obstacles
         user = None if world.user is None else UserRows(world.user.spec, robot.body_radius, params.k_obstacle,
                                                         params.obstacle_margin, robot.g(0.0), NO_BOUND, dt)
@@ -234,8 +235,9 @@ class SafetyFilter:
         world = self.world
         v_max = world.speed_limit(p, t, reach=world.highest_limit * self.dt,
                                   obstacle_reach=world.max_obstacle_speed() * self.dt)
-        for task in self.mission.update(t, p):
-            self.barrier.build(task, t, p, v_max)
+        activated = self.mission.update(t, p)
+        if activated:
+            self.barrier.build(activated, t, p, v_max)
         active = self.mission.active_tasks
         if self._last_v_max is not None and v_max != self._last_v_max:
             self.barrier.rebuild_adaptive(active, t, p, v_max)
@@ -265,16 +267,16 @@ class SafetyFilter:
         solve_time = time.perf_counter() - tic
         diff = u - u_ref
         norm = math.sqrt(diff @ diff)
-        barriers = self.barrier.barriers
+        t_star, P_c, at_risk = self.barrier.t_star.tolist(), self.barrier.P_c.tolist(), self.barrier.at_risk.tolist()
         info = {
             "u_ref": u_ref, "u_safe": u, "intervened": norm > 1e-9 * (1.0 + self.robot.u_max),
             "intervention_norm": norm,
             "b": b, "b_tasks": {task.name: float(bl) for task, bl in zip(active, b_tasks)},
             "h_obstacles": self.cons.h_obstacles.copy(), "v_max": v_max, "speed": speed,
             "mode": self.mode,
-            "t_star": {task.name: barriers[task.index].t_star for task in active},
-            "P_c": max((barriers[task.index].P_c for task in active), default=0),
-            "at_risk": any(barriers[task.index].at_risk for task in active),
+            "t_star": {task.name: t_star[task.index] for task in active},
+            "P_c": max((P_c[task.index] for task in active), default=0),
+            "at_risk": any(at_risk[task.index] for task in active),
             "solver_status": attempt.result.status, "solver_iterations": attempt.result.iterations,
             "solve_time_s": solve_time if self.timing else 0.0,
             "osqp_solve_time_s": attempt.result.solve_time if self.timing else 0.0,
@@ -299,12 +301,12 @@ class SafetyFilter:
     def _assemble(self, p, theta, t, v_max, active) -> tuple[float, np.ndarray]:
         """Barrier and constraint rows at this state; also the QP's tightened, z-scaled
         rows and bounds (``_Az``, ``_l_qp``, ``_u_qp``)."""
-        b, db_dp, db_dt, b_tasks = self.barrier.evaluate(active, t, p)
         c, dt = self.cons, self.dt
+        step = v_max * dt
+        b, db_dp, db_dt, b_tasks, loss = self.barrier.evaluate_with_loss(active, t, p, step)
         margin = 0.0
         if b < np.inf:  # discrete-time margin of the STL row (class docstring), m/s
-            step = v_max * dt
-            margin = (self.barrier.linearisation_loss(active, t, p, step) + step * self._omega_ref * dt / 2.0) / dt
+            margin = (loss + step * self._omega_ref * dt / 2.0) / dt
         c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t), margin, *self.world.user_state())
         np.multiply(c.A[: c.wheel.start], self.robot.u_max, out=self._Az[: c.wheel.start])
         tight = self.params.tightening

@@ -8,17 +8,26 @@ import numpy as np
 import stlcbf_gym as sg
 from stlcbf_gym.core.shield import BRAKE
 from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.shield.backend import QPResult
 
-CENTRE = [5.0, 8.0]  # the obstacle's centre: every rung's QP fails there
+CENTRE = [5.0, 8.0]  # the obstacle's centre: every rung's QP fails there (the batch's kernels)
 
 
-def test_a_braking_single_filter_reports_the_shortfall_of_zero(make_scenario):
+def test_a_braking_single_filter_reports_the_shortfall_of_zero(make_scenario, monkeypatch):
+    """Every solve fails (a solver fault, injected: which rung's QP a BLAS's rounding leaves
+    unsolved at a degenerate point such as an obstacle's centre depends on the CPU), so
+    the filter brakes."""
     sc = make_scenario(obstacles={"static": [{"center": CENTRE, "radius": 0.3}]})
     filt = sg.SafetyFilter.from_scenario(sc)
-    u, info = filt.nominal(np.array([*CENTRE, 0.0]), 0.0)
-    assert info["solver_status"].endswith("; braking (u = 0)") and not u.any()
+    fault = lambda *args: QPResult(None, "injected solver fault", 0, 0.0)  # noqa: E731
+    for qp in (filt.qp, filt.qp_stl_relaxed, filt.qp_emergency):
+        monkeypatch.setattr(qp, "solve", fault)
+        monkeypatch.setattr(qp, "certify", fault)
+    u, info = filt.nominal(np.array([1.0, 1.0, 0.0]), 0.0)  # far from the goal: the STL row asks for progress
+    assert info["solver_status"].endswith("injected solver fault); braking (u = 0)") and not u.any()
+    assert info["ladder"] == 3
     lower = filt.cons.lower[filt.cons.stl]
-    assert lower > 0.0  # the STL row asks for progress: the shortfall is positive
+    assert lower > 0.0  # the shortfall of u = 0 is positive
     assert info["stl_slack"] == lower
 
 
