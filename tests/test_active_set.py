@@ -260,6 +260,37 @@ def test_bad_input_is_named(change, message):
         solve_with_a_bad_argument(solve_batch, change)
 
 
+@pytest.mark.parametrize("start, message", [
+    (np.array([0, 0]), "start must be distinct"), (np.array([10]), r"integers in \[0, 10\)"),
+    (np.array([[0]]), "start must be distinct"), (np.array([0.0]), "start must be distinct"),
+    (np.array([9]), "whose bound is absent"),
+])
+def test_a_bad_start_is_named(start, message):
+    hi = np.ones((2, 5))
+    hi[:, 4] = NO_BOUND  # constraint 5 + 4 = 9 (row 4's upper side) is absent
+    with pytest.raises(ValueError, match=message):
+        solve_batch(np.eye(3), np.zeros((2, 3)), np.zeros((2, 5, 3)), np.zeros((2, 5)), hi, start=start)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_start_at_the_slack_bounds_gives_the_same_minimiser_in_fewer_iterations(compiled):
+    """The emergency shape from its k slacks' bounds s >= 0 active (rows m_z.. of its
+    rows; dual feasible: each slack's cost rises at 0): the cold start's minimiser and
+    quadprog's, without the k iterations that add those bounds one by one."""
+    rng = np.random.default_rng(11)
+    H, f, A, lo, hi = emergency_batch(rng)
+    k = 30
+    start = np.arange(A.shape[1] - k, A.shape[1])
+    cold = solve_batch(H, f, A, lo, hi, compiled=compiled)
+    warm = solve_batch(H, f, A, lo, hi, compiled=compiled, start=start)
+    assert np.all(warm.status == SOLVED)
+    np.testing.assert_allclose(warm.x, cold.x, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(warm.active, cold.active)
+    assert np.all(warm.iterations <= cold.iterations - k // 2) and np.all(warm.iterations < cold.iterations)
+    assert_matches_reference(H, f, A, lo, hi, warm)
+    assert_kkt(H, f, A, lo, hi, warm)
+
+
 @pytest.mark.parametrize("H, message", [
     (-np.eye(3), "H must be positive definite"),
     (np.zeros((3, 2)), r"H must have shape \(n, n\) or \(N, n, n\)"),
@@ -297,7 +328,7 @@ def emergency_batch(rng, N=30, k=30, m_z=40):
 
 
 @pytest.mark.parametrize("kind", ["random 3x46", "random 6x52", "random 10x5", "per-problem H", "no rows",
-                                  "emergency", "contradictory"])
+                                  "emergency", "emergency from its slack bounds", "contradictory"])
 def test_compiled_kernel_gives_the_array_codes_answers(kind):
     """solve_batch(compiled=True) (the shield's slack rungs) against the array code: the same
     status; where solved the same iterations, x to 1e-9, objectives to 1e-9 relative, the same active sets and
@@ -310,12 +341,13 @@ def test_compiled_kernel_gives_the_array_codes_answers(kind):
             H = np.stack([H * (1 + i) for i in range(60)])
     elif kind == "no rows":
         H, f, A, lo, hi = random_batch(rng, 20, 5, 0)
-    elif kind == "emergency":
+    elif kind.startswith("emergency"):
         H, f, A, lo, hi = emergency_batch(rng)
     else:
         H, f, A, lo, hi = contradictory_batch(rng)
-    array = solve_batch(H, f, A, lo, hi)
-    kernel = solve_batch(H, f, A, lo, hi, compiled=True)
+    start = np.arange(A.shape[1] - 30, A.shape[1]) if kind.endswith("slack bounds") else None  # its 30 s >= 0
+    array = solve_batch(H, f, A, lo, hi, start=start)
+    kernel = solve_batch(H, f, A, lo, hi, compiled=True, start=start)
     np.testing.assert_array_equal(kernel.status, array.status)
     assert kernel.status.dtype == np.int8 and kernel.active.dtype == np.int8
     ok = array.status == SOLVED  # (an infeasible problem's path to its verdict may differ by rounding)

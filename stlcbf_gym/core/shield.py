@@ -240,7 +240,8 @@ class BatchShield:
         if qp.n_s:
             H, L_inv = self._slack_factors[qp]
             _slack_rung(*common, qp._q[3:], qp._S_rows, L_inv[None], H[None], active_set.TOL,
-                        4 * (3 + qp.n_s + rows.m + qp.n_s), p.feasibility_tol, u, status, iterations, failed)
+                        4 * (3 + qp.n_s + rows.m + qp.n_s), qp.slack_bounds, p.feasibility_tol, u, status,
+                        iterations, failed)
         else:
             _plain_rung(*common, *self._plain_factor, active_set3.TOL, active_set3.max_iterations(rows.m),
                         p.feasibility_tol, u, status, iterations, failed)
@@ -367,12 +368,14 @@ def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
 
 @numba.njit(cache=True, nogil=True)
 def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
-                stl, q_slack, S_rows, L_inv, H, tol, max_iter, feasibility_tol, u, status, iterations, failed):
+                stl, q_slack, S_rows, L_inv, H, tol, max_iter, slack_bounds, feasibility_tol, u, status, iterations,
+                failed):
     """A slack rung for robots ``sub`` (k,): :data:`BLOCK` robots at a time, their
     tightened rows in z formed (:func:`_gather_qp_rows`; with ``stl_off`` row ``stl``
     unbounded), extended by the slacks (:func:`_with_slacks`: S_rows (m, n_s), their
     linear costs ``q_slack`` (n_s,)), solved by the general active-set kernel (H, L_inv
-    (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter) and checked
+    (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter; from the
+    slacks' bounds ``slack_bounds`` (n_s,) active, ``SlackQP.slack_bounds``) and checked
     against the rows and the rung's own slack rows (:func:`_slack_row_violation`,
     :func:`_accept`). Writes u, status, iterations (N, ...) and ``failed`` (k,) bool."""
     m, n_s = A.shape[1], S_rows.shape[1]
@@ -398,8 +401,8 @@ def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
         block_iterations[:k] = 0
         y[:k] = np.nan
         active[:k] = 0
-        general_kernel(L_inv, H, f_x[:k], A_x[:k], lo_x[:k], hi_x[:k], tol, max_iter, x[:k], block_status[:k],
-                        block_iterations[:k], obj[:k], y[:k], active[:k])
+        general_kernel(L_inv, H, f_x[:k], A_x[:k], lo_x[:k], hi_x[:k], tol, max_iter, slack_bounds, x[:k],
+                       block_status[:k], block_iterations[:k], obj[:k], y[:k], active[:k])
         for i in range(k):  # the candidate the slack rows are checked at: 0 unless solved and finite
             usable = block_status[i] == SOLVED
             for c in range(n_x):

@@ -9,9 +9,11 @@ slivers between nearly parallel rows). A two-sided row is two one-sided constrai
 ``C_j x >= b_j`` (``a x >= lo`` and ``-a x >= -hi``); a bound of magnitude >= 1e30 (or
 inf) is absent and never enters; ``lo == hi`` is an equality row.
 
-The dual method starts at the unconstrained minimiser ``-H^{-1} f`` and keeps the
-multipliers of its active set nonnegative while it repairs, one at a time, the most
-violated constraint ``p`` (most violated in distance, ``violation / |L^{-1} C_p|``):
+The dual method starts at the unconstrained minimiser ``-H^{-1} f`` (or, given
+``start``, at the minimiser on those constraints as equalities, which the caller knows to
+be dual feasible) and keeps the multipliers of its active set nonnegative while it
+repairs, one at a time, the most violated constraint ``p`` (most violated in distance,
+``violation / |L^{-1} C_p|``):
 
 * primal direction ``z`` = the step that keeps the active rows fixed, dual direction
   ``r`` = how their multipliers change per unit of ``p``'s multiplier;
@@ -101,7 +103,7 @@ def solve(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None) -> 
 
 
 def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None,
-                compiled: bool = False) -> ActiveSetResult:
+                compiled: bool = False, start=None) -> ActiveSetResult:
     """Solve N problems ``min 1/2 x'Hx + f'x  s.t.  lo <= A x <= hi``.
 
     Args:
@@ -116,6 +118,13 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
         compiled: solve with the compiled kernel (:mod:`~stlcbf_gym.shield.active_set_numba`,
             the same steps one problem at a time: far less per call on a few problems) instead
             of this array code (the default, as the single filter has always solved).
+        start: one-sided constraints (k,) active from the start, shared by all problems:
+            ``j`` is ``A_j x >= lo_j``, ``m + j`` is ``A_j x <= hi_j`` (their bounds
+            present). The caller vouches that their normals are independent and that the
+            minimiser on them as equalities is dual feasible (multipliers >= 0), e.g. the
+            bounds ``s >= 0`` of slacks whose cost rises at 0: the solve then starts
+            there, without the iterations that would add them one at a time. Default:
+            none (the unconstrained minimiser).
 
     Returns:
         :class:`ActiveSetResult`. Each problem's answer is the one it gets alone.
@@ -129,9 +138,10 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
 
+    start = _checked_start(start, lo, hi)
     L_inv = _inverse_cholesky(H)                                  # (n, n) or (N, n, n)
     if compiled:
-        return solve_factored((H, L_inv), f, A, lo, hi, tol, max_iter)
+        return solve_factored((H, L_inv), f, A, lo, hi, tol, max_iter, start)
     L_inv_t = np.swapaxes(L_inv, -1, -2)
     # (N, m, n): the rows in x~ = L' x (one (N m, n) product for a shared H: numpy's
     # broadcast matmul over a stack is ~7x slower)
@@ -157,8 +167,10 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     ids = np.arange(N) if m else np.arange(0)
     data = (A_t, b, present, inv_scale, ROUNDING * norm, x0)
     act = np.full((N, n), -1)          # active constraints, in leading slots, -1 = empty
-    u = np.zeros((N, n))               # their multipliers
+    act[:, : start.size] = start
+    u = np.zeros((N, n))               # their multipliers (the start's: the first iteration's)
     in_set = np.zeros((N, 2 * m), dtype=bool)
+    in_set[:, start] = True
     p = np.full(N, -1)                 # the constraint being added, -1 = none
     u_p = np.zeros(N)                  # its multiplier so far
     its = np.zeros(N, dtype=np.int64)
@@ -260,20 +272,45 @@ def factor(H) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve_factored(factor: tuple[np.ndarray, np.ndarray], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
-                   hi: np.ndarray, tol: float = TOL, max_iter: int | None = None) -> ActiveSetResult:
+                   hi: np.ndarray, tol: float = TOL, max_iter: int | None = None,
+                   start: np.ndarray | None = None) -> ActiveSetResult:
     """:func:`solve_batch` by the compiled kernel, without its input checks: for a caller
     that builds the problems itself and vouches for them, where the checks would cost
     more than the few solves (:func:`solve_batch` after its checks).
 
     factor: :func:`factor`'s, for H (n, n) or (N, n, n). f (N, n), A (N, m, n) finite
-    float64; lo, hi (N, m) float64 without NaN. tol > 0; max_iter default ``4 (n + m)``.
+    float64; lo, hi (N, m) float64 without NaN. tol > 0; max_iter default ``4 (n + m)``;
+    start (k,) int64 as :func:`solve_batch`'s (default none).
     """
     from . import active_set_numba  # numba compiles on first use
 
     H, L_inv = factor
     n, m = A.shape[2], A.shape[1]
     return ActiveSetResult(*active_set_numba.solve(L_inv, H, f, A, lo, hi, tol,
-                                                   4 * (n + m) if max_iter is None else max_iter))
+                                                   4 * (n + m) if max_iter is None else max_iter,
+                                                   NO_START if start is None else start))
+
+
+#: :func:`solve_factored`'s default ``start``: none.
+NO_START = np.zeros(0, dtype=np.int64)
+
+
+def _checked_start(start, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``start`` as an int64 array (k,) of distinct one-sided constraints of the rows lo,
+    hi (N, m), each bound present in every problem, k <= n; or a ``ValueError`` that
+    names it."""
+    if start is None:
+        return NO_START
+    m = lo.shape[1]
+    value = np.asarray(start)
+    if value.ndim != 1 or value.dtype.kind not in "iu" or np.unique(value).size != value.size \
+            or np.any((value < 0) | (value >= 2 * m)):
+        raise ValueError(f"start must be distinct one-sided constraints, integers in [0, {2 * m}) (j: lo_j, "
+                         f"m + j: hi_j), got {start!r:.80}")
+    bounds = np.concatenate([lo, -hi], axis=1)[:, value]
+    if not np.all(np.abs(bounds) < NO_BOUND):
+        raise ValueError(f"start names a constraint whose bound is absent (|bound| >= {NO_BOUND:g}): {start!r:.80}")
+    return value.astype(np.int64)
 
 
 def _inverse_cholesky(H):

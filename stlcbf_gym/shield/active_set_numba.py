@@ -27,9 +27,9 @@ from .active_set3_numba import _min  # np.minimum's NaN rule, shared by both ker
 
 
 def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-          tol: float, max_iter: int):
-    """Solve the N problems; arguments as ``solve_batch``'s after its checks, plus ``L_inv``
-    (n, n) or (N, n, n), the inverse of H's Cholesky factor. Returns x (N, n), status (N,)
+          tol: float, max_iter: int, start: np.ndarray):
+    """Solve the N problems; arguments as ``solve_batch``'s after its checks (``start`` (k,)
+    int64), plus ``L_inv`` (n, n) or (N, n, n), the inverse of H's Cholesky factor. Returns x (N, n), status (N,)
     int8, iterations (N,) int64, objective (N,), multipliers (N, m), active (N, m) int8."""
     N, m, n = A.shape
     x = np.full((N, n), np.nan)
@@ -40,7 +40,7 @@ def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np
     active = np.zeros((N, m), dtype=np.int8)
     kernel(np.ascontiguousarray(L_inv.reshape(-1, n, n)), np.ascontiguousarray(H.reshape(-1, n, n)),
             np.ascontiguousarray(f), np.ascontiguousarray(A), np.ascontiguousarray(lo), np.ascontiguousarray(hi),
-            float(tol), int(max_iter), x, status, iterations, objective, y, active)
+            float(tol), int(max_iter), start, x, status, iterations, objective, y, active)
     return x, status, iterations, objective, y, active
 
 
@@ -67,10 +67,11 @@ def _max0(a):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_iter, out_obj, out_y, out_active):
     """The N problems solved into the outputs, which :func:`solve` initialises (x and y
     NaN, status ``MAX_ITER``, iterations and active 0); arguments as :func:`solve`'s,
-    contiguous, with L_inv and H (1, n, n) or (N, n, n)."""
+    contiguous, with L_inv and H (1, n, n) or (N, n, n), and ``start`` (k,) the one-sided
+    constraints active from the start (``solve_batch``'s)."""
     N, m, n = A.shape
     shared = L_inv.shape[0] == 1
     A_t = np.empty((m, n))
@@ -129,6 +130,9 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, o
         act[:] = -1
         u[:] = 0.0
         in_set[:] = False
+        for slot in range(start.shape[0]):
+            act[slot] = start[slot]
+            in_set[start[slot]] = True
         x[:] = x0
         p, u_p, its = -1, 0.0, 0
         factored = 0  # the leading slots whose QR columns are current

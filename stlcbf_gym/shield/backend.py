@@ -181,10 +181,13 @@ class QPBackend:
 class ExactBackend:
     """The same problem, solved exactly by the dual active-set method: a solution is the
     true minimiser (to ~1e-12) and "infeasible" is a certificate, not an iteration limit.
-    Same constructor and :meth:`solve` as :class:`QPBackend`; ``P`` is used whole."""
+    Same constructor and :meth:`solve` as :class:`QPBackend`; ``P`` is used whole;
+    ``start``: :func:`~stlcbf_gym.shield.active_set.solve_batch`'s."""
 
-    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray, max_iter: int | None = None):
+    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray, max_iter: int | None = None,
+                 start: np.ndarray | None = None):
         self.n, self.m = A.shape[1], A.shape[0]
+        self._start = start  # the constraints active from the start (active_set.solve_batch's)
         A = sp.csc_matrix(A)
         self._cols = np.repeat(np.arange(self.n), np.diff(A.indptr))  # CSC order of the stored entries
         self._rows = A.indices.copy()
@@ -202,7 +205,8 @@ class ExactBackend:
             return QPResult(None, "invalid data (NaN or inf in q, A or the bounds)", 0, 0.0)
         self._A[0, self._rows, self._cols] = Ax
         tic = time.perf_counter()
-        result = active_set.solve_batch(self._H, q[None], self._A, l[None], u[None], max_iter=self._max_iter)
+        result = active_set.solve_batch(self._H, q[None], self._A, l[None], u[None], max_iter=self._max_iter,
+                                        start=self._start)
         elapsed = time.perf_counter() - tic
         status = int(result.status[0])
         x = result.x[0].copy() if status == active_set.SOLVED else None
@@ -260,7 +264,11 @@ class SlackQP:
         # (over 10,000 iterations); they are rare, so they may take longer.
         if solver == "osqp":
             self.backend = QPBackend(P, A, self._l, self._u, max_iter=20_000 if n_s else 4000)
-        self.certifier = ExactBackend(P, A, self._l, self._u)
+        #: the one-sided constraints ``s >= 0`` (x's rows m..): at s = 0 each slack's cost
+        #: rises (slope w_j > 0), so the minimiser with them as equalities is dual feasible
+        #: and the exact solver starts there
+        self.slack_bounds = np.arange(m, m + n_s, dtype=np.int64)
+        self.certifier = ExactBackend(P, A, self._l, self._u, start=self.slack_bounds if n_s else None)
         if solver == "exact":
             self.backend = self.certifier
 
