@@ -104,7 +104,7 @@ class STLBarrier:
 
     def increment_counter(self, tasks: list[Task]) -> None:
         """P_c += 1 for every ``F`` task of ``tasks``, unless that would cross the floor."""
-        self.batch._increment(self._select(tasks))
+        self.batch._increment(self._row, self._select(tasks))
 
     def evaluate(self, tasks: list[Task], t: float, p: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
         """Composite barrier over ``tasks`` at (p (2,) m, t s).

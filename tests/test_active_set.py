@@ -263,13 +263,25 @@ def test_bad_input_is_named(change, message):
 @pytest.mark.parametrize("start, message", [
     (np.array([0, 0]), "start must be distinct"), (np.array([10]), r"integers in \[0, 10\)"),
     (np.array([[0]]), "start must be distinct"), (np.array([0.0]), "start must be distinct"),
-    (np.array([9]), "whose bound is absent"),
+    (np.array([9]), "whose bound is absent"), (np.arange(4), r"at most n = 3 constraints"),
 ])
 def test_a_bad_start_is_named(start, message):
     hi = np.ones((2, 5))
     hi[:, 4] = NO_BOUND  # constraint 5 + 4 = 9 (row 4's upper side) is absent
     with pytest.raises(ValueError, match=message):
         solve_batch(np.eye(3), np.zeros((2, 3)), np.zeros((2, 5, 3)), np.zeros((2, 5)), hi, start=start)
+    with pytest.raises(ValueError, match=message):
+        solve_batch(np.eye(3), np.zeros((2, 3)), np.zeros((2, 5, 3)), np.zeros((2, 5)), hi, start=start, compiled=True)
+
+
+def test_an_empty_start_is_the_cold_start():
+    rng = np.random.default_rng(2)
+    H, f, A, lo, hi = random_batch(rng, 10, 3, 12)
+    cold = solve_batch(H, f, A, lo, hi)
+    for start in ([], np.zeros(0, dtype=np.int64)):
+        warm = solve_batch(H, f, A, lo, hi, start=start)
+        np.testing.assert_array_equal(warm.x, cold.x)
+        np.testing.assert_array_equal(warm.iterations, cold.iterations)
 
 
 @pytest.mark.parametrize("compiled", [False, True])

@@ -133,11 +133,23 @@ class BatchBarrier:
     def increment_counter(self, robots: np.ndarray) -> None:
         """P_c += 1 for every active ``F`` task of the robots of the bool mask (N,), unless
         that would cross the floor."""
-        self._increment(self.mission._active & robot_mask(self.mission.n, robots))
+        rows = np.flatnonzero(robot_mask(self.mission.n, robots))
+        self._increment(rows, self.mission._active[:, rows])
 
-    def _increment(self, tasks: np.ndarray) -> None:
-        """:meth:`increment_counter` of the ``F`` tasks of the mask (T, N)."""
-        self._P_c += tasks & self._is_F & (self._P_c < self.P_c_max)
+    def _retry(self, rows: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
+        """The ladder's rung 1 for robots ``rows`` (k,) int, unchecked:
+        :meth:`increment_counter` then :meth:`rebuild_adaptive` of their active tasks, at
+        t (k,) s, p (k, 2) m, v_max (k,) m/s."""
+        active = self.mission._active[:, rows]  # (T, k)
+        self._increment(rows, active)
+        if self.mode == "adaptive":
+            self._build(rows, self.adaptive_tasks(active), t, p, v_max)
+
+    def _increment(self, rows: np.ndarray, tasks: np.ndarray) -> None:
+        """:meth:`increment_counter` of the ``F`` tasks of the mask (T, k) of robots ``rows``
+        (k,) int."""
+        P_c = self._P_c[:, rows]
+        self._P_c[:, rows] = P_c + (tasks & self._is_F & (P_c < self.P_c_max))
 
     def evaluate(self, t: np.ndarray, p: np.ndarray, robots: np.ndarray | None = None):
         """Composite barrier at (p (N, 2) m, t (N,) s) of all robots, or of those of the bool

@@ -148,11 +148,8 @@ class BatchShield:
         if self.mode == "adaptive" and left.size:
             retry = left[self.mission.active[left][:, self._has_F].any(axis=1)]
             if retry.size:
-                mask = np.zeros(n, dtype=bool)
-                mask[retry] = True
-                self.barrier.increment_counter(mask)
-                self.barrier.rebuild_adaptive(mask, t, p, v_max)
-                b[retry] = self._assemble(mask, state, t, v_max, omega_ref, pos, vel)
+                self.barrier._retry(retry, t[retry], p[retry], v_max[retry])
+                b[retry] = self._assemble(retry, state, t, v_max, omega_ref, pos, vel)
                 ladder[retry] = 1
                 failed = self._rung(self.template.qp, retry, u_target, u, status, iterations, 0)
                 left = _still_left(n, left, retry, failed)
@@ -186,11 +183,11 @@ class BatchShield:
         return u, report
 
     def _assemble(self, robots: np.ndarray | None, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
-        """Barrier and rows of the robots of the bool mask (N,), or of all (None: views,
-        the rows in place). Returns their b (k,) m."""
-        rows_of = slice(None) if robots is None else np.flatnonzero(robots)
+        """Barrier and rows of robots ``robots`` (k,) int, or of all (None: views, the rows
+        in place). Returns their b (k,) m."""
+        rows_of = slice(None) if robots is None else robots
         step = v_max * self.dt
-        b, db_dp, db_dt, _, loss = self.barrier.evaluate_with_loss(t, state[:, :2], step, robots)
+        b, db_dp, db_dt, _, loss = self.barrier._evaluate(rows_of, t[rows_of], state[rows_of, :2], step[rows_of])
         margin = np.where(b < np.inf, (loss + step[rows_of] * omega_ref[rows_of] * self.dt / 2.0) / self.dt, 0.0)
         rows = self.rows
         rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],

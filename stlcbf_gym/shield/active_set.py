@@ -123,8 +123,10 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
             present). The caller vouches that their normals are independent and that the
             minimiser on them as equalities is dual feasible (multipliers >= 0), e.g. the
             bounds ``s >= 0`` of slacks whose cost rises at 0: the solve then starts
-            there, without the iterations that would add them one at a time. Default:
-            none (the unconstrained minimiser).
+            there, without the iterations that would add them one at a time (a slack that
+            ends positive costs one to drop its bound again). A start that breaks the
+            promise is not detected: its negative multipliers are read as 0 and the answer
+            is wrong. Default: none (the unconstrained minimiser).
 
     Returns:
         :class:`ActiveSetResult`. Each problem's answer is the one it gets alone.
@@ -138,7 +140,7 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
 
-    start = _checked_start(start, lo, hi)
+    start = _checked_start(start, lo, hi, n)
     L_inv = _inverse_cholesky(H)                                  # (n, n) or (N, n, n)
     if compiled:
         return solve_factored((H, L_inv), f, A, lo, hi, tol, max_iter, start)
@@ -295,11 +297,11 @@ def solve_factored(factor: tuple[np.ndarray, np.ndarray], f: np.ndarray, A: np.n
 NO_START = np.zeros(0, dtype=np.int64)
 
 
-def _checked_start(start, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _checked_start(start, lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
     """``start`` as an int64 array (k,) of distinct one-sided constraints of the rows lo,
     hi (N, m), each bound present in every problem, k <= n; or a ``ValueError`` that
     names it."""
-    if start is None:
+    if start is None or (np.ndim(start) == 1 and np.size(start) == 0):
         return NO_START
     m = lo.shape[1]
     value = np.asarray(start)
@@ -307,6 +309,8 @@ def _checked_start(start, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
             or np.any((value < 0) | (value >= 2 * m)):
         raise ValueError(f"start must be distinct one-sided constraints, integers in [0, {2 * m}) (j: lo_j, "
                          f"m + j: hi_j), got {start!r:.80}")
+    if value.size > n:
+        raise ValueError(f"start must name at most n = {n} constraints (independent normals), got {value.size}")
     bounds = np.concatenate([lo, -hi], axis=1)[:, value]
     if not np.all(np.abs(bounds) < NO_BOUND):
         raise ValueError(f"start names a constraint whose bound is absent (|bound| >= {NO_BOUND:g}): {start!r:.80}")

@@ -196,7 +196,8 @@ class ExactBackend:
         self._max_iter = max_iter
 
     def reset(self) -> None:
-        """Stateless: every solve starts from the unconstrained minimiser."""
+        """Stateless: every solve starts afresh (from the unconstrained minimiser, or the
+        minimiser with ``start`` active)."""
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
         """Solve with this step's data (as :meth:`QPBackend.solve`). Status ``"solved"``,
