@@ -120,6 +120,10 @@ class QPBackend:
         A: constraint matrix (m, n) whose stored entries (explicit zeros included) define
             the pattern that :meth:`solve` receives in ``Ax`` (CSC order).
         max_iter: OSQP's iteration limit.
+
+    A copy (``copy.deepcopy``, ``pickle``) sets OSQP up afresh from the initial data, as
+    :meth:`reset` does (OSQP's solver object cannot be copied): it solves the same
+    problems, from a cold start.
     """
 
     def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, l: np.ndarray, u: np.ndarray, max_iter: int = 4000):
@@ -140,6 +144,16 @@ class QPBackend:
         self._wrapper = wrapper
         self._solver = wrapper._solver
         self._caught_sigint = _interrupt_probe(type(self._solver).__module__)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for name in ("_wrapper", "_solver", "_caught_sigint"):  # OSQP's objects: set up again
+            del state[name]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.reset()
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, Ax: np.ndarray) -> QPResult:
         """Update the problem in place and solve it. Absent bounds are +-``OSQP_INFINITY``.
