@@ -274,6 +274,27 @@ def test_a_bad_start_is_named(start, message):
         solve_batch(np.eye(3), np.zeros((2, 3)), np.zeros((2, 5, 3)), np.zeros((2, 5)), hi, start=start, compiled=True)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_start_that_breaks_the_promise_starts_cold(compiled):
+    """min 1/2 |x|^2 + f'x s.t. x_0 >= 0 and 0 <= x_1 <= 1, whose minimiser is by hand
+    x = (max(-f_0, 0), min(max(-f_1, 0), 1)). Started from x_0 >= 0 active (constraint 0):
+    where f_0 = -1 its multiplier there is -1 (not dual feasible), where f_0 = +1 it is +1
+    (kept: no iteration, where the cold start needs one). Started from both sides of row 1
+    (constraints 1 and 3: the normals e_1 and -e_1, dependent)."""
+    H = np.eye(2)
+    f = np.array([[-1.0, -0.5], [1.0, -0.5], [-1.0, -3.0], [1.0, 2.0]])
+    A = np.broadcast_to(np.eye(2), (4, 2, 2))
+    lo, hi = np.zeros((4, 2)), np.array([[NO_BOUND, 1.0]] * 4)
+    want = np.column_stack([np.maximum(-f[:, 0], 0.0), np.clip(-f[:, 1], 0.0, 1.0)])
+    for start in ([0], [1, 3]):
+        result = solve_batch(H, f, A, lo, hi, start=np.array(start), compiled=compiled)
+        assert np.all(result.status == SOLVED)
+        np.testing.assert_allclose(result.x, want, rtol=0, atol=1e-12)
+    kept = solve_batch(H, f, A, lo, hi, start=np.array([0]), compiled=compiled)
+    cold = solve_batch(H, f, A, lo, hi, compiled=compiled)
+    assert kept.iterations[1] == 0 and cold.iterations[1] == 1  # f_0 = +1, f_1 inside: the start was kept
+
+
 def test_an_empty_start_is_the_cold_start():
     rng = np.random.default_rng(2)
     H, f, A, lo, hi = random_batch(rng, 10, 3, 12)

@@ -124,9 +124,9 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
             minimiser on them as equalities is dual feasible (multipliers >= 0), e.g. the
             bounds ``s >= 0`` of slacks whose cost rises at 0: the solve then starts
             there, without the iterations that would add them one at a time (a slack that
-            ends positive costs one to drop its bound again). A start that breaks the
-            promise is not detected: its negative multipliers are read as 0 and the answer
-            is wrong. Default: none (the unconstrained minimiser).
+            ends positive costs one to drop its bound again). A problem whose start breaks
+            the promise (a multiplier < 0, or dependent normals) starts cold instead.
+            Default: none (the unconstrained minimiser).
 
     Returns:
         :class:`ActiveSetResult`. Each problem's answer is the one it gets alone.
@@ -173,6 +173,9 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     u = np.zeros((N, n))               # their multipliers (the start's: the first iteration's)
     in_set = np.zeros((N, 2 * m), dtype=bool)
     in_set[:, start] = True
+    if start.size:  # a start that is not what the caller vouched for is dropped: the cold start
+        cold = ~_dual_feasible(A_t, act, b, x0)
+        act[cold], in_set[cold] = -1, False
     p = np.full(N, -1)                 # the constraint being added, -1 = none
     u_p = np.zeros(N)                  # its multiplier so far
     its = np.zeros(N, dtype=np.int64)
@@ -189,6 +192,7 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
         # steps, whose rounding would build up (seen: 5e-8 at a vertex of rows 1e-4 apart).
         fresh = p < 0
         x_a, u_a = _on_active_set(Q, R, filled, act, b_l, x0_l)
+        u_a = np.maximum(u_a, 0.0)
         x = np.where(fresh[:, None], x_a, x)
         u = np.where(fresh[:, None], u_a, u)
         Ax = _matvec(A_l, x)
@@ -357,12 +361,25 @@ def _on_active_set(Q, R, filled, act, b, x0):
     ``N' x~ = b_A``, and its multipliers (clipped at 0), from the factorisation
     ``N = Q_1 R_1`` of :func:`_factor`: ``x~ = x0 + Q_1 v`` with
     ``v = R_1^{-T} b_A - Q_1' x0`` and ``R_1 lam = v``. b (L, 2m), x0 (L, n); returns
-    x~ (L, n) and the multipliers (L, n slots)."""
+    x~ (L, n) and the multipliers (L, n slots), unclipped."""
     b_A = np.where(filled, b[np.arange(b.shape[0])[:, None], act], 0.0)
     v = np.linalg.solve(np.swapaxes(R, -1, -2), b_A[..., None])[..., 0] - np.where(
         filled, _matvec(np.swapaxes(Q, -1, -2), x0), 0.0)
     lam = np.linalg.solve(R, v[..., None])[..., 0]
-    return x0 + _matvec(Q, v), np.maximum(lam, 0.0)
+    return x0 + _matvec(Q, v), lam
+
+
+def _dual_feasible(A, act, b, x0):
+    """(L,) bool: the active set ``act`` (L, n) of each problem (rows A (L, m, n) in
+    ``x~``, bounds b (L, 2m), start x0 (L, n)) has independent normals (no pivot of their
+    QR below ``DEPENDENT`` times its column's norm) and multipliers >= 0 on it as equalities."""
+    Q, R, filled = _factor(A, act)
+    norms = np.sqrt(np.sum(_normals(A, act) ** 2, axis=-1))                     # (L, slots)
+    pivots = np.abs(np.diagonal(R, axis1=-2, axis2=-1))
+    independent = np.all(~filled | (pivots > DEPENDENT * norms), axis=1)
+    R = np.where(independent[:, None, None], R, np.eye(act.shape[1]))            # (their solve is not read)
+    _, lam = _on_active_set(Q, R, filled, act, b, x0)
+    return independent & np.all(~filled | (lam >= 0.0), axis=1)
 
 
 def _checked(H, f, A, lo, hi):

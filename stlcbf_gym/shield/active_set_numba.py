@@ -149,6 +149,15 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
                 _add_column(V, tau, R, slot, y)
             factored = count
             fresh = p < 0
+            if its == 0 and count > 0 and fresh and not _dual_feasible_start(R, count, A_t, act, m, V, tau, b,
+                                                                             b_A, x0, y, v, mult):
+                # a start that is not what the caller vouched for is dropped: the cold start
+                for slot in range(n):
+                    if act[slot] >= 0:
+                        in_set[act[slot]] = False
+                    act[slot] = -1
+                factored = 0
+                continue
             if fresh:  # the minimiser on the active rows as equalities, and its multipliers
                 for slot in range(count):
                     b_A[slot] = b[act[slot]]
@@ -246,6 +255,34 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
                         out_active[i, j] = (1 if in_set[j] else 0) - (1 if in_set[j + m] else 0)
                 break
         _objective(Hi, f, out_x, out_obj, i)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult):
+    """Whether the ``count`` start constraints in ``act`` (their QR in V, tau, R) have
+    independent normals (no pivot ``|R[j, j]|`` below ``DEPENDENT`` times its column's
+    norm) and multipliers >= 0 on them as equalities (as the fresh solve computes them;
+    b_A, y, v, mult: scratch)."""
+    n = x0.shape[0]
+    for slot in range(count):
+        norm = 0.0
+        for c in range(n):
+            e = _normal(A_t, act[slot], c, m)
+            norm += e * e
+        if not abs(R[slot, slot]) > DEPENDENT * math.sqrt(norm):
+            return False
+    for slot in range(count):
+        b_A[slot] = b[act[slot]]
+    _solve_lower_transposed(R, count, b_A, v)
+    y[:] = x0
+    _apply_qt(V, tau, count, y)
+    for slot in range(count):
+        v[slot] -= y[slot]
+    _solve_upper(R, count, v, mult)
+    for slot in range(count):
+        if not mult[slot] >= 0.0:
+            return False
+    return True
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
