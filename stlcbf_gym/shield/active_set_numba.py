@@ -149,8 +149,8 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
                 _add_column(V, tau, R, slot, y)
             factored = count
             fresh = p < 0
-            if its == 0 and count > 0 and fresh and not _dual_feasible_start(R, count, A_t, act, m, V, tau, b,
-                                                                             b_A, x0, y, v, mult):
+            if its == 0 and count > 0 and fresh and not _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A,
+                                                                             x0, y, v, mult):
                 # a start that is not what the caller vouched for is dropped: the cold start
                 for slot in range(n):
                     if act[slot] >= 0:
@@ -159,14 +159,7 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
                 factored = 0
                 continue
             if fresh:  # the minimiser on the active rows as equalities, and its multipliers
-                for slot in range(count):
-                    b_A[slot] = b[act[slot]]
-                _solve_lower_transposed(R, count, b_A, v)
-                y[:] = x0
-                _apply_qt(V, tau, count, y)
-                for slot in range(count):
-                    v[slot] -= y[slot]
-                _solve_upper(R, count, v, mult)
+                _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult)
                 y[:] = 0.0
                 y[:count] = v[:count]
                 _apply_q(V, tau, count, y)
@@ -257,20 +250,11 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
         _objective(Hi, f, out_x, out_obj, i)
 
 
-@numba.njit(cache=True, nogil=True)
-def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult):
-    """Whether the ``count`` start constraints in ``act`` (their QR in V, tau, R) have
-    independent normals (no pivot ``|R[j, j]|`` below ``DEPENDENT`` times its column's
-    norm) and multipliers >= 0 on them as equalities (as the fresh solve computes them;
-    b_A, y, v, mult: scratch)."""
-    n = x0.shape[0]
-    for slot in range(count):
-        norm = 0.0
-        for c in range(n):
-            e = _normal(A_t, act[slot], c, m)
-            norm += e * e
-        if not abs(R[slot, slot]) > DEPENDENT * math.sqrt(norm):
-            return False
+@numba.njit(cache=True, nogil=True, inline="always")
+def _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult):
+    """On the ``count`` active constraints ``act`` as equalities (their QR in V, tau, R):
+    ``v = R_1^{-T} b_A - Q_1' x0`` (the minimiser is ``x0 + Q_1 v``) and the multipliers
+    ``mult = R_1^{-1} v``, unclipped (b_A, y: scratch)."""
     for slot in range(count):
         b_A[slot] = b[act[slot]]
     _solve_lower_transposed(R, count, b_A, v)
@@ -279,6 +263,23 @@ def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult):
     for slot in range(count):
         v[slot] -= y[slot]
     _solve_upper(R, count, v, mult)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult):
+    """Whether the ``count`` start constraints in ``act`` (their QR in V, tau, R) have
+    independent normals (no pivot ``|R[j, j]|`` below ``DEPENDENT`` times its column's
+    norm) and multipliers >= 0 on them as equalities (:func:`_on_active_set`; b_A, y, v,
+    mult: scratch)."""
+    n = x0.shape[0]
+    for slot in range(count):
+        norm = 0.0
+        for c in range(n):
+            e = _normal(A_t, act[slot], c, m)
+            norm += e * e
+        if not abs(R[slot, slot]) > DEPENDENT * math.sqrt(norm):
+            return False
+    _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult)
     for slot in range(count):
         if not mult[slot] >= 0.0:
             return False
