@@ -116,16 +116,16 @@ class BatchMission:
         self.tasks, self.entries = template.tasks, template.entries
         self.T = T = len(self.tasks)
         tasks = self.tasks
-        # stacked literals, as columns (L, 1), and each task's members (T, W) padded with L
-        self._qx, self._qy = _column(template._q[:, 0]), _column(template._q[:, 1])
-        self._sign, self._c = _column(template._sign), _column(template._c)
+        # the stacked literals' centre x, y (m), sign and threshold (m), (4, L), for the
+        # compiled passes; as columns (L, 1) for the array code; each task's members (W, T)
+        # padded with L
+        self._lit = np.ascontiguousarray(np.vstack([template._q[:, 0], template._q[:, 1], template._sign, template._c]))
+        self._qx, self._qy, self._sign, self._c = (row[:, None] for row in self._lit)  # (constants: never written)
         self._members = template._members.T.copy()  # (W, T): reductions over members run over axis 0
         count = np.array([t.literals.n for t in tasks])
         #: every task is one literal, in order: per-task arrays are the per-literal ones
         self._one_each = bool((count == 1).all())
         self._multi = count >= 2  # (T,): the smooth minimum's own bend applies
-        # the literals' constants of the compiled passes: centre x, y (m), sign, threshold (m), (4, L)
-        self._lit = np.ascontiguousarray(np.vstack([template._q[:, 0], template._q[:, 1], template._sign, template._c]))
         self._every = np.ones((1, 1), dtype=bool)  # ``tasks`` of a pass over every task
         # the tasks' and entries' constants of the compiled update (:func:`_advance`)
         is_G = np.array([t.kind == "G" for t in tasks])
