@@ -108,16 +108,19 @@ def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
     compiled = core_shield._plain_rung
 
     def array_code(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from,
-                   stl_off, stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, u, status, iterations, failed):
+                   stl_off, stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, start, u, status, iterations,
+                   failed):
         k, m = len(sub), A.shape[1]
         Az, lo, hi, f, inside = np.empty((k, m, 3)), np.empty((k, m)), np.empty((k, m)), np.empty((k, 3)), np.zeros(k, bool)
         formed = core_shield._gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, True,
                                              u_ref, two_Q, checked_from, Az, lo, hi, f, inside)
         u[sub[inside]], status[sub[inside]], failed[inside] = u_ref[sub[inside]], core_shield.REFERENCE_FEASIBLE, False
+        start[sub[inside]] = -1
         if stl_off:
             lo[:formed, stl] = -core_shield.NO_BOUND
         result = active_set3.solve_batch3(H[0], f[:formed], Az[:formed], lo[:formed], hi[:formed], tol=tol,
-                                          max_iter=max_iter, compiled=False)
+                                          max_iter=max_iter, start=start[sub[~inside]], compiled=False)
+        start[sub[~inside]] = core_shield.next_start(result)
         fail = np.empty(formed, dtype=bool)
         core_shield._accept(result.x, result.solved, result.status, result.iterations, sub[~inside], u_max, A, lower,
                             upper, checked_from, np.zeros(formed), feasibility_tol, u, status, iterations, fail)

@@ -1,9 +1,10 @@
 """The batched shield's compiled plain rung (``core.shield._plain_rung``: blocks of
 ``BLOCK`` robots, their rows formed, solved and checked in one pass) against the same
 steps taken one at a time over all its robots: the shield's gather, ``solve_factored3``
-on those QPs, and the acceptance check by its definition (every row from
-``checked_from`` on, untightened, within ``feasibility_tol``), on the random station
-under random actions (150 robots: two full blocks and a partial one)."""
+on those QPs from the robots' warm starts, and the acceptance check by its definition
+(every row from ``checked_from`` on, untightened, within ``feasibility_tol``), on the
+random station under random actions (150 robots: two full blocks and a partial one);
+and the warm starts it keeps: the active set of each robot solved, none for the others."""
 import numpy as np
 from shield_capture import plain_qps
 
@@ -11,19 +12,20 @@ from stlcbf_gym import CONFIG_DIR
 from stlcbf_gym.core import shield
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.shield.active_set import SOLVED
-from stlcbf_gym.shield.active_set3 import factor3, solve_factored3
+from stlcbf_gym.shield.active_set3 import factor3, solve_factored3, start_from_active
 
 
 def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
-    rung, seen = shield._plain_rung, {"robots": 0, "reference": 0, "solved": 0, "rejected": 0}
+    rung, seen = shield._plain_rung, {"robots": 0, "reference": 0, "solved": 0, "rejected": 0, "warm": 0}
 
     def compare(*args):
         (A, lower, upper, sub, _, u_max, _, _, _, u_ref, _, checked_from, _, _, _, _, _, tol, max_iter,
-         feasibility_tol, u, status, iterations, failed) = args
+         feasibility_tol, start, u, status, iterations, failed) = args
         H, f, Az, lo, hi, inside = plain_qps(args)
-        result = solve_factored3(factor3(H), f, Az, lo, hi, tol, max_iter)
-        ok = (result.status == SOLVED) & np.all(np.isfinite(result.x), axis=1)
         formed = sub[~inside]
+        result = solve_factored3(factor3(H), f, Az, lo, hi, tol, max_iter, start[formed].copy())
+        ok = (result.status == SOLVED) & np.all(np.isfinite(result.x), axis=1)
+        seen["warm"] += int(np.sum(start[formed, 0] >= 0))
         cand = np.where(ok[:, None], result.x, 0.0) * u_max
         au = (A[formed, checked_from:] * cand[:, None, :]).sum(axis=-1)
         worst = np.maximum(lower[formed, checked_from:] - au, au - upper[formed, checked_from:]).max(axis=1)
@@ -37,6 +39,9 @@ def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
         np.testing.assert_array_equal(u[formed[~ok]], before[formed[~ok]])  # a rejected candidate is not written
         np.testing.assert_array_equal(status[formed], result.status)
         np.testing.assert_array_equal(iterations[formed], result.iterations)
+        solved = result.status == SOLVED
+        np.testing.assert_array_equal(start[formed[solved]], start_from_active(result.active[solved]))
+        assert np.all(start[formed[~solved]] == -1) and np.all(start[sub[inside]] == -1)
         seen["robots"] += len(sub)
         seen["reference"] += int(inside.sum())
         seen["solved"] += int(ok.sum())
@@ -48,4 +53,4 @@ def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
     rng = np.random.default_rng(3)
     for _ in range(30):
         venv.step(rng.uniform(-1.0, 1.0, (150, 3)))
-    assert seen["robots"] >= 30 * 150 and seen["reference"] > 0 and seen["solved"] > 0
+    assert seen["robots"] >= 30 * 150 and seen["reference"] > 0 and seen["solved"] > 0 and seen["warm"] > 0

@@ -5,7 +5,8 @@
 rows, the same QPs (it takes their definitions from a template ``SafetyFilter``), the same
 acceptance checks and the same ladder, which each robot climbs on its own:
 
-0. the plain QP (or ``u_ref`` itself where it satisfies the tightened rows);
+0. the plain QP (or ``u_ref`` itself where it satisfies the tightened rows), warm-started
+   from the active set of the robot's last plain solve (below);
 1. adaptive mode, robots with an active ``F`` task: ``P_c += 1``, rebuild, plain QP again;
 2. robots with an active task: the STL row relaxed by a slack (dropped for the robots
    escaping a stall, :mod:`~stlcbf_gym.core.stall`);
@@ -14,6 +15,15 @@ acceptance checks and the same ladder, which each robot climbs on its own:
 
 Each rung is one batched solve over the robots still on the ladder, so a robot that
 falls back costs the others nothing but that smaller solve.
+
+The plain rungs start from each robot's active set of its previous plain solve
+(``solve_batch3``'s ``start``; none after a reset, a failed solve or ``u_ref`` taken):
+from one step to the next the active set seldom changes, so most QPs are solved by the
+check of that start alone (zero iterations), where the cold start adds each active row
+in turn. The answer is the same (the QP's unique minimiser, to rounding), only the
+iterations differ; a start that is not dual feasible there, or whose normals are
+dependent, is dropped for the cold start. The single filter's exact solver starts cold
+at every step, so ``solver_iterations`` is not compared between the two paths.
 """
 from __future__ import annotations
 
@@ -27,7 +37,7 @@ from ..interrupts import interruptible
 from ..scenario import Scenario
 from ..shield import SafetyFilter, active_set, active_set3
 from ..shield.active_set import MAX_ITER, SOLVED
-from ..shield.active_set3_numba import kernel
+from ..shield.active_set3_numba import kernel, start_of
 from ..shield.active_set_numba import kernel as general_kernel
 from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
@@ -93,6 +103,8 @@ class BatchShield:
         # the slack rungs' metrics, checked and factored once (their QPs are built here, every step)
         self._slack_factors = {qp: active_set.factor(qp.certifier._H) for qp in (tpl.qp_stl_relaxed, tpl.qp_emergency)}
         self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
+        # the plain rungs' warm start: each robot's active set of its last plain solve (N, 3)
+        self._start = np.full((self.n, 3), -1, dtype=np.int64)
         self.stall = StallMonitor(self.n, reach_goals(mission.tasks), p.stall_time, p.stall_speed, p.stall_escape,
                                   p.escape_speed, self.robot.body_radius + p.obstacle_margin)
         self.reset(np.arange(self.n))
@@ -101,6 +113,7 @@ class BatchShield:
         """Start new episodes for robots ``index`` (k,) (their layouts already drawn)."""
         self.barrier.reset(index)
         self._last_v_max[index] = np.nan
+        self._start[index] = -1
         self.stall.reset(index)
         radii = self.world.obstacles(np.zeros(self.n))[2]
         self._keep_out2 = (self.robot.body_radius + radii + self.params.obstacle_margin) ** 2
@@ -241,7 +254,7 @@ class BatchShield:
                         iterations, failed)
         else:
             _plain_rung(*common, *self._plain_factor, active_set3.TOL, active_set3.max_iterations(rows.m),
-                        p.feasibility_tol, u, status, iterations, failed)
+                        p.feasibility_tol, self._start, u, status, iterations, failed)
         return sub[failed]
 
     def _rung_on_device(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
@@ -251,24 +264,33 @@ class BatchShield:
         Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, qp._two_Q, checked_from)
         u[sub[inside]] = u_ref[sub[inside]]
         status[sub[inside]] = REFERENCE_FEASIBLE
+        self._start[sub[inside]] = -1
         sub = sub[~inside]
         if not sub.size:
             return sub
         if stl_off:
             lo[:, rows.stl] = -NO_BOUND
-        result = self._solve_on_device(qp.certifier._H, f, Az, lo, hi)
+        result = self._solve_on_device(qp.certifier._H, f, Az, lo, hi, self._start[sub])
+        self._start[sub] = next_start(result)
         failed = np.empty(len(sub), dtype=bool)
         _accept(result.x, result.solved, result.status, result.iterations, sub, self.robot.u_max, rows.A, rows.lower,
                 rows.upper, checked_from, np.zeros(len(sub)), self.params.feasibility_tol, u, status, iterations, failed)
         return sub[failed]
 
-    def _solve_on_device(self, H, f, A, lo, hi) -> active_set.ActiveSetResult:
-        """solve_batch3 on torch tensors on ``self.device``; the result back in numpy."""
+    def _solve_on_device(self, H, f, A, lo, hi, start) -> active_set.ActiveSetResult:
+        """solve_batch3 on torch tensors on ``self.device`` (from ``start`` (k, 3)); the result back in numpy."""
         torch = self._torch
-        result = active_set3.solve_batch3(*(torch.as_tensor(np.ascontiguousarray(v), device=self.device)
-                                            for v in (H, f, A, lo, hi)))
+        H, f, A, lo, hi, start = (torch.as_tensor(np.ascontiguousarray(v), device=self.device)
+                                  for v in (H, f, A, lo, hi, start))
+        result = active_set3.solve_batch3(H, f, A, lo, hi, start=start)
         return active_set.ActiveSetResult(*(getattr(result, field.name).cpu().numpy()
                                             for field in dataclasses.fields(result)))
+
+
+def next_start(result: active_set.ActiveSetResult) -> np.ndarray:
+    """The warm starts (k, 3) int64 a plain rung keeps from its solve ``result`` (numpy):
+    each problem's active set where it was solved, none (-1) where not."""
+    return np.where((result.status == SOLVED)[:, None], active_set3.start_from_active(result.active), -1)
 
 
 def _still_left(n: int, left: np.ndarray, tried: np.ndarray, failed: np.ndarray) -> np.ndarray:
@@ -312,22 +334,25 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
 
 @numba.njit(cache=True, nogil=True)
 def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
-                stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, u, status, iterations, failed):
+                stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, start, u, status, iterations, failed):
     """A plain rung for robots ``sub`` (k,) on the CPU: :data:`BLOCK` robots at a time,
     their tightened rows formed (:func:`_gather_qp_rows`, robots whose reference
     satisfies them taking ``u_ref`` with status ``REFERENCE_FEASIBLE``; with ``stl_off``
     row ``stl`` unbounded), solved by the closed-form kernel (H (1, 3, 3), L_inv its
-    inverse Cholesky factor, ``diagonal``; tol, max_iter) and checked (:func:`_accept`),
-    so that a block's rows are read back from cache rather than from memory. Writes u,
-    status, iterations (N, ...) and ``failed`` (k,) bool."""
+    inverse Cholesky factor, ``diagonal``; tol, max_iter) from ``start[r]`` and checked
+    (:func:`_accept`), so that a block's rows are read back from cache rather than from
+    memory. Writes u, status, iterations (N, ...), ``failed`` (k,) bool and ``start``
+    (N, 3) int64: robot r's active set where it was solved (its next warm start), none
+    (-1) where not or where it took ``u_ref``."""
     m = A.shape[1]
     Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
     x, obj, y = np.empty((BLOCK, 3)), np.empty(BLOCK), np.empty((BLOCK, m))
     block_status, block_iterations = np.empty(BLOCK, dtype=np.int8), np.empty(BLOCK, dtype=np.int64)
     active, inside, fail = np.empty((BLOCK, m), dtype=np.int8), np.empty(BLOCK, dtype=np.bool_), np.empty(BLOCK, dtype=np.bool_)
     formed_robots, own = np.empty(BLOCK, dtype=np.int64), np.zeros(BLOCK)
-    for start in range(0, sub.shape[0], BLOCK):
-        block = sub[start:start + BLOCK]
+    block_start = np.empty((BLOCK, 3), dtype=np.int64)
+    for first in range(0, sub.shape[0], BLOCK):
+        block = sub[first:first + BLOCK]
         inside[:] = False
         k = _gather_qp_rows(A, lower, upper, block, scaled, u_max, A_fixed, tight, row_scale, True, u_ref, two_Q,
                             checked_from, Az, lo, hi, f, inside)
@@ -337,11 +362,13 @@ def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
             if inside[i]:
                 u[r, 0], u[r, 1], u[r, 2] = u_ref[r, 0], u_ref[r, 1], u_ref[r, 2]
                 status[r] = REFERENCE_FEASIBLE
+                start[r, 0], start[r, 1], start[r, 2] = -1, -1, -1
             else:
                 formed_robots[j] = r
+                block_start[j] = start[r]
                 j += 1
         if k == 0:
-            failed[start:start + block.shape[0]] = False
+            failed[first:first + block.shape[0]] = False
             continue
         if stl_off:
             lo[:k, stl] = -NO_BOUND
@@ -350,16 +377,20 @@ def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
         block_iterations[:k] = 0
         y[:k] = 0.0
         active[:k] = 0
-        kernel(L_inv, diagonal, H, f[:k], Az[:k], lo[:k], hi[:k], tol, max_iter, x[:k], block_status[:k],
-               block_iterations[:k], obj[:k], y[:k], active[:k])
+        kernel(L_inv, diagonal, H, f[:k], Az[:k], lo[:k], hi[:k], tol, max_iter, block_start[:k], x[:k],
+               block_status[:k], block_iterations[:k], obj[:k], y[:k], active[:k])
         _accept(x[:k], block_status[:k] == SOLVED, block_status[:k], block_iterations[:k], formed_robots[:k], u_max,
                 A, lower, upper, checked_from, own[:k], feasibility_tol, u, status, iterations, fail[:k])
+        start_of(active[:k], block_start[:k])
+        for j in range(k):
+            for c in range(3):
+                start[formed_robots[j], c] = block_start[j, c] if block_status[j] == SOLVED else -1
         j = 0
         for i in range(block.shape[0]):
             if inside[i]:
-                failed[start + i] = False
+                failed[first + i] = False
             else:
-                failed[start + i] = fail[j]
+                failed[first + i] = fail[j]
                 j += 1
 
 

@@ -71,7 +71,7 @@ def max_iterations(m: int) -> int:
     """The default iteration limit for problems of m rows: ``4 (3 + m)``."""
     return 4 * (3 + m)
 
-__all__ = ["factor3", "solve_batch3", "solve_factored3"]
+__all__ = ["factor3", "solve_batch3", "solve_factored3", "start_from_active"]
 
 #: The records of the active set's slots, (RECORD, 3 slots, L): the unit normal n in x (3
 #: rows), the bound b of ``n x >= b``, the factor w of ``n = w L^{-1} a`` (the row's sign
@@ -81,7 +81,7 @@ NORMAL, BOUND, FACTOR, MULT, INDEX, RECORD = slice(0, 3), 3, 4, 5, 6, 7
 COMPACT = 0.25
 
 
-def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None,
+def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None, start=None,
                  compiled: bool = True) -> ActiveSetResult:
     """Solve N problems ``min 1/2 z'Hz + f'z  s.t.  lo <= A z <= hi`` in three unknowns.
 
@@ -93,6 +93,16 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
         tol: feasibility tolerance in the units of the rows, as in
             :func:`~stlcbf_gym.shield.active_set.solve_batch`.
         max_iter: iteration limit per problem; default ``4 (3 + m)``.
+        start: a warm start, or None (the cold start, from the unconstrained minimiser):
+            (N, 3) integers, problem i's one-sided constraints active from the start
+            (j < m the lower bound of row j, j >= m the upper bound of row j - m; -1 for
+            none, in any slot), e.g. the active set of the problem's previous solve
+            (:attr:`~stlcbf_gym.shield.active_set.ActiveSetResult.active`, by
+            :func:`start_from_active`). Entries whose bound is absent are left out. The
+            method starts from the minimiser with them as equalities if that point is
+            dual feasible (its multipliers >= 0) and their normals are independent, and
+            from the cold start otherwise: the answer is the same either way (the QP's
+            unique minimiser), only the iterations differ.
         compiled: numpy inputs are solved by the compiled kernel
             (:mod:`~stlcbf_gym.shield.active_set3_numba`, the same steps; the default) or,
             with False, by this array code. torch tensors always take the array code.
@@ -111,10 +121,11 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     dev = device_of(A)
+    start = _checked_start(xp, start, lo, hi)
     shared = H.ndim == 2
     L_inv, diagonal = _factor(xp, H)
     if compiled and xp is xp_numpy:
-        return solve_factored3((H, L_inv, diagonal), f, A, lo, hi, tol, max_iter)
+        return solve_factored3((H, L_inv, diagonal), f, A, lo, hi, tol, max_iter, start)
     # the entries of L^{-1} that can be nonzero (row, column): a diagonal or a lower triangle
     terms = ((0, 0), (1, 1), (2, 2)) if diagonal else ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
     M = _lanes_last(xp, L_inv)                                                # (3, 3, 1 or N)
@@ -152,13 +163,15 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
     blank = xp.zeros((RECORD, 1, 1), dtype=xp.float64, device=dev)
     blank[INDEX] = -1.0
     record = xp.zeros((RECORD, 3, n_run), dtype=xp.float64, device=dev) + blank
+    e_x = xp.asarray([[1.0], [0.0], [0.0]], dtype=xp.float64, device=dev)
+    if start is not None and n_run:
+        record = _start_record(xp, record, start, A, lo, hi, inv_norm, M, x0, terms, e_x)
     p = xp.full((n_run,), -1, dtype=xp.int64, device=dev)                     # the constraint being added
     u_p = xp.zeros((n_run,), dtype=xp.float64, device=dev)                    # its multiplier so far
     its = xp.zeros((n_run,), dtype=xp.int64, device=dev)
     live = xp.ones((n_run,), dtype=xp.bool, device=dev)                       # not finished
     state = (x0[:, :n_run], x0[:, :n_run], record, p, u_p, its, live)
     slots = xp.arange(3, device=dev)[:, None]
-    e_x = xp.asarray([[1.0], [0.0], [0.0]], dtype=xp.float64, device=dev)
     while ids.shape[0]:
         (A_l, lo_l, hi_l, inv_l, *L_inv_l), (x, x0_l, record, p, u_p, its, live) = data, state
         M_l = _lanes_last(xp, L_inv_l[0]) if L_inv_l else M                  # (3, 3, L or 1)
@@ -262,6 +275,69 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
     return ActiveSetResult(out_x, out_status, out_iter, objective, multipliers, out_active)
 
 
+def _start_record(xp, record, start, A, lo, hi, inv_norm, M, x0, terms, e_x):
+    """The slots' records (RECORD, 3, N) with the checked start (N, 3) (packed, bounds
+    present) in their leading slots, where it is usable: the cold start's ``record``
+    elsewhere. Usable: its normals independent as adding them one by one would judge
+    (each one's part off the span of those before it above ``DEPENDENT``) and its
+    multipliers on them as equalities >= 0 (the kernel's ``_usable_start``)."""
+    N, m = A.shape[0], A.shape[1]
+    lanes = xp.arange(N, device=device_of(A))
+    filled = start >= 0                                                    # (N, 3)
+    row, upper = start % m, start >= m
+    for s in range(3):
+        r, f_s = row[:, s], filled[:, s]
+        w = (1.0 - 2.0 * xp.astype(upper[:, s], xp.float64)) * inv_norm[lanes, r]
+        n = _apply(xp, M, xp.matrix_transpose(A[lanes, r]), terms) * w   # (3, N)
+        b = w * xp.where(upper[:, s], hi[lanes, r], lo[lanes, r])
+        new = xp.stack([n[0], n[1], n[2], b, w, xp.zeros_like(b), xp.astype(start[:, s], xp.float64)], axis=0)
+        record[:, s] = xp.where(f_s[None], new, record[:, s])
+    normals, k = record[NORMAL], xp.sum(xp.astype(filled, xp.int64), axis=1)
+    basis, dual = _basis(xp, normals, k, e_x)
+    slot_filled = xp.matrix_transpose(filled)                              # (3 slots, N)
+    coef = xp.where(slot_filled, record[BOUND] - xp.sum(normals * x0[:, None, :], axis=0), 0.0)
+    x_a = x0 + xp.sum(coef[None] * dual, axis=1)
+    u_a = xp.sum(dual * (x_a - x0)[:, None, :], axis=0)
+    n0, n1 = normals[:, 0], normals[:, 1]
+    area = xp.sqrt(xp.sum(_cross(xp, n0, n1) ** 2, axis=0))
+    det = xp.sum(basis[:, 0] * _cross(xp, basis[:, 1], basis[:, 2]), axis=0)
+    independent = ((k < 1) | (xp.sum(n0 * n0, axis=0) > DEPENDENT ** 2)) & ((k < 2) | (area > DEPENDENT)) \
+        & ((k < 3) | (xp.abs(det) > DEPENDENT * area))
+    usable = independent & xp.all(~slot_filled | (u_a >= 0.0), axis=0)
+    blank = xp.zeros((RECORD, 3, 1), dtype=xp.float64, device=device_of(A))
+    blank[INDEX] = -1.0
+    return xp.where(usable[None, None], record, blank)
+
+
+def _checked_start(xp, start, lo, hi):
+    """The start (see :func:`solve_batch3`) as an (N, 3) int64 array of xp's, its entries
+    whose bound is absent set to -1 and the rest packed into the leading slots in their
+    order; None stays None. ``ValueError`` (naming ``start``) unless integers of shape
+    (N, 3) in [-1, 2m), each row's constraints on distinct rows."""
+    if start is None:
+        return None
+    N, m = lo.shape[0], lo.shape[1]
+    values = np.asarray(start.cpu() if is_torch_array(start) else start)
+    if values.shape != (N, 3) or not (values.dtype.kind in "iu" or (values.size == 0 and values.dtype == float)):
+        raise ValueError(f"start must be an integer array of shape (N, 3) = ({N}, 3) (one-sided constraint "
+                         f"indices, -1 for none), got {values.dtype} of shape {values.shape}")
+    values = values.astype(np.int64)
+    if values.size and (values.min() < -1 or values.max() >= 2 * m):
+        raise ValueError(f"start's entries must lie in [-1, 2m) = [-1, {2 * m}) (j < m: the lower bound of "
+                         f"row j; j >= m: the upper bound of row j - m), got {values.min()} to {values.max()}")
+    filled = values >= 0
+    rows = np.where(filled, values % max(m, 1), -1 - np.arange(3))        # distinct placeholders where empty
+    if np.any(np.sort(rows, axis=1)[:, 1:] == np.sort(rows, axis=1)[:, :-1]):
+        raise ValueError("start must name each row at most once per problem (one side of it)")
+    lo_np, hi_np = (np.asarray(v.cpu() if is_torch_array(v) else v) for v in (lo, hi))
+    lanes = np.arange(N)[:, None]
+    present = np.where(values >= m, hi_np[lanes, rows % max(m, 1)] < NO_BOUND, lo_np[lanes, rows % max(m, 1)] > -NO_BOUND)
+    values = np.where(filled & present, values, -1)
+    order = np.argsort(values < 0, axis=1, kind="stable")                 # the entries first, in their order
+    values = np.take_along_axis(values, order, axis=1)
+    return xp.asarray(values, device=device_of(lo))
+
+
 def _sum3(parts):
     """The sum of three arrays."""
     a, b, c = parts
@@ -327,16 +403,33 @@ def factor3(H) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def solve_factored3(factor: tuple[np.ndarray, np.ndarray, bool], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
-                    hi: np.ndarray, tol: float = TOL, max_iter: int | None = None) -> ActiveSetResult:
+                    hi: np.ndarray, tol: float = TOL, max_iter: int | None = None,
+                    start: np.ndarray | None = None) -> ActiveSetResult:
     """:func:`solve_batch3` by the compiled kernel on numpy arrays, without its input checks:
     for a caller that builds the rows itself and vouches for them (the shield, every step).
 
     factor: :func:`factor3`'s. f (N, 3), A (N, m, 3) finite float64; lo, hi (N, m) float64
-    without NaN. tol > 0; max_iter default ``4 (3 + m)``.
+    without NaN. tol > 0; max_iter default ``4 (3 + m)``. start: None or (N, 3) int64,
+    each row's constraints on distinct rows (entries whose bound is absent are left out).
     """
     H, L_inv, diagonal = factor
     return ActiveSetResult(*active_set3_numba.solve3(L_inv, diagonal, H, f, A, lo, hi, tol,
-                                                     max_iterations(A.shape[1]) if max_iter is None else max_iter))
+                                                     max_iterations(A.shape[1]) if max_iter is None else max_iter,
+                                                     start))
+
+
+def start_from_active(active) -> np.ndarray:
+    """The warm start (N, 3) int64 (:func:`solve_batch3`'s ``start``) of an active set
+    (N, m) int8 (``ActiveSetResult.active``: +1 lower bound, -1 upper bound active, at
+    most three rows per problem), in row order; numpy in, numpy out (a torch tensor is
+    read on the CPU)."""
+    active = np.ascontiguousarray(active.cpu() if is_torch_array(active) else active, dtype=np.int8)
+    if active.ndim != 2 or np.any(np.sum(active != 0, axis=1) > 3):
+        raise ValueError(f"active must be an (N, m) array with at most three nonzero entries a row, "
+                         f"got shape {active.shape}")
+    out = np.empty((active.shape[0], 3), dtype=np.int64)
+    active_set3_numba.start_of(active, out)
+    return out
 
 
 def _factor(xp, H):

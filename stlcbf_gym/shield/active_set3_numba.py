@@ -7,8 +7,10 @@ float64 arithmetic, as scalar loops over the problems and their m rows. It exist
 speed alone: the array code pays ~200 array operations an iteration and a dozen (N, m)
 temporaries, this kernel one pass over a problem's rows an iteration and no
 temporaries; and it scales a row's excess by the row's norm only where the row is
-violated (a row within its bounds is never picked), forming that norm once, when first
-needed. ``tests/test_active_set3.py`` checks it against the array-API path and
+violated (a row within its bounds is never picked), forming that norm then (not kept:
+a per-problem cache cost more to clear than the few norms it saved). A warm-started
+problem whose start is its answer costs one pass over its rows.
+``tests/test_active_set3.py`` checks it against the array-API path and
 quadprog. :func:`~stlcbf_gym.shield.active_set3.solve_batch3` calls it with checked
 inputs, and the batched shield's compiled plain rung (:mod:`stlcbf_gym.core.shield`) on
 the rows it forms.
@@ -24,12 +26,14 @@ from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOL
 
 
 def solve3(L_inv: np.ndarray, diagonal: bool, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray,
-           hi: np.ndarray, tol: float, max_iter: int):
+           hi: np.ndarray, tol: float, max_iter: int, start: np.ndarray | None = None):
     """Solve the N problems; arguments as ``solve_batch3``'s after its checks, plus
     ``L_inv`` (1 or N, 3, 3), the inverse Cholesky factors of H (1 or N, 3, 3), and
-    ``diagonal``: every H is diagonal. Returns x (N, 3), status (N,) int8, iterations (N,)
-    int64, objective (N,), multipliers (N, m) (NaN unless solved), active (N, m) int8."""
+    ``diagonal``: every H is diagonal; ``start`` (N, 3) int64 or None (the cold start).
+    Returns x (N, 3), status (N,) int8, iterations (N,) int64, objective (N,), multipliers
+    (N, m) (NaN unless solved), active (N, m) int8."""
     N, m = A.shape[0], A.shape[1]
+    start = np.full((N, 3), -1, dtype=np.int64) if start is None else np.ascontiguousarray(start, dtype=np.int64)
     x = np.full((N, 3), np.nan)
     status = np.full(N, MAX_ITER, dtype=np.int8)
     iterations = np.zeros(N, dtype=np.int64)
@@ -38,7 +42,7 @@ def solve3(L_inv: np.ndarray, diagonal: bool, H: np.ndarray, f: np.ndarray, A: n
     active = np.zeros((N, m), dtype=np.int8)
     kernel(np.ascontiguousarray(L_inv), bool(diagonal), np.ascontiguousarray(H.reshape(-1, 3, 3)),
             np.ascontiguousarray(f), np.ascontiguousarray(A), np.ascontiguousarray(lo), np.ascontiguousarray(hi),
-            float(tol), int(max_iter), x, status, iterations, objective, y, active)
+            float(tol), int(max_iter), start, x, status, iterations, objective, y, active)
     return x, status, iterations, objective, y, active
 
 
@@ -60,15 +64,19 @@ def _max(a, b):
 
 @numba.njit(cache=True, nogil=True)
 def _cross(a0, a1, a2, b0, b1, b2, out, col):
-    """``out[:, col] = a x b`` for unit (or orthogonal) a, b, as ``(a - s b) x b``, ``s``
-    the sign of ``a . b`` where ``|a . b| > 1/2``, else 0 (accurate for nearly parallel
-    normals; active_set3's ``_cross``)."""
+    """``out[:, col] = a x b`` (:func:`_cross3`)."""
+    out[0, col], out[1, col], out[2, col] = _cross3(a0, a1, a2, b0, b1, b2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cross3(a0, a1, a2, b0, b1, b2):
+    """``a x b`` for unit (or orthogonal) a, b, as ``(a - s b) x b``, ``s`` the sign of
+    ``a . b`` where ``|a . b| > 1/2``, else 0 (accurate for nearly parallel normals;
+    active_set3's ``_cross``)."""
     ab = a0 * b0 + a1 * b1 + a2 * b2
     s = 1.0 if ab > 0.5 else (-1.0 if ab < -0.5 else 0.0)
     a0, a1, a2 = a0 - s * b0, a1 - s * b1, a2 - s * b2
-    out[0, col] = a1 * b2 - a2 * b1
-    out[1, col] = a2 * b0 - a0 * b2
-    out[2, col] = a0 * b1 - a1 * b0
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -87,15 +95,17 @@ def _inv_norm(A, i, j, M, diagonal, h0, h1, h2):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, out_iter, out_obj, out_y, out_active):
+def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_iter, out_obj, out_y,
+           out_active):
     """:func:`solve3`'s loop over the N problems, writing into its outputs (x NaN, status
-    ``MAX_ITER``, y and active 0 on entry); compiled callers may call it on slices."""
+    ``MAX_ITER``, y and active 0 on entry); compiled callers may call it on slices.
+
+    ``start`` (N, 3) int64: problem i's one-sided constraints active from the start
+    (``solve_batch3``'s), -1 for none. An entry whose bound is absent is left out; a start
+    that is not dual feasible or whose normals are dependent (:func:`_usable_start`) is
+    dropped in the first iteration, for the cold start."""
     N, m = A.shape[0], A.shape[1]
     shared = L_inv.shape[0] == 1
-    inv_norm = np.empty(m)
-    lo_t = np.empty(m)
-    hi_t = np.empty(m)
-    excess = np.empty(m)
     normal = np.zeros((3, 3))   # component, slot
     bound = np.zeros(3)
     factor = np.zeros(3)
@@ -119,10 +129,6 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
         x0[0] = -(M[0, 0] * f[i, 0])
         x0[1] = -(M[1, 0] * f[i, 0] + M[1, 1] * f[i, 1])
         x0[2] = -(M[2, 0] * f[i, 0] + M[2, 1] * f[i, 1] + M[2, 2] * f[i, 2])
-        for j in range(m):
-            inv_norm[j] = 0.0  # formed when first needed (_inv_norm): only a violated row's is
-            lo_t[j] = lo[i, j] - tol if lo[i, j] < NO_BOUND else -np.inf
-            hi_t[j] = hi[i, j] + tol if hi[i, j] > -NO_BOUND else np.inf
         if m == 0:
             for c in range(3):
                 x[c] = x0[c]
@@ -138,6 +144,19 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
         for c in range(3):
             x[c] = x0[c]
         p, u_p, its = -1, 0.0, 0
+        k = 0
+        for s in range(3):  # the start's constraints, in the leading slots
+            q = start[i, s]
+            if q < 0:
+                continue
+            row = q % m
+            if not (hi[i, row] < NO_BOUND if q >= m else lo[i, row] > -NO_BOUND):
+                continue
+            w = (-1.0 if q >= m else 1.0) * _inv_norm(A, i, row, M, diagonal, h0, h1, h2)
+            normal[0, k], normal[1, k], normal[2, k] = _normal_in_x(A, i, row, M, w)
+            bound[k], factor[k], index[k] = w * (hi[i, row] if q >= m else lo[i, row]), w, q
+            k += 1
+        warm = k > 0
         while True:
             k = 0
             for s in range(3):
@@ -184,12 +203,25 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
                     coef2 = bound[2] - (normal[0, 2] * x0[0] + normal[1, 2] * x0[1] + normal[2, 2] * x0[2])
                 for c in range(3):
                     x[c] = x0[c] + (coef0 * dual[c, 0] + coef1 * dual[c, 1] + coef2 * dual[c, 2])
+                negative = False
                 for s in range(3):
                     if index[s] >= 0:
-                        u[s] = _max(dual[0, s] * (x[0] - x0[0]) + dual[1, s] * (x[1] - x0[1])
-                                    + dual[2, s] * (x[2] - x0[2]), 0.0)
+                        u_s = (dual[0, s] * (x[0] - x0[0]) + dual[1, s] * (x[1] - x0[1])
+                               + dual[2, s] * (x[2] - x0[2]))
+                        negative = negative or not u_s >= 0.0
+                        u[s] = _max(u_s, 0.0)
                     else:
                         u[s] = 0.0
+                if warm:  # the start, checked once: the cold start unless it is usable
+                    warm = False
+                    if negative or not _usable_start(normal, k, det):
+                        normal[:] = 0.0
+                        bound[:] = 0.0
+                        factor[:] = 0.0
+                        index[:] = -1
+                        for c in range(3):
+                            x[c] = x0[c]
+                        continue
             else:
                 for s in range(3):
                     u[s] = mult[s]
@@ -198,44 +230,44 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
             z0 = M[0, 0] * x[0] + M[1, 0] * x[1] + M[2, 0] * x[2]
             z1 = M[1, 1] * x[1] + M[2, 1] * x[2]
             z2 = M[2, 2] * x[2]
+            skip0 = index[0] % m if index[0] >= 0 else -1
+            skip1 = index[1] % m if index[1] >= 0 else -1
+            skip2 = index[2] % m if index[2] >= 0 else -1
+            pick, best = 0, -np.inf
             for j in range(m):
-                az = A[i, j, 0] * z0 + A[i, j, 1] * z1 + A[i, j, 2] * z2
-                e = _max(lo_t[j] - az, az - hi_t[j])
-                if e > 0.0 or e != e:  # a row within its bounds cannot be picked: left unscaled
-                    if inv_norm[j] == 0.0:
-                        inv_norm[j] = _inv_norm(A, i, j, M, diagonal, h0, h1, h2)
-                    e *= inv_norm[j]
-                excess[j] = e
-            for s in range(k):
-                excess[index[s] % m] = -np.inf
-            pick = 0
-            best = excess[0]
-            if best == best:
-                for j in range(1, m):
-                    e = excess[j]
-                    if e != e:
-                        pick = j
-                        break
-                    if e > best:
-                        best, pick = e, j
+                if j == skip0 or j == skip1 or j == skip2:
+                    e = -np.inf
+                else:
+                    az = A[i, j, 0] * z0 + A[i, j, 1] * z1 + A[i, j, 2] * z2
+                    e = _max(_lo_t(lo, i, j, tol) - az, az - _hi_t(hi, i, j, tol))
+                    if e > 0.0 or e != e:  # a row within its bounds cannot be picked: left unscaled
+                        e *= _inv_norm(A, i, j, M, diagonal, h0, h1, h2)
+                if e != e:  # the first NaN row is picked
+                    pick, best = j, e
+                    break
+                if j == 0 or e > best:  # else the first of the largest
+                    pick, best = j, e
             az_pick = A[i, pick, 0] * z0 + A[i, pick, 1] * z1 + A[i, pick, 2] * z2
-            violated = excess[pick] > ROUNDING * math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+            violated = best > ROUNDING * math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
             solved = fresh and not violated
-            out_of_iterations = (not solved) and its >= max_iter
+            if solved:  # x, and the multipliers u, are the answer (no step: t = 0)
+                out_status[i], out_iter[i] = SOLVED, its
+                _back(M, x, out_x, i)
+                for s in range(3):
+                    if index[s] >= 0:
+                        out_y[i, index[s] % m] = _max(u[s], 0.0) * factor[s]
+                        out_active[i, index[s] % m] = -1 if index[s] >= m else 1
+                break
+            out_of_iterations = its >= max_iter
             if fresh:
-                p = pick + (m if az_pick - hi_t[pick] > lo_t[pick] - az_pick else 0)
+                p = pick + (m if az_pick - _hi_t(hi, i, pick, tol) > _lo_t(lo, i, pick, tol) - az_pick else 0)
                 u_p = 0.0
 
             # the constraint p: n_p x >= b_p
             row_p, upper_p = p % m, p >= m
-            if inv_norm[row_p] == 0.0:
-                inv_norm[row_p] = _inv_norm(A, i, row_p, M, diagonal, h0, h1, h2)
-            w_p = (-1.0 if upper_p else 1.0) * inv_norm[row_p]
+            w_p = (-1.0 if upper_p else 1.0) * _inv_norm(A, i, row_p, M, diagonal, h0, h1, h2)
             b_p = w_p * (hi[i, row_p] if upper_p else lo[i, row_p])
-            a0, a1, a2 = A[i, row_p, 0], A[i, row_p, 1], A[i, row_p, 2]
-            n_p[0] = (M[0, 0] * a0) * w_p
-            n_p[1] = (M[1, 0] * a0 + M[1, 1] * a1) * w_p
-            n_p[2] = (M[2, 0] * a0 + M[2, 1] * a1 + M[2, 2] * a2) * w_p
+            n_p[0], n_p[1], n_p[2] = _normal_in_x(A, i, row_p, M, w_p)
             s_p = (n_p[0] * x[0] + n_p[1] * x[1] + n_p[2] * x[2]) - b_p
             for s in range(3):
                 along[s] = dual[0, s] * n_p[0] + dual[1, s] * n_p[1] + dual[2, s] * n_p[2]
@@ -252,10 +284,10 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
             t_dual = _min(_min(ratio[0], ratio[1]), ratio[2])
             drop = (1 if ratio[0] != t_dual else 0) * (1 + (1 if ratio[1] != t_dual else 0))
             t_full = np.inf if dependent else -s_p / zz
-            infeasible = dependent and t_dual == np.inf and not solved and not out_of_iterations
-            step = not (solved or out_of_iterations or infeasible)
+            infeasible = dependent and t_dual == np.inf and not out_of_iterations
+            step = not (out_of_iterations or infeasible)
             full = step and t_full <= t_dual
-            if full and lo_t[row_p] - hi_t[row_p] > -tol:
+            if full and _lo_t(lo, i, row_p, tol) - _hi_t(hi, i, row_p, tol) > -tol:
                 infeasible = True
             t = _min(t_dual, t_full) if step else 0.0
             if not dependent:
@@ -282,20 +314,67 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, out_x, out_status, o
                         bound[s], factor[s], mult[s], index[s] = 0.0, 0.0, 0.0, -1
             if step:
                 its += 1
-            if solved or out_of_iterations or infeasible:
-                out_status[i] = INFEASIBLE if infeasible else (SOLVED if solved else MAX_ITER)
+            if out_of_iterations or infeasible:
+                out_status[i] = INFEASIBLE if infeasible else MAX_ITER
                 out_iter[i] = its
-                if solved:
-                    _back(M, x, out_x, i)
-                    for s in range(3):
-                        if index[s] >= 0:
-                            out_y[i, index[s] % m] = mult[s] * factor[s]
-                            out_active[i, index[s] % m] = -1 if index[s] >= m else 1
                 break
         _objective(Hi, f, out_x, out_obj, i)
         if out_status[i] != SOLVED:
             for j in range(m):
                 out_y[i, j] = np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _lo_t(lo, i, j, tol):
+    """Row j's lower bound of problem i relaxed by tol (-inf where absent)."""
+    return lo[i, j] - tol if lo[i, j] < NO_BOUND else -np.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def _hi_t(hi, i, j, tol):
+    """Row j's upper bound of problem i relaxed by tol (+inf where absent)."""
+    return hi[i, j] + tol if hi[i, j] > -NO_BOUND else np.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_in_x(A, i, j, M, w):
+    """``w L^{-1} a``, row j of problem i in x (w: its sign over its norm), as a 3-tuple."""
+    a0, a1, a2 = A[i, j, 0], A[i, j, 1], A[i, j, 2]
+    return (M[0, 0] * a0) * w, (M[1, 0] * a0 + M[1, 1] * a1) * w, (M[2, 0] * a0 + M[2, 1] * a1 + M[2, 2] * a2) * w
+
+
+@numba.njit(cache=True, nogil=True)
+def _usable_start(normal, k, det):
+    """Whether the k start normals (3, k slots, each unit or 0) are independent, as
+    adding them one by one would judge: each one's part off the span of those before it
+    above ``DEPENDENT`` (the first: nonzero; the second: ``|n_1 x n_2|``; the third: the
+    basis' ``det`` over ``|n_1 x n_2|``, its height over their plane)."""
+    if k >= 1 and not (normal[0, 0] ** 2 + normal[1, 0] ** 2 + normal[2, 0] ** 2 > DEPENDENT ** 2):
+        return False
+    if k >= 2:
+        c0, c1, c2 = _cross3(normal[0, 0], normal[1, 0], normal[2, 0], normal[0, 1], normal[1, 1], normal[2, 1])
+        area = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        if not area > DEPENDENT:
+            return False
+        if k == 3 and not abs(det) > DEPENDENT * area:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def start_of(active, out):
+    """``out[i]`` (N, 3) int64: the one-sided constraints of problem i's active set
+    ``active[i]`` (N, m) int8 (+1: row j's lower bound, j; -1: its upper bound, m + j) in
+    row order, -1 after (the first three)."""
+    m = active.shape[1]
+    for i in range(active.shape[0]):
+        k = 0
+        for j in range(m):
+            if active[i, j] != 0 and k < 3:
+                out[i, k] = j if active[i, j] > 0 else m + j
+                k += 1
+        for s in range(k, 3):
+            out[i, s] = -1
 
 
 @numba.njit(cache=True, nogil=True)
