@@ -293,13 +293,13 @@ def test_bad_input_is_named(change, message):
         solve_with_a_bad_argument(solve_batch3, change)
 
 
-def assert_paths_agree(H, f, A, lo, hi, kind=None):
+def assert_paths_agree(H, f, A, lo, hi, kind=None, start=None):
     """The compiled kernel (the numpy default) against the array code on numpy
-    (``compiled=False``): status identical; where solved, the iteration counts, x to 1e-9,
-    the objective to 1e-9 relative and, where multipliers are unique, multipliers and
-    active sets. Returns the kernel's result."""
-    kernel = solve_batch3(H, f, A, lo, hi)
-    array = solve_batch3(H, f, A, lo, hi, compiled=False)
+    (``compiled=False``), both from ``start``: status identical; where solved, the
+    iteration counts, x to 1e-9, the objective to 1e-9 relative and, where multipliers are
+    unique, multipliers and active sets. Returns the kernel's result."""
+    kernel = solve_batch3(H, f, A, lo, hi, start=start)
+    array = solve_batch3(H, f, A, lo, hi, start=start, compiled=False)
     np.testing.assert_array_equal(kernel.status, array.status)
     assert kernel.status.dtype == np.int8 and kernel.active.dtype == np.int8 and kernel.iterations.dtype == np.int64
     ok = array.status == SOLVED

@@ -1,0 +1,132 @@
+"""The closed-form solver's warm start (``solve_batch3(start=...)``, the batched shield's
+plain rungs from each robot's last active set): the same minimiser as the cold start,
+checked against the KKT conditions, in fewer iterations; the compiled kernel and the
+array code take the same steps from any start; a start that is not dual feasible or
+whose normals are dependent starts cold (hand-valued); bad starts are named."""
+import numpy as np
+import pytest
+import torch
+from qp_helpers import assert_kkt
+from test_active_set3 import assert_paths_agree, metrics, shield_like_batch
+
+from stlcbf_gym.shield.active_set import NO_BOUND, SOLVED
+from stlcbf_gym.shield.active_set3 import solve_batch3, start_from_active
+
+
+def random_starts(rng, N, m):
+    """(N, 3) starts of 0 to 3 one-sided constraints on distinct rows, either side, any
+    slot (-1 elsewhere)."""
+    start = np.full((N, 3), -1, dtype=np.int64)
+    for i in range(N):
+        k = rng.integers(0, 4)
+        rows = rng.choice(m, size=k, replace=False)
+        slots = rng.choice(3, size=k, replace=False)
+        start[i, slots] = rows + m * rng.integers(0, 2, size=k)
+    return start
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("metric", ["2I", "dense", "per problem"])
+def test_a_start_at_the_last_active_set_gives_the_same_minimiser_without_iterations(metric, compiled):
+    rng = np.random.default_rng(11 + len(metric))
+    H = metrics(metric, rng)
+    f, A, lo, hi, kind = shield_like_batch(rng, 240, 46, H)
+    cold = solve_batch3(H, f, A, lo, hi, compiled=compiled)
+    solved = cold.status == SOLVED
+    start = np.where(solved[:, None], start_from_active(cold.active), -1)
+    warm = solve_batch3(H, f, A, lo, hi, start=start, compiled=compiled)
+    np.testing.assert_array_equal(warm.status, cold.status)
+    np.testing.assert_allclose(warm.x[solved], cold.x[solved], rtol=0, atol=1e-9)
+    assert_kkt(H, f, A, lo, hi, warm)
+    assert np.all(warm.iterations <= cold.iterations)
+    # the kept starts end at once; dropped ones (a multiplier rounded below 0 at a
+    # degenerate vertex) take the cold start's steps
+    kept = warm.iterations[solved] == 0
+    assert kept.mean() >= 0.9 and cold.iterations[solved].sum() >= 2 * len(kept)
+    np.testing.assert_array_equal(warm.iterations[solved][~kept], cold.iterations[solved][~kept])
+
+
+@pytest.mark.parametrize("metric", ["2I", "diagonal", "dense", "per problem"])
+def test_the_kernel_takes_the_array_codes_steps_from_any_start(metric):
+    rng = np.random.default_rng(23 + len(metric))
+    H = metrics(metric, rng)
+    f, A, lo, hi, kind = shield_like_batch(rng, 240, 20, H)
+    start = random_starts(rng, 240, 20)
+    warm = assert_paths_agree(H, f, A, lo, hi, kind, start=start)
+    cold = solve_batch3(H, f, A, lo, hi)
+    np.testing.assert_array_equal(warm.status, cold.status)  # any start: the same verdict,
+    solved = cold.status == SOLVED
+    np.testing.assert_allclose(warm.x[solved], cold.x[solved], rtol=0, atol=1e-9)  # the same minimiser
+    assert_kkt(H, f, A, lo, hi, warm)
+    assert np.any(warm.iterations != cold.iterations)  # and the start made a difference
+
+
+def test_torch_takes_the_same_steps_from_a_start():
+    rng = np.random.default_rng(5)
+    H = metrics("dense", rng)
+    f, A, lo, hi, _ = shield_like_batch(rng, 120, 20, H)
+    start = random_starts(rng, 120, 20)
+    mine = solve_batch3(*(torch.as_tensor(v) for v in (H, f, A, lo, hi)), start=torch.as_tensor(start))
+    ref = solve_batch3(H, f, A, lo, hi, start=start)
+    np.testing.assert_array_equal(mine.status.numpy(), ref.status)
+    solved = ref.status == SOLVED
+    np.testing.assert_array_equal(mine.iterations.numpy()[solved], ref.iterations[solved])
+    np.testing.assert_allclose(mine.x.numpy()[solved], ref.x[solved], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_start_that_breaks_the_promise_starts_cold(compiled):
+    """min |z|^2 + f'z (H = 2I) s.t. z_0 >= 0 (row 0), z_1 <= 1 (row 1) and 2 z_0 >= 0
+    (row 2, row 0's normal): by hand z = (max(-f_0 / 2, 0), min(-f_1 / 2, 1), -f_2 / 2).
+    Started from z_0 >= 0 where f_0 = -2 (z_0 = 1 unconstrained): its multiplier there
+    is f_0 = -2 < 0, not dual feasible. Started from rows 0 and 2 (dependent normals).
+    Where f_0 = +2 the start z_0 >= 0 is the answer (multiplier 2): kept, no iteration,
+    where the cold start takes one."""
+    H = 2.0 * np.eye(3)
+    f = np.array([[-2.0, -1.0, 0.5], [2.0, -1.0, 0.5], [-2.0, -4.0, 1.0], [2.0, -4.0, 1.0]])
+    A = np.broadcast_to(np.array([[1.0, 0, 0], [0, 1.0, 0], [2.0, 0, 0]]), (4, 3, 3))
+    lo, hi = np.array([[0.0, -NO_BOUND, 0.0]] * 4), np.array([[NO_BOUND, 1.0, NO_BOUND]] * 4)
+    want = np.column_stack([np.maximum(-f[:, 0] / 2, 0.0), np.minimum(-f[:, 1] / 2, 1.0), -f[:, 2] / 2])
+    cold = solve_batch3(H, f, A, lo, hi, compiled=compiled)
+    np.testing.assert_allclose(cold.x, want, rtol=0, atol=1e-12)
+    for start in ([0, -1, -1], [0, 2, -1], [2, -1, 0]):
+        result = solve_batch3(H, f, A, lo, hi, start=np.array([start] * 4), compiled=compiled)
+        assert np.all(result.status == SOLVED)
+        np.testing.assert_allclose(result.x, want, rtol=0, atol=1e-12)
+        if start == [0, -1, -1]:  # kept where f_0 = +2 (rows 1 and 3); dropped (cold) where f_0 = -2
+            np.testing.assert_array_equal(result.iterations, cold.iterations - [0, 1, 0, 1])
+        else:  # dependent: dropped everywhere
+            np.testing.assert_array_equal(result.iterations, cold.iterations)
+    assert list(cold.iterations) == [0, 1, 1, 2]
+
+
+def test_a_start_on_an_absent_bound_is_left_out():
+    """Row 0 has no upper bound: a start on it (m + 0) is left out, the rest kept."""
+    H, f = 2.0 * np.eye(3), np.array([[2.0, -4.0, 0.0]])
+    A = np.eye(3)[None]
+    lo, hi = np.array([[0.0, -np.inf, -NO_BOUND]]), np.array([[NO_BOUND, 1.0, np.inf]])
+    for compiled in (True, False):
+        result = solve_batch3(H, f, A, lo, hi, start=np.array([[3, 4, -1]]), compiled=compiled)
+        np.testing.assert_allclose(result.x, [[0.0, 1.0, 0.0]], atol=1e-12)
+        assert result.iterations[0] == 1  # z_1 <= 1 kept; z_0 >= 0 added
+
+
+def test_start_from_active_by_hand():
+    active = np.array([[0, 1, 0, -1], [0, 0, 0, 0], [-1, 1, 1, 0]], dtype=np.int8)
+    np.testing.assert_array_equal(start_from_active(active), [[1, 7, -1], [-1, -1, -1], [4, 1, 2]])
+    with pytest.raises(ValueError, match="at most three"):
+        start_from_active(np.ones((1, 4), dtype=np.int8))
+
+
+@pytest.mark.parametrize("start, message", [
+    (np.zeros((2, 2), dtype=np.int64), r"start must be an integer array of shape \(N, 3\) = \(2, 3\)"),
+    (np.zeros((2, 3)), "start must be an integer array"),
+    (np.array([[0, -2, -1]] * 2), r"start's entries must lie in \[-1, 2m\) = \[-1, 10\)"),
+    (np.array([[10, -1, -1]] * 2), r"\[-1, 10\)"),
+    (np.array([[1, 6, -1]] * 2), "each row at most once"),
+    (np.array([[1, -1, 1]] * 2), "each row at most once"),
+])
+def test_a_bad_start_is_named(start, message):
+    A, lo, hi = np.zeros((2, 5, 3)), np.zeros((2, 5)), np.ones((2, 5))
+    with pytest.raises(ValueError, match=message):
+        solve_batch3(np.eye(3), np.zeros((2, 3)), A, lo, hi, start=start)
