@@ -188,15 +188,18 @@ def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_
             for col in range(3):
                 A[r, j, col] = normals[j, 0] * G[0, col] + normals[j, 1] * G[1, col]
         for o in range(n_obstacles):
+            # sqrt of the square, not hypot (its overflow guard costs a fifth of the pass;
+            # positions are metres), h from the square itself
             dx, dy = p[i, 0] - obs_pos[i, o, 0], p[i, 1] - obs_pos[i, o, 1]
-            dist = math.hypot(dx, dy)
-            if dist < 1e-12:  # at an obstacle's centre any unit normal will do (the row is infeasible)
-                dx, dy, dist = 1e-12, 0.0, 1e-12
-            n0, n1 = dx / dist, dy / dist
-            h = dist * dist - keep_out2[i, o]
+            square = dx * dx + dy * dy
+            if square < 1e-24:  # at an obstacle's centre any unit normal will do (the row is infeasible)
+                dx, dy, square = 1e-12, 0.0, 1e-24
+            inv_dist = 1.0 / math.sqrt(square)
+            n0, n1 = dx * inv_dist, dy * inv_dist
+            h = square - keep_out2[i, o]
             h_obstacles[r, o] = h
             j = obstacle_start + o
-            lower[r, j] = (n0 * obs_vel[i, o, 0] + n1 * obs_vel[i, o, 1]) - k_obstacle * h / (2.0 * dist)
+            lower[r, j] = (n0 * obs_vel[i, o, 0] + n1 * obs_vel[i, o, 1]) - k_obstacle * h * (0.5 * inv_dist)
             for col in range(3):
                 A[r, j, col] = n0 * G[0, col] + n1 * G[1, col]
         x, y = p[i, 0], p[i, 1]

@@ -320,9 +320,13 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
                                      A.shape[1], tight):
             inside[i] = True
             continue
-        for j in range(A.shape[1]):
+        for j in range(scaled):
             for c in range(3):
-                Az[k, j, c] = A[r, j, c] * u_max if j < scaled else A_fixed[j - scaled, c]
+                Az[k, j, c] = A[r, j, c] * u_max
+        for j in range(scaled, A.shape[1]):
+            for c in range(3):
+                Az[k, j, c] = A_fixed[j - scaled, c]
+        for j in range(A.shape[1]):
             lo[k, j] = (lower[r, j] + tight) * row_scale[j]
             hi[k, j] = (upper[r, j] - tight) * row_scale[j]
         z0, z1, z2 = u_ref[r, 0] / u_max, u_ref[r, 1] / u_max, u_ref[r, 2] / u_max
