@@ -6,8 +6,7 @@ whose normals are dependent starts cold (hand-valued); bad starts are named."""
 import numpy as np
 import pytest
 import torch
-from qp_helpers import assert_kkt
-from test_active_set3 import assert_paths_agree, metrics, shield_like_batch
+from qp_helpers import assert_kkt, assert_paths_agree, metrics, shield_like_batch
 
 from stlcbf_gym.shield.active_set import NO_BOUND, SOLVED
 from stlcbf_gym.shield.active_set3 import solve_batch3, start_from_active

@@ -103,9 +103,9 @@ class BatchBarrier:
         if tasks.shape != (mission.n, mission.T) or tasks.dtype != bool:
             raise ValueError(f"tasks must be a bool mask of shape (N, T) = {(mission.n, mission.T)}, got {tasks.dtype} "
                              f"array of shape {tasks.shape}")
-        rows = np.flatnonzero(tasks.any(axis=1))
-        if rows.size == 0:
+        if not tasks.any():  # most steps activate nothing (a flat test; any over axis 1 is slower)
             return
+        rows = np.flatnonzero(tasks.any(axis=1))
         _, t, p, v_max = select(mission.n, None, t=t, p=p, v_max=v_max)
         self._build(rows, tasks[rows].T, t[rows], p[rows], v_max[rows])
 
