@@ -8,8 +8,22 @@ import pytest
 import torch
 from qp_helpers import assert_kkt, assert_paths_agree, metrics, shield_like_batch
 
-from stlcbf_gym.shield.active_set import NO_BOUND, SOLVED
-from stlcbf_gym.shield.active_set3 import solve_batch3, start_from_active
+from stlcbf_gym.shield.active_set import INFEASIBLE, NO_BOUND, SOLVED
+from stlcbf_gym.shield.active_set3 import factor3, solve_batch3, solve_factored3, start_from_active
+
+
+def solve(path, H, f, A, lo, hi, start):
+    """``solve_batch3`` from ``start`` by ``path``: its compiled kernel or its array code
+    (both after its checks), or the kernel unchecked (``solve_factored3``, the shield's
+    way: the kernel's own guards alone)."""
+    if path == "unchecked kernel":
+        as_array = lambda v: np.ascontiguousarray(v, dtype=float)  # noqa: E731
+        return solve_factored3(factor3(H), as_array(f), as_array(A), as_array(lo), as_array(hi),
+                               start=np.asarray(start, dtype=np.int64))
+    return solve_batch3(H, f, A, lo, hi, start=start, compiled=path == "kernel")
+
+
+PATHS = ["kernel", "array code", "unchecked kernel"]
 
 
 def random_starts(rng, N, m):
@@ -99,15 +113,38 @@ def test_a_start_that_breaks_the_promise_starts_cold(compiled):
     assert list(cold.iterations) == [0, 1, 1, 2]
 
 
-def test_a_start_on_an_absent_bound_is_left_out():
-    """Row 0 has no upper bound: a start on it (m + 0) is left out, the rest kept."""
-    H, f = 2.0 * np.eye(3), np.array([[2.0, -4.0, 0.0]])
-    A = np.eye(3)[None]
-    lo, hi = np.array([[0.0, -np.inf, -NO_BOUND]]), np.array([[NO_BOUND, 1.0, np.inf]])
-    for compiled in (True, False):
-        result = solve_batch3(H, f, A, lo, hi, start=np.array([[3, 4, -1]]), compiled=compiled)
-        np.testing.assert_allclose(result.x, [[0.0, 1.0, 0.0]], atol=1e-12)
-        assert result.iterations[0] == 1  # z_1 <= 1 kept; z_0 >= 0 added
+@pytest.mark.parametrize("path", PATHS)
+def test_a_start_on_an_absent_bound_is_left_out(path):
+    """z_0 >= 0, z_1 <= 1, z_2 free (its bounds absent in every spelling), H = 2I, by hand
+    z = (0, 1, 0) from z_ref = (-1, 2, 0). A start on an absent bound (row 0's upper,
+    row 2's either side, ``NO_BOUND`` of either sign or inf) is left out, the rest kept:
+    z_1 <= 1 kept (its multiplier 2), z_0 >= 0 added, one iteration."""
+    H, f = 2.0 * np.eye(3), np.array([[2.0, -4.0, 0.0]] * 4)
+    A = np.broadcast_to(np.eye(3), (4, 3, 3))
+    lo = np.array([[0.0, -np.inf, -NO_BOUND], [0.0, -np.inf, NO_BOUND], [0.0, -np.inf, -np.inf], [0.0, -np.inf, 2e30]])
+    hi = np.array([[NO_BOUND, 1.0, np.inf], [NO_BOUND, 1.0, -NO_BOUND], [np.inf, 1.0, NO_BOUND], [np.inf, 1.0, -2e30]])
+    for extra in (3, 2, 5):  # row 0's upper bound; row 2's lower and upper
+        start = np.array([[extra, 4, -1]] * 4)
+        result = solve(path, H, f, A, lo, hi, start)
+        np.testing.assert_allclose(result.x, [[0.0, 1.0, 0.0]] * 4, atol=1e-12)
+        np.testing.assert_array_equal(result.iterations, 1)
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_a_start_on_a_row_that_contradicts_itself_is_left_out(path):
+    """Row 0, 1 <= z_0 <= 0, cannot hold: started on either side of it (where its other
+    side would be left out of the scan with the active row), the problem is still found
+    infeasible, as from the cold start. Within tol (1 <= z_0 <= 1 - 1e-10, an equality
+    row to the solver) the start on its lower side is kept (z_ref = 0: its multiplier is
+    2), the one on its upper side is not dual feasible (-2) and starts cold; both end at
+    z = (1, 0, 0)."""
+    H, f, A = 2.0 * np.eye(3), np.zeros((1, 3)), np.eye(3)[None]
+    for start in ([[0, -1, -1]], [[3, -1, -1]]):
+        bad = solve(path, H, f, A, [[1.0, -1.0, -1.0]], [[0.0, 1.0, 1.0]], start)
+        assert bad.status[0] == INFEASIBLE
+        near = solve(path, H, f, A, [[1.0, -1.0, -1.0]], [[1.0 - 1e-10, 1.0, 1.0]], start)
+        assert near.status[0] == SOLVED and near.iterations[0] == (0 if start[0][0] == 0 else 1)
+        np.testing.assert_allclose(near.x, [[1.0, 0.0, 0.0]], atol=1e-12)
 
 
 def test_start_from_active_by_hand():

@@ -98,7 +98,8 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
             (j < m the lower bound of row j, j >= m the upper bound of row j - m; -1 for
             none, in any slot), e.g. the active set of the problem's previous solve
             (:attr:`~stlcbf_gym.shield.active_set.ActiveSetResult.active`, by
-            :func:`start_from_active`). Entries whose bound is absent are left out. The
+            :func:`start_from_active`). Entries whose bound is absent, or on a row that
+            contradicts itself (``lo - hi > tol``), are left out. The
             method starts from the minimiser with them as equalities if that point is
             dual feasible (its multipliers >= 0) and their normals are independent, and
             from the cold start otherwise: the answer is the same either way (the QP's
@@ -121,7 +122,7 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     dev = device_of(A)
-    start = _checked_start(xp, start, lo, hi)
+    start = _checked_start(xp, start, lo, hi, tol)
     shared = H.ndim == 2
     L_inv, diagonal = _factor(xp, H)
     if compiled and xp is xp_numpy:
@@ -310,9 +311,10 @@ def _start_record(xp, record, start, A, lo, hi, inv_norm, M, x0, terms, e_x):
     return xp.where(usable[None, None], record, blank)
 
 
-def _checked_start(xp, start, lo, hi):
+def _checked_start(xp, start, lo, hi, tol):
     """The start (see :func:`solve_batch3`) as an (N, 3) int64 array of xp's, its entries
-    whose bound is absent set to -1 and the rest packed into the leading slots in their
+    that cannot start (the kernel's ``_startable``: bound absent, or the row contradicts
+    itself by more than tol) set to -1 and the rest packed into the leading slots in their
     order; None stays None. ``ValueError`` (naming ``start``) unless integers of shape
     (N, 3) in [-1, 2m), each row's constraints on distinct rows."""
     if start is None:
@@ -332,8 +334,9 @@ def _checked_start(xp, start, lo, hi):
         raise ValueError("start must name each row at most once per problem (one side of it)")
     lo_np, hi_np = (np.asarray(v.cpu() if is_torch_array(v) else v) for v in (lo, hi))
     lanes = np.arange(N)[:, None]
-    present = np.where(values >= m, hi_np[lanes, rows % max(m, 1)] < NO_BOUND, lo_np[lanes, rows % max(m, 1)] > -NO_BOUND)
-    values = np.where(filled & present, values, -1)
+    row_lo, row_hi = lo_np[lanes, rows % max(m, 1)], hi_np[lanes, rows % max(m, 1)]
+    startable = (np.abs(np.where(values >= m, row_hi, row_lo)) < NO_BOUND) & ~(row_lo - row_hi > tol)
+    values = np.where(filled & startable, values, -1)
     order = np.argsort(values < 0, axis=1, kind="stable")                 # the entries first, in their order
     values = np.take_along_axis(values, order, axis=1)
     return xp.asarray(values, device=device_of(lo))

@@ -101,7 +101,8 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
     ``MAX_ITER``, y and active 0 on entry); compiled callers may call it on slices.
 
     ``start`` (N, 3) int64: problem i's one-sided constraints active from the start
-    (``solve_batch3``'s), -1 for none. An entry whose bound is absent is left out; a start
+    (``solve_batch3``'s), -1 for none. An entry whose bound is absent, or whose row
+    contradicts itself (:func:`_startable`), is left out; a start
     that is not dual feasible or whose normals are dependent (:func:`_usable_start`) is
     dropped in the first iteration, for the cold start."""
     N, m = A.shape[0], A.shape[1]
@@ -150,7 +151,7 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
             if q < 0:
                 continue
             row = q % m
-            if not (hi[i, row] < NO_BOUND if q >= m else lo[i, row] > -NO_BOUND):
+            if not _startable(lo[i, row], hi[i, row], q >= m, tol):
                 continue
             w = (-1.0 if q >= m else 1.0) * _inv_norm(A, i, row, M, diagonal, h0, h1, h2)
             normal[0, k], normal[1, k], normal[2, k] = _normal_in_x(A, i, row, M, w)
@@ -322,6 +323,16 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
         if out_status[i] != SOLVED:
             for j in range(m):
                 out_y[i, j] = np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _startable(lo, hi, upper, tol):
+    """Whether a row with bounds lo, hi can start active on its upper (``upper``) or lower
+    side: that bound present (magnitude below ``NO_BOUND``) and the row not contradicting
+    itself (``lo - hi > tol``: the active row is left out of the scan, so its other side
+    would never be checked; the cold start finds it infeasible when it adds it)."""
+    bound = hi if upper else lo
+    return abs(bound) < NO_BOUND and not lo - hi > tol
 
 
 @numba.njit(cache=True, nogil=True)
