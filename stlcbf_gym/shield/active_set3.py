@@ -36,6 +36,12 @@ infeasible as soon as one of its sides becomes active (``active_set`` finds the 
 iteration later). Residuals are taken in z on the rows as given (``a z = n x``), so only
 the few normals in play are ever transformed.
 
+A warm start (``start=``, per problem: e.g. its active set at the previous solve of a
+sequence) fills the leading slots; it is kept if the minimiser with its constraints as
+equalities is dual feasible (multipliers >= 0) and their normals independent, and
+replaced by the cold start otherwise, so the minimiser is the same either way. A problem
+whose start is its active set at the answer ends after one scan of its rows.
+
 Every step is an elementwise operation on (3, L) or (3, 3, L) arrays of the L problems
 still running, lanes last, plus one batched (L, m, 3) @ (L, 3) product and four
 elementwise passes over (L, m) for the residuals per iteration. Finished problems leave the working set
