@@ -166,3 +166,12 @@ def test_a_bad_start_is_named(start, message):
     A, lo, hi = np.zeros((2, 5, 3)), np.zeros((2, 5)), np.ones((2, 5))
     with pytest.raises(ValueError, match=message):
         solve_batch3(np.eye(3), np.zeros((2, 3)), A, lo, hi, start=start)
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_problems_without_rows_take_an_empty_start(path):
+    """m = 0: the only start is all -1, and the answer the unconstrained minimiser -H^{-1} f."""
+    H, f = 2.0 * np.eye(3), np.array([[1.0, -2.0, 4.0]] * 2)
+    result = solve(path, H, f, np.zeros((2, 0, 3)), np.zeros((2, 0)), np.zeros((2, 0)), np.full((2, 3), -1))
+    np.testing.assert_allclose(result.x, -f / 2.0, atol=1e-15)
+    assert np.all(result.status == SOLVED) and np.all(result.iterations == 0)

@@ -335,12 +335,14 @@ def _checked_start(xp, start, lo, hi, tol):
         raise ValueError(f"start's entries must lie in [-1, 2m) = [-1, {2 * m}) (j < m: the lower bound of "
                          f"row j; j >= m: the upper bound of row j - m), got {values.min()} to {values.max()}")
     filled = values >= 0
-    rows = np.where(filled, values % max(m, 1), -1 - np.arange(3))        # distinct placeholders where empty
+    if not m:  # no rows: every entry is -1 (checked above)
+        return xp.asarray(values, device=device_of(lo))
+    rows = np.where(filled, values % m, -1 - np.arange(3))                # distinct placeholders where empty
     if np.any(np.sort(rows, axis=1)[:, 1:] == np.sort(rows, axis=1)[:, :-1]):
         raise ValueError("start must name each row at most once per problem (one side of it)")
     lo_np, hi_np = (np.asarray(v.cpu() if is_torch_array(v) else v) for v in (lo, hi))
     lanes = np.arange(N)[:, None]
-    row_lo, row_hi = lo_np[lanes, rows % max(m, 1)], hi_np[lanes, rows % max(m, 1)]
+    row_lo, row_hi = lo_np[lanes, rows % m], hi_np[lanes, rows % m]
     startable = (np.abs(np.where(values >= m, row_hi, row_lo)) < NO_BOUND) & ~(row_lo - row_hi > tol)
     values = np.where(filled & startable, values, -1)
     order = np.argsort(values < 0, axis=1, kind="stable")                 # the entries first, in their order
