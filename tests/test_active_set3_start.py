@@ -8,7 +8,7 @@ import pytest
 import torch
 from qp_helpers import assert_kkt, assert_paths_agree, metrics, shield_like_batch
 
-from stlcbf_gym.shield.active_set import INFEASIBLE, NO_BOUND, SOLVED
+from stlcbf_gym.shield.active_set import INFEASIBLE, NO_BOUND, SOLVED, solve_batch
 from stlcbf_gym.shield.active_set3 import factor3, solve_batch3, solve_factored3, start_from_active
 
 
@@ -175,3 +175,52 @@ def test_problems_without_rows_take_an_empty_start(path):
     result = solve(path, H, f, np.zeros((2, 0, 3)), np.zeros((2, 0)), np.zeros((2, 0)), np.full((2, 3), -1))
     np.testing.assert_allclose(result.x, -f / 2.0, atol=1e-15)
     assert np.all(result.status == SOLVED) and np.all(result.iterations == 0)
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("theta, kept", [(0.1, True), (1e-2, True), (1e-4, False), (1e-7, False)])
+def test_a_start_on_nearly_dependent_normals_starts_cold(path, theta, kept):
+    """z_0 >= 1 (row 0) and (cos t, sin t, 0) z >= 1 (row 1) meet at the tip
+    z* = (1, tan(t / 2), 0); z_ref = z* - (n_0 + n_1) / 2 (H = 2I, both multipliers 1)
+    makes z* the answer, by hand. Started on both rows, the start is kept where they are
+    well apart (t >= 1e-2: no iteration) and dropped for the cold start (its iterations)
+    where their angle is below ``START_INDEPENDENCE`` = 1e-3."""
+    n0, n1 = np.array([1.0, 0.0, 0.0]), np.array([np.cos(theta), np.sin(theta), 0.0])
+    tip = np.array([1.0, np.tan(theta / 2.0), 0.0])
+    H, f = 2.0 * np.eye(3), -(2.0 * (tip - (n0 + n1) / 2.0))[None]
+    A, lo, hi = np.stack([n0, n1])[None], np.ones((1, 2)), np.full((1, 2), np.inf)
+    cold = solve(path, H, f, A, lo, hi, np.full((1, 3), -1))
+    warm = solve(path, H, f, A, lo, hi, np.array([[0, 1, -1]]))
+    for result in (cold, warm):
+        assert result.status[0] == SOLVED
+        np.testing.assert_allclose(result.x[0], tip, rtol=0, atol=1e-9 / theta)
+    assert warm.iterations[0] == (0 if kept else cold.iterations[0]) and cold.iterations[0] >= 1
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_nearly_opposite_normals_in_a_start_do_not_give_a_wrong_answer(path):
+    """Found by a fuzz (review): row 2 an equality row, row 3 its normal turned by 1e-9 rad
+    with its lower bound 3.5e-11 below, a dense H. The cold start and the generic solver
+    agree; starts on row 3's lower and row 2's upper side (nearly opposite normals) were
+    accepted (multipliers ~1e9 >= 0) and ended SOLVED at a point 280 tol outside row 2
+    with the objective +10.69 (or at the iteration limit), against -15.22."""
+    A = np.array([[[-0.3131199388221572, -1.6248831734744955, -1.4147243086787848],
+                   [-1.68672332547569, 0.7259684634008378, -0.7650693500440047],
+                   [0.06260025912424744, -0.622014182542398, 0.09119654187350762],
+                   [0.0626002589800569, -0.6220141824673998, 0.09119654248401692],
+                   [0.18780077694017072, -1.8660425474021993, 0.27358962745205073]]])
+    lo = np.array([[-1.8394484299493314, -1.2141669735240455, -0.2672987876751032, -0.2672987877099536,
+                    -0.8018963631298608]])
+    hi = np.array([[0.07459543631479726, 0.29729076910683017, -0.2672987876751032, np.inf, np.inf]])
+    f = np.array([[13.746162189570729, 37.5592790286612, 62.36207399449184]])
+    H = np.array([[8.638229799476036, -1.8259890177791744, -1.5898498070143938],
+                  [-1.8259890177791744, 3.324700815236658, -0.1107501543001721],
+                  [-1.5898498070143938, -0.1107501543001721, 2.2393726363279565]])
+    generic = solve_batch(H, f, A, lo, hi)
+    assert generic.status[0] == SOLVED
+    for start in ([3, 7, -1], [7, 3, -1], [4, 7, -1], -np.ones(3, dtype=int)):
+        result = solve(path, H, f, A, lo, hi, np.array([start]))
+        assert result.status[0] == SOLVED
+        assert abs(result.objective[0] - generic.objective[0]) <= 1e-9 * abs(generic.objective[0])
+        az = A[0] @ result.x[0]
+        assert np.all(az >= lo[0] - 1e-9) and np.all(az <= hi[0] + 1e-9)

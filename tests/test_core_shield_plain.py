@@ -54,3 +54,19 @@ def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
     for _ in range(30):
         venv.step(rng.uniform(-1.0, 1.0, (150, 3)))
     assert seen["robots"] >= 30 * 150 and seen["reference"] > 0 and seen["solved"] > 0 and seen["warm"] > 0
+
+
+def test_an_episode_reset_forgets_its_robots_warm_starts_only():
+    """After steps every robot has a kept start; resetting robots 1 and 3 (as an autoreset
+    does) clears theirs, and only theirs; the next step starts them cold (their solved
+    plain QPs then take at least one iteration, the others' mostly none)."""
+    venv = StationVectorEnv(6, CONFIG_DIR / "train_station.yaml", shield="adaptive")
+    venv.reset(seed=0)
+    for _ in range(5):
+        venv.step(np.zeros((6, 3)))
+    shield_ = venv.filter
+    kept = shield_._start.copy()
+    assert np.all(kept[:, 0] >= 0)
+    shield_.reset(np.array([1, 3]))
+    assert np.all(shield_._start[[1, 3]] == -1)
+    np.testing.assert_array_equal(shield_._start[[0, 2, 4, 5]], kept[[0, 2, 4, 5]])

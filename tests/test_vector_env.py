@@ -15,6 +15,7 @@ from helpers import assert_same_pose, exact_scenario, same_rows
 import stlcbf_gym  # noqa: F401  (registers the ids)
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
 from stlcbf_gym.envs.vector import StationVectorEnv
+from stlcbf_gym.shield.active_set import SOLVED
 from stlcbf_gym.policies import make_policy
 from stlcbf_gym.rl import RewardSpec, RLRewardWrapper, TrainingSeeds, training_seed
 
@@ -141,21 +142,29 @@ def test_bad_arguments_are_named():
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(
     not __import__("torch").cuda.is_available(), reason="no CUDA device here"))])
 def test_the_shield_on_torch_follows_the_numpy_shield(device):
-    """The same solver on torch tensors (CPU, or CUDA where present) gives the numpy path's trajectories."""
+    """The same solver on torch tensors (CPU, or CUDA where present) gives the numpy path's
+    trajectories, rungs, warm starts kept (the plain rungs' active sets) and iterations
+    of the solved plain QPs."""
     config = exact_scenario("train_station_random.yaml", 0.05, short=True)
     paths = []
     for dev in (None, device):
         venv = StationVectorEnv(4, config, shield="adaptive", device=dev)
         venv.reset(seed=3)
         rng = np.random.default_rng(0)
-        states, rungs = [], []
+        states, rungs, starts, iterations = [], [], [], []
         for _ in range(150):
             _, _, _, _, info = venv.step(rng.uniform(-1, 1, (4, 3)))
+            report = info["safety_filter"]
             states.append(venv.state.copy())
-            rungs.append(info["safety_filter"]["ladder"].copy())
-        paths.append((np.array(states), np.array(rungs)))
+            rungs.append(report["ladder"].copy())
+            starts.append(venv.filter._start.copy())
+            plain = (report["ladder"] == 0) & (report["solver_status"] == SOLVED)
+            iterations.append(np.where(plain, report["solver_iterations"], -1))
+        paths.append(tuple(np.array(v) for v in (states, rungs, starts, iterations)))
     np.testing.assert_allclose(paths[1][0], paths[0][0], rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(paths[1][1], paths[0][1])
+    for mine, numpy_path in zip(paths[1][1:], paths[0][1:]):
+        np.testing.assert_array_equal(mine, numpy_path)
+    assert np.mean(paths[0][2][:, :, 0] >= 0) > 0.5  # most steps start warm
 
 
 def test_render_draws_the_chosen_sub_env():

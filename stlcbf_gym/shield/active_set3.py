@@ -38,9 +38,10 @@ the few normals in play are ever transformed.
 
 A warm start (``start=``, per problem: e.g. its active set at the previous solve of a
 sequence) fills the leading slots; it is kept if the minimiser with its constraints as
-equalities is dual feasible (multipliers >= 0) and their normals independent, and
-replaced by the cold start otherwise, so the minimiser is the same either way. A problem
-whose start is its active set at the answer ends after one scan of its rows.
+equalities is dual feasible (multipliers >= 0) and their normals well conditioned, and
+replaced by the cold start otherwise, so the minimiser is the same either way (to the
+tolerance, see :func:`solve_batch3`). A problem whose start is its active set at the
+answer ends after one scan of its rows.
 
 Every step is an elementwise operation on (3, L) or (3, 3, L) arrays of the L problems
 still running, lanes last, plus one batched (L, m, 3) @ (L, 3) product and four
@@ -67,6 +68,7 @@ from array_api_compat import device as device_of
 from array_api_compat import numpy as xp_numpy
 
 from . import active_set3_numba
+from .active_set3_numba import START_INDEPENDENCE
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED, ActiveSetResult
 
 #: The default feasibility tolerance, in the units of the rows.
@@ -105,11 +107,15 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
             none, in any slot), e.g. the active set of the problem's previous solve
             (:attr:`~stlcbf_gym.shield.active_set.ActiveSetResult.active`, by
             :func:`start_from_active`). Entries whose bound is absent, or on a row that
-            contradicts itself (``lo - hi > tol``), are left out. The
-            method starts from the minimiser with them as equalities if that point is
-            dual feasible (its multipliers >= 0) and their normals are independent, and
-            from the cold start otherwise: the answer is the same either way (the QP's
-            unique minimiser), only the iterations differ.
+            contradicts itself (``lo - hi > tol``), are left out. The method starts from
+            the minimiser with them as equalities if that point is dual feasible (its
+            multipliers >= 0) and their normals are well conditioned (each one's part
+            off the span of those before it above ``START_INDEPENDENCE`` = 1e-3), and
+            from the cold start otherwise. The answer is the QP's unique minimiser
+            either way, to the solver's tolerance: where active rows meet at an angle
+            theta and hold within ``tol`` of each other (a thin sliver), two
+            starts may end at points ``tol / sin theta`` apart, both within ``tol`` of
+            every row.
         compiled: numpy inputs are solved by the compiled kernel
             (:mod:`~stlcbf_gym.shield.active_set3_numba`, the same steps; the default) or,
             with False, by this array code. torch tensors always take the array code.
@@ -285,9 +291,9 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
 def _start_record(xp, record, start, A, lo, hi, inv_norm, M, x0, terms, e_x):
     """The slots' records (RECORD, 3, N) with the checked start (N, 3) (packed, bounds
     present) in their leading slots, where it is usable: the cold start's ``record``
-    elsewhere. Usable: its normals independent as adding them one by one would judge
-    (each one's part off the span of those before it above ``DEPENDENT``) and its
-    multipliers on them as equalities >= 0 (the kernel's ``_usable_start``)."""
+    elsewhere. Usable: its normals well conditioned (each one's part off the span of those
+    before it above ``START_INDEPENDENCE``) and its multipliers on them as equalities
+    >= 0 (the kernel's ``_usable_start``)."""
     N, m = A.shape[0], A.shape[1]
     lanes = xp.arange(N, device=device_of(A))
     filled = start >= 0                                                    # (N, 3)
@@ -300,17 +306,18 @@ def _start_record(xp, record, start, A, lo, hi, inv_norm, M, x0, terms, e_x):
         new = xp.stack([n[0], n[1], n[2], b, w, xp.zeros_like(b), xp.astype(start[:, s], xp.float64)], axis=0)
         record[:, s] = xp.where(f_s[None], new, record[:, s])
     normals, k = record[NORMAL], xp.sum(xp.astype(filled, xp.int64), axis=1)
+    slot_filled = xp.matrix_transpose(filled)                              # (3 slots, N)
     with np.errstate(divide="ignore", invalid="ignore"):  # dependent starts' det is 0 (their lanes are dropped)
         basis, dual = _basis(xp, normals, k, e_x)
-    slot_filled = xp.matrix_transpose(filled)                              # (3 slots, N)
-    coef = xp.where(slot_filled, record[BOUND] - xp.sum(normals * x0[:, None, :], axis=0), 0.0)
-    x_a = x0 + xp.sum(coef[None] * dual, axis=1)
-    u_a = xp.sum(dual * (x_a - x0)[:, None, :], axis=0)
+        coef = xp.where(slot_filled, record[BOUND] - xp.sum(normals * x0[:, None, :], axis=0), 0.0)
+        x_a = x0 + xp.sum(coef[None] * dual, axis=1)
+        u_a = xp.sum(dual * (x_a - x0)[:, None, :], axis=0)
     n0, n1 = normals[:, 0], normals[:, 1]
     area = xp.sqrt(xp.sum(_cross(xp, n0, n1) ** 2, axis=0))
     det = xp.sum(basis[:, 0] * _cross(xp, basis[:, 1], basis[:, 2]), axis=0)
-    independent = ((k < 1) | (xp.sum(n0 * n0, axis=0) > DEPENDENT ** 2)) & ((k < 2) | (area > DEPENDENT)) \
-        & ((k < 3) | (xp.abs(det) > DEPENDENT * area))
+    least = START_INDEPENDENCE
+    independent = ((k < 1) | (xp.sum(n0 * n0, axis=0) > least ** 2)) & ((k < 2) | (area > least)) \
+        & ((k < 3) | (xp.abs(det) > least * area))
     usable = independent & xp.all(~slot_filled | (u_a >= 0.0), axis=0)
     blank = xp.zeros((RECORD, 3, 1), dtype=xp.float64, device=device_of(A))
     blank[INDEX] = -1.0

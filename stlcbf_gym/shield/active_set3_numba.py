@@ -24,6 +24,13 @@ import numpy as np
 
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED
 
+#: A warm start is kept only if each of its unit normals has a part off the span of those
+#: before it above this (the sine of its angle to them): on nearly dependent normals the
+#: minimiser with them as equalities, and its multipliers (~1 / sine), are rounding, and
+#: a sign test on them proves nothing. The cold start adds such normals under
+#: ``DEPENDENT`` and its dual steps; a start skips those, so it must be well conditioned.
+START_INDEPENDENCE = 1e-3
+
 
 def solve3(L_inv: np.ndarray, diagonal: bool, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray,
            hi: np.ndarray, tol: float, max_iter: int, start: np.ndarray | None = None):
@@ -103,8 +110,8 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
     ``start`` (N, 3) int64: problem i's one-sided constraints active from the start
     (``solve_batch3``'s), -1 for none. An entry whose bound is absent, or whose row
     contradicts itself (:func:`_startable`), is left out; a start
-    that is not dual feasible or whose normals are dependent (:func:`_usable_start`) is
-    dropped in the first iteration, for the cold start."""
+    that is not dual feasible or whose normals are nearly dependent (:func:`_usable_start`)
+    is dropped in the first iteration, for the cold start."""
     N, m = A.shape[0], A.shape[1]
     shared = L_inv.shape[0] == 1
     normal = np.zeros((3, 3))   # component, slot
@@ -356,18 +363,18 @@ def _normal_in_x(A, i, j, M, w):
 
 @numba.njit(cache=True, nogil=True)
 def _usable_start(normal, k, det):
-    """Whether the k start normals (3, k slots, each unit or 0) are independent, as
-    adding them one by one would judge: each one's part off the span of those before it
-    above ``DEPENDENT`` (the first: nonzero; the second: ``|n_1 x n_2|``; the third: the
-    basis' ``det`` over ``|n_1 x n_2|``, its height over their plane)."""
-    if k >= 1 and not (normal[0, 0] ** 2 + normal[1, 0] ** 2 + normal[2, 0] ** 2 > DEPENDENT ** 2):
+    """Whether the k start normals (3, k slots, each unit or 0) are well conditioned: each
+    one's part off the span of those before it above ``START_INDEPENDENCE`` (the first:
+    its norm; the second: ``|n_1 x n_2|``; the third: the basis' ``det`` over
+    ``|n_1 x n_2|``, its height over their plane)."""
+    if k >= 1 and not (normal[0, 0] ** 2 + normal[1, 0] ** 2 + normal[2, 0] ** 2 > START_INDEPENDENCE ** 2):
         return False
     if k >= 2:
         c0, c1, c2 = _cross3(normal[0, 0], normal[1, 0], normal[2, 0], normal[0, 1], normal[1, 1], normal[2, 1])
         area = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        if not area > DEPENDENT:
+        if not area > START_INDEPENDENCE:
             return False
-        if k == 3 and not abs(det) > DEPENDENT * area:
+        if k == 3 and not abs(det) > START_INDEPENDENCE * area:
             return False
     return True
 
