@@ -144,13 +144,7 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
             out_status[i] = SOLVED
             _objective(Hi, f, out_x, out_obj, i)
             continue
-        normal[:] = 0.0
-        bound[:] = 0.0
-        factor[:] = 0.0
-        mult[:] = 0.0
-        index[:] = -1
-        for c in range(3):
-            x[c] = x0[c]
+        _empty_slots(normal, bound, factor, mult, index, x, x0)
         p, u_p, its = -1, 0.0, 0
         k = 0
         for s in range(3):  # the start's constraints, in the leading slots
@@ -223,12 +217,7 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
                 if warm:  # the start, checked once: the cold start unless it is usable
                     warm = False
                     if negative or not _usable_start(normal, k, det):
-                        normal[:] = 0.0
-                        bound[:] = 0.0
-                        factor[:] = 0.0
-                        index[:] = -1
-                        for c in range(3):
-                            x[c] = x0[c]
+                        _empty_slots(normal, bound, factor, mult, index, x, x0)
                         continue
             else:
                 for s in range(3):
@@ -330,6 +319,18 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
         if out_status[i] != SOLVED:
             for j in range(m):
                 out_y[i, j] = np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _empty_slots(normal, bound, factor, mult, index, x, x0):
+    """The cold start: no constraint in the slots, x at the unconstrained minimiser x0."""
+    normal[:] = 0.0
+    bound[:] = 0.0
+    factor[:] = 0.0
+    mult[:] = 0.0
+    index[:] = -1
+    for c in range(3):
+        x[c] = x0[c]
 
 
 @numba.njit(cache=True, nogil=True)
