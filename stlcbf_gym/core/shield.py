@@ -20,10 +20,11 @@ The plain rungs start from each robot's active set of its previous plain solve
 (``solve_batch3``'s ``start``; none after a reset, a failed solve or ``u_ref`` taken):
 from one step to the next the active set seldom changes, so most QPs are solved by the
 check of that start alone (zero iterations), where the cold start adds each active row
-in turn. The answer is the same (the QP's unique minimiser, to rounding), only the
-iterations differ; a start that is not dual feasible there, or whose normals are
-dependent, is dropped for the cold start. The single filter's exact solver starts cold
-at every step, so ``solver_iterations`` is not compared between the two paths.
+in turn. The answer is the same (the QP's unique minimiser, to the solver's tolerance:
+``solve_batch3``), only the iterations differ; a start that is not dual feasible there,
+or whose normals are nearly dependent, is dropped for the cold start. The single
+filter's exact solver starts cold at every step, so ``solver_iterations`` is not
+compared between the two paths.
 """
 from __future__ import annotations
 
