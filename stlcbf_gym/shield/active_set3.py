@@ -429,7 +429,8 @@ def solve_factored3(factor: tuple[np.ndarray, np.ndarray, bool], f: np.ndarray, 
 
     factor: :func:`factor3`'s. f (N, 3), A (N, m, 3) finite float64; lo, hi (N, m) float64
     without NaN. tol > 0; max_iter default ``4 (3 + m)``. start: None or (N, 3) int64,
-    each row's constraints on distinct rows (entries whose bound is absent are left out).
+    each row's constraints on distinct rows (entries whose bound is absent, or on a row
+    that contradicts itself, are left out by the kernel).
     """
     H, L_inv, diagonal = factor
     return ActiveSetResult(*active_set3_numba.solve3(L_inv, diagonal, H, f, A, lo, hi, tol,
