@@ -8,7 +8,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 RESULTS ?= results
 
-.PHONY: reproduce test bench bench-vector rl-table soak clean
+.PHONY: reproduce test bench bench-vector gpu-wheels rl-table soak clean
 
 $(VENV)/.installed: pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,15 @@ bench: $(VENV)/.installed
 bench-vector: $(VENV)/.installed
 	$(PY) benchmarks/bench_vector.py --workload nominal
 	$(PY) benchmarks/bench_vector.py --workload random --ppo-steps 20480
+
+# The wheels that benchmarks/gpu_check.sh installs on an offline GPU image (CPython 3.12, x86-64 Linux,
+# torch, numpy, scipy, numba and pytest there): this project's other dependencies, at the versions tested here.
+GPU_WHEELS := gymnasium==1.4.0 farama-notifications==0.0.6 osqp==1.1.3 stable-baselines3==2.9.2 pydantic==2.14.4 \
+	pydantic-core==2.50.5 annotated-types==0.8.0 typing-inspection==0.4.5 array-api-compat==1.16.0 quadprog==0.1.14
+gpu-wheels: $(VENV)/.installed
+	$(PY) -m pip download --quiet --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+		--platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+		-d .whl $(GPU_WHEELS)
 
 # The README's RL table: 200 held-out episodes per row on the randomised station (about 10 min on 2 cores).
 EVAL := $(PY) agents/evaluate.py --config configs/train_station_random.yaml --episodes 200 --seed-start 100000 --overwrite --no-progress

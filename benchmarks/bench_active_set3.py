@@ -12,6 +12,7 @@ the worst objective difference to ``active_set.solve_batch`` (relative, max(1, |
 GPU is present (timed after ``torch.cuda.synchronize``).
 
     python benchmarks/bench_active_set3.py [--repeats 7] [--sizes 1 64 1024 8192 16384]
+        [--backends numpy "numpy array code" torch_cpu cuda]   (those present; default all)
 """
 from __future__ import annotations
 
@@ -48,6 +49,8 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192, 16384])
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads on the CPU")
     parser.add_argument("--generic", action="store_true", help="also time active_set.solve_batch (slow)")
+    parser.add_argument("--backends", nargs="+", choices=["numpy", "numpy array code", "torch_cpu", "cuda"],
+                        default=None, help="the solve_batch3 backends to time (default: all present)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     H, f, A, lo, hi = filter_like_problems(max(args.sizes))
@@ -56,6 +59,8 @@ def main() -> None:
                 "torch_cpu": (torch.from_numpy, lambda: None)}
     if torch.cuda.is_available():
         backends["cuda"] = (lambda v: torch.from_numpy(v).cuda(), torch.cuda.synchronize)
+    if args.backends:
+        backends = {name: backends[name] for name in args.backends if name in backends}
     print(f"filter-like QPs: n = 3, m = {A.shape[1]}; medians over {args.repeats} repeats; "
           f"torch threads {args.threads}")
     print(f"{'solver':<30}{'N':>7}{'solves/s':>12}{'us/solve':>10}{'>1 iter':>9}{'iters max':>10}{'|dobj| rel':>12}")

@@ -31,6 +31,7 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
 The last line is one JSON object with these keys.
 
     python benchmarks/bench_vector.py [--repeats 5] [--sizes 1 64 1024 8192] [--ppo-steps 20000]
+        [--backends numpy torch_cpu cuda]   (those present; e.g. numpy cuda at large N, where torch CPU is slow)
 """
 from __future__ import annotations
 
@@ -196,7 +197,9 @@ def memory(small: int = 8192, large: int = 65_536) -> dict:
             "robots_in_4GB": int((4e9 - base) / slope), "peak_bytes": {small: low, large: high}}
 
 
-def devices() -> list[tuple[str, str | None]]:
+def devices(wanted: list[str] | None = None) -> list[tuple[str, str | None]]:
+    """The backends ``(name, device)`` to measure: numpy, torch CPU and CUDA where a GPU is
+    present, or those of them named in ``wanted``."""
     out = [("numpy", None), ("torch_cpu", "cpu")]
     try:
         import torch
@@ -205,7 +208,7 @@ def devices() -> list[tuple[str, str | None]]:
             out.append(("cuda", "cuda"))
     except ImportError:
         pass
-    return out
+    return [(name, dev) for name, dev in out if wanted is None or name in wanted]
 
 
 def main() -> None:
@@ -214,7 +217,13 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
     parser.add_argument("--ppo-steps", type=int, default=0, help="env steps per PPO measurement (0: skip)")
     parser.add_argument("--workload", choices=sorted(WORKLOADS), default="random")
+    parser.add_argument("--backends", nargs="+", choices=["numpy", "torch_cpu", "cuda"], default=None,
+                        help="the shielded vector env's backends to measure (default: all present; numpy is "
+                             "always measured, the other figures are its)")
     args = parser.parse_args()
+    backends = devices(sorted({"numpy", *args.backends}) if args.backends else None)
+    if args.backends and "cuda" in args.backends and "cuda" not in dict(backends):
+        print("no CUDA device here: the cuda backend is left out", file=sys.stderr)
     global CONFIG, ACTION_SCALE
     CONFIG, ACTION_SCALE = WORKLOADS[args.workload], 1.0 if args.workload == "random" else 0.0
 
@@ -225,7 +234,7 @@ def main() -> None:
     result["batch_steps_per_s"], result["unshielded_batch_steps_per_s"] = {}, {}
     for n in args.sizes:
         steps = max(5, min(200, 50_000 // n))  # blocks of about 50,000 robot steps
-        rates = batch_rates(n, {**{name: ("adaptive", dev) for name, dev in devices()}, "unshielded": (None, None)},
+        rates = batch_rates(n, {**{name: ("adaptive", dev) for name, dev in backends}, "unshielded": (None, None)},
                             steps, args.repeats)
         result["unshielded_batch_steps_per_s"][n] = rates.pop("unshielded")
         result["batch_steps_per_s"][n] = rates
