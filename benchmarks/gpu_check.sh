@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The CUDA checks in one short run on a machine with an NVIDIA GPU (about 5 minutes on an
-# H100 host, most of it numba compiling the CPU kernels): the CUDA tests, the exact
-# solver alone on the GPU against its compiled CPU kernel, and the shielded vector env
-# with its plain rungs on the GPU against numpy. Figures and logs go to $OUT (default
-# results/gpu_check).
+# H100 host, most of it numba compiling the CPU kernels): the CUDA tests; the exact
+# solver alone on the GPU against its compiled CPU kernel; the shielded vector env with
+# its plain rungs on the GPU against numpy; 64 evaluated episodes on both, which must
+# agree to 1e-9. Figures and logs go to $OUT (default results/gpu_check); the exit status
+# is 1 if any step failed.
 #
 # On a machine whose Python has torch, numpy, scipy, numba and pytest but not this
 # project's other dependencies (an offline GPU image), first fetch their wheels on a
@@ -34,4 +35,20 @@ status=0
     | tee "$out/solver.log" || status=1
 "$py" benchmarks/bench_vector.py --workload nominal --sizes 1024 8192 131072 --repeats 3 --backends numpy cuda 2>&1 \
     | tee "$out/vector.log" || status=1
+# end to end: 64 episodes of the randomised station on the vector env, the plain QPs on numpy and on CUDA
+for dev in numpy cuda; do
+    "$py" agents/evaluate.py --config configs/train_station_random.yaml --controller random --episodes 64 \
+        --num-envs 64 --workers 1 --shield-device "$dev" --no-progress --overwrite --out "$out/eval_$dev" \
+        >"$out/eval_$dev.log" 2>&1 || status=1
+done
+"$py" - "$out" <<'PY' 2>&1 | tee "$out/eval_compare.txt" || status=1
+import json, sys
+a, b = (json.load(open(f"{sys.argv[1]}/eval_{d}/summary.json")) for d in ("numpy", "cuda"))
+keys = ("shield_device", "satisfaction_rate", "collision_rate", "speed_violation_rate", "mean_total_time", "ladder_counts")
+print({k: (a[k], b[k]) for k in keys})
+worst = max(abs(x[k] - y[k]) for x, y in zip(a["per_episode"], b["per_episode"]) for k in x
+            if isinstance(x[k], float) and isinstance(y[k], float))
+print("largest per-episode difference, numpy against cuda:", worst)
+sys.exit(0 if worst <= 1e-9 and a["ladder_counts"] == b["ladder_counts"] else 1)
+PY
 exit $status

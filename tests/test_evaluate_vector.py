@@ -76,12 +76,12 @@ def test_batched_records_follow_the_single_path(name, shield, controller):
         close(got.tasks, ref.tasks)
 
 
-def evaluate_run(tmp_path, name, controller, shield, num_envs, workers=1, episodes=5, tag=""):
+def evaluate_run(tmp_path, name, controller, shield, num_envs, workers=1, episodes=5, tag="", extra=()):
     path = tmp_path / f"{Path(name).stem}.yaml"
     path.write_text(yaml.safe_dump(config(name)))
     out = tmp_path / f"run_{controller}_{shield}_{num_envs}_{workers}{tag}"
     argv = ["--config", str(path), "--controller", controller, "--episodes", str(episodes), "--seed-start", "3",
-            "--workers", str(workers), "--num-envs", str(num_envs), "--no-progress", "--out", str(out)]
+            "--workers", str(workers), "--num-envs", str(num_envs), "--no-progress", "--out", str(out), *extra]
     assert evaluate.main(argv + ([] if shield else ["--no-shield"])) == 0
     return json.loads((out / "summary.json").read_text())
 
@@ -174,3 +174,33 @@ def test_num_envs_out_of_range_is_named(capsys):
     with pytest.raises(SystemExit):
         evaluate.parse_args(["--config", "x.yaml", "--num-envs", "0"])
     assert "--num-envs must lie in [1," in capsys.readouterr().err
+
+
+def test_shield_device_torch_gives_the_numpy_episodes_and_is_recorded(tmp_path):
+    """``--shield-device cpu`` solves the vector shield's plain QPs with torch: the same
+    episodes as the compiled numpy kernel (to 1e-9), and the summary says which."""
+    numpy_run = evaluate_run(tmp_path, "train_station_random.yaml", "random", True, num_envs=3, tag="numpy")
+    torch_run = evaluate_run(tmp_path, "train_station_random.yaml", "random", True, num_envs=3, tag="torch",
+                             extra=["--shield-device", "cpu"])
+    single = evaluate_run(tmp_path, "train_station_random.yaml", "random", True, num_envs=1, episodes=1)
+    assert (numpy_run["shield_device"], torch_run["shield_device"], single["shield_device"]) == ("numpy", "cpu", None)
+    close(episodes_without_timing(torch_run), episodes_without_timing(numpy_run))
+    assert torch_run["ladder_counts"] == numpy_run["ladder_counts"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--num-envs", "1", "--shield-device", "cpu"], "--shield-device cpu is the vector shield's"),
+    (["--num-envs", "4", "--no-shield", "--controller", "random", "--shield-device", "cpu"], "with --no-shield"),
+    (["--num-envs", "4", "--shield-device", "gpu"], "invalid choice: 'gpu'"),
+])
+def test_bad_shield_device_is_named(capsys, argv, message):
+    with pytest.raises(SystemExit):
+        evaluate.parse_args(["--config", "x.yaml", *argv])
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="a CUDA device is present")
+def test_shield_device_cuda_without_a_gpu_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        evaluate.parse_args(["--config", "x.yaml", "--num-envs", "4", "--shield-device", "cuda"])
+    assert "--shield-device cuda needs a CUDA GPU" in capsys.readouterr().err

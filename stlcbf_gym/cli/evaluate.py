@@ -36,8 +36,12 @@ steps N episodes at once in each worker on the vector env
 path's with ``filter.solver: exact`` (to 1e-9), but the vector shield measures no
 filter time (``filter_time_us`` is None). PPO acts on the whole batch at once: its float32
 actions agree with one-at-a-time ones to rounding (about 1e-7), not bit for bit, so
-PPO episodes on the two engines agree closely, not to 1e-9. ``summary.json`` records ``engine``
-(``single`` or ``vector``), ``solver`` (``osqp`` or ``exact``) and ``num_envs``. The summary and PNGs
+PPO episodes on the two engines agree closely, not to 1e-9. ``--shield-device`` picks where
+the vector shield solves its plain QPs: ``numpy`` (the compiled CPU kernel, the default),
+or torch on ``cpu`` or ``cuda`` (the same solver as array code; the rest of the step stays
+on the CPU), which agree to rounding. ``summary.json`` records ``engine``
+(``single`` or ``vector``), ``solver`` (``osqp`` or ``exact``), ``shield_device`` (the vector
+shield's; None on the single engine or unshielded) and ``num_envs``. The summary and PNGs
 (trajectory, speed, and barrier when shielded: of the first episode) go to ``--out``
 (default ``results/<scenario>_<controller>_<mode or noshield>``).
 
@@ -100,6 +104,8 @@ CONTROLLERS = ("nominal", "ppo", *POLICIES)
 OUTPUTS = ("summary.json", "trajectory.png", "speed.png", "barrier.png")
 MAX_EPISODES = 10_000_000
 MAX_NUM_ENVS = 65_536
+#: ``--shield-device``: numpy (the vector shield's compiled CPU kernel), or a torch device
+SHIELD_DEVICES = ("numpy", "cpu", "cuda")
 BATCHES_PER_ENV = 4  # seeds per vector-env job: up to this many episodes per sub-env, so ends even out
 FIGURE_BYTES = 2**20  # room for the PNGs and the summary's head, bytes
 EPISODE_BYTES = 4096  # room for one episode's entry in summary.json, bytes
@@ -135,6 +141,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--num-envs", type=int, default=1,
                         help="episodes stepped at once per worker (>= 1): 1 = one env per episode with the "
                              "scenario's solver; N > 1 = the vector env with the exact solver")
+    parser.add_argument("--shield-device", choices=SHIELD_DEVICES, default="numpy",
+                        help="where the vector env's shield solves its plain QPs (--num-envs > 1): numpy (the "
+                             "compiled CPU kernel, default), or torch on cpu or cuda")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -156,6 +165,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if not 1 <= args.num_envs <= MAX_NUM_ENVS:
         parser.error(f"--num-envs must lie in [1, {MAX_NUM_ENVS}], got {args.num_envs}")
+    if args.shield_device != "numpy" and (args.num_envs == 1 or not args.shield):
+        parser.error(f"--shield-device {args.shield_device} is the vector shield's (--num-envs > 1, shielded); "
+                     f"got --num-envs {args.num_envs}{'' if args.shield else ' with --no-shield'}")
+    if args.shield_device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            parser.error("--shield-device cuda needs a CUDA GPU, and torch sees none here (use numpy or cpu)")
     if args.controller == "ppo" and args.model is None:
         parser.error("--controller ppo needs --model PATH (a stable-baselines3 PPO zip)")
     if args.controller != "ppo" and (args.model is not None or args.vecnormalize is not None or args.no_vecnormalize):
@@ -214,12 +231,17 @@ def _make_env(scenario, shield: bool, mode: str | None):
     return ShieldWrapper(env, mode=mode, timing=True) if shield else env  # the summary reports filter times
 
 
-def _make_vector_env(scenario, n: int, shield: bool, mode: str | None) -> StationVectorEnv:
-    return StationVectorEnv(n, scenario, shield=mode if shield else None)
+def _make_vector_env(scenario, n: int, shield: bool, mode: str | None, device: str | None) -> StationVectorEnv:
+    return StationVectorEnv(n, scenario, shield=mode if shield else None, device=device)
+
+
+def _device(shield_device: str) -> str | None:
+    """The vector shield's ``device=`` for a ``--shield-device``: None (numpy) or the torch device."""
+    return None if shield_device == "numpy" else shield_device
 
 
 def _init_worker(config: str, controller: str, shield: bool, mode: str | None, model: str | None,
-                 stats: str | None, num_envs: int = 1) -> None:
+                 stats: str | None, num_envs: int = 1, shield_device: str = "numpy") -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -228,7 +250,8 @@ def _init_worker(config: str, controller: str, shield: bool, mode: str | None, m
     if num_envs > 1:  # episodes the vector env could not run go to the single path with its solver
         scenario = scenario.with_solver("exact")
     _WORKER.update(env=_make_env(scenario, shield, mode), controller=controller, policy=policy, scenario=scenario,
-                   shield=shield, mode=mode, num_envs=num_envs, venvs={})
+                   shield=shield, mode=mode, num_envs=num_envs, venvs={},
+                   device=_device(shield_device))
 
 
 def _policy_name(controller: str) -> str:
@@ -286,7 +309,7 @@ def _run_batch(job: tuple[tuple[int, ...], int | None]) -> list[tuple]:
     n = min(_WORKER["num_envs"], len(seeds))
     venvs = _WORKER["venvs"]
     if n not in venvs:
-        venvs[n] = _make_vector_env(_WORKER["scenario"], n, _WORKER["shield"], _WORKER["mode"])
+        venvs[n] = _make_vector_env(_WORKER["scenario"], n, _WORKER["shield"], _WORKER["mode"], _WORKER["device"])
     venv, base = venvs[n], _WORKER["env"].unwrapped
     out = []
     try:
@@ -367,7 +390,7 @@ def run_episodes(args, seeds: list[int]) -> Episodes:
     workers = min(args.workers or _cpus(), len(seeds))
     init = (args.config, args.controller, args.shield, args.mode,
             str(args.model) if args.model else None, str(args.vecnormalize) if args.vecnormalize else None,
-            args.num_envs)
+            args.num_envs, args.shield_device)
     results: dict[int, tuple] = {}
     run = Episodes()
     bar = tqdm(total=len(seeds), desc=f"{Path(args.config).stem} {args.controller}/"
@@ -586,7 +609,7 @@ def main(argv=None) -> int:
         try:  # built here once, so that a scenario the env refuses is one error, not a broken worker pool
             _make_env(scenario, args.shield, args.mode)
             if args.num_envs > 1:
-                _make_vector_env(scenario, 1, args.shield, args.mode)
+                _make_vector_env(scenario, 1, args.shield, args.mode, _device(args.shield_device))
         except Exception as err:
             problem = f"--config {args.config}: cannot build its environment: {type(err).__name__}: {err}"
     if problem is None and args.video is not None:
@@ -656,6 +679,7 @@ def _evaluate(args, scenario, folder: StagedFolder) -> int:
     extra = {"model": str(args.model) if args.model else None, "seed_start": args.seed_start,
              "engine": "vector" if vector else "single",
              "solver": ("exact" if vector else scenario.filter.solver) if args.shield else None,
+             "shield_device": args.shield_device if vector and args.shield else None,
              "num_envs": args.num_envs, "backend": args.backend,
              "failed_episodes": run.failed}
     times = np.concatenate(run.filter_times) if run.filter_times else np.zeros(0)
