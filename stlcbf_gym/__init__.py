@@ -12,12 +12,16 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from .envs import StationEnv
-from .robot import OmniRobot
-from .scenario import Scenario, ScenarioError, load_scenario
-from .shield import SafetyFilter
-from .world import World
-from .wrappers import ShieldWrapper
+from . import numba_cache
+
+numba_cache.refresh()  # before any kernel runs: cached kernels compiled from other sources are dropped
+
+from .envs import StationEnv  # noqa: E402
+from .robot import OmniRobot  # noqa: E402
+from .scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
+from .shield import SafetyFilter  # noqa: E402
+from .world import World  # noqa: E402
+from .wrappers import ShieldWrapper  # noqa: E402
 
 
 def _config_dir() -> Path:
