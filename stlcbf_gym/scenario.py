@@ -575,10 +575,11 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
     """The quantities behind :func:`_check_dt_against_margins` (SI units).
 
     Returns ``gains`` (name -> 1/s), ``obstacle_accel`` (largest |p''| of a person,
-    ``a w^2 (1 + k^2)``, m/s^2), ``robot_speed`` (largest speed near an obstacle, m/s),
+    ``a w^2 (1 + k^2)``, m/s^2; 0 where a wall's drift is the larger), ``robot_speed``
+    (largest speed near an obstacle, or near a wall where a wall's drift is the larger, m/s),
     ``robot_turn`` (largest turn rate, ``twist_scale[2]``, rad/s), ``step_error`` (the
-    second-order drift per step at ``sc.dt``, m) and ``dt_max`` (the largest dt that
-    passes, s).
+    second-order drift per step at ``sc.dt``, m: the larger of an obstacle's and a wall's)
+    and ``dt_max`` (the largest dt that passes, s).
     """
     f, zones, L = sc.filter, sc.zones, sc.robot.body_radius
     gains = {"filter.k_alpha": f.k_alpha, "filter.k_obstacle": f.k_obstacle, "filter.k_wall": f.k_wall}
@@ -596,10 +597,37 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
     near = L + r_max + f.obstacle_margin
     speed = zones.crowd.limit if zones.crowd is not None and zones.crowd.radius >= near else highest
     turn = sc.robot.twist_scale[2]
-    drift = (accel + speed * turn) / 2.0 if any_obstacle else 0.0  # m / s^2
+    person = (accel + speed * turn) / 2.0 if any_obstacle else 0.0  # m / s^2
+    # At a wall, the robot's own arc at the highest limit it can have near one: the default
+    # zone's, or a region's once it comes within reach of a wall (its vertex nearest the
+    # wall lines within L, two margins - the band where a wall row can be crossed - and
+    # one step at the highest limit): a region counts from the step ``counts_from`` on.
+    m = sc.map
+    counts_from: dict[float, float] = {}  # a region's limit -> the step (s) from which it counts
+    for reg in zones.regions:
+        gap = min(min(x - m.x.low, m.x.high - x, y - m.y.low, m.y.high - y) for x, y in reg.polygon)
+        start = max(0.0, (gap - L - 2.0 * f.obstacle_margin) / highest)
+        counts_from[reg.limit] = min(counts_from.get(reg.limit, math.inf), start)
+
+    def terms(dt: float) -> tuple[float, float, float]:
+        """(drift m/s^2, person accel m/s^2, robot speed m/s) at step dt: the larger of a person's and a wall's."""
+        wall = max([zones.default_limit] + [v for v, t in counts_from.items() if dt >= t])
+        return (person, accel, speed) if person >= wall * turn / 2.0 else (wall * turn / 2.0, 0.0, wall)
+
+    drift, accel, speed = terms(sc.dt)
+    # the largest dt that passes: the drift is a step function of dt, constant between the
+    # steps where another region starts to count, and the step error drift dt^2 grows with dt
     dt_max = min(1.0 / g for g in gains.values())
-    if drift > 0.0:
-        dt_max = min(dt_max, math.sqrt(f.obstacle_margin / drift))
+    edges = sorted({0.0, *counts_from.values()})
+    for lo, hi in zip(edges, edges[1:] + [math.inf]):
+        d = terms(lo)[0]
+        fits = math.sqrt(f.obstacle_margin / d) if d > 0.0 else math.inf
+        if fits < lo:
+            break
+        passes = min(fits, hi)
+        if fits < hi:
+            break
+    dt_max = min(dt_max, passes)
     return {"gains": gains, "obstacle_accel": accel, "robot_speed": speed, "robot_turn": turn,
             "step_error": drift * sc.dt**2, "dt_max": dt_max}
 
@@ -613,12 +641,14 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
 
     * ``k dt <= 1`` for every gain (``k_alpha``, ``k_obstacle``, ``k_wall``): with a
       larger step the linear prediction ``h + dt dh/dt >= (1 - k dt) h`` itself may
-      jump past zero (the wall and static-obstacle rows are then exact: their ``h`` is
-      linear or convex along a straight step);
+      jump past zero (the wall and static-obstacle rows are then exact along a straight
+      step: their ``h`` is linear or convex along it);
     * the second-order drift of one step, ``(a_o + v w) dt^2 / 2`` - a person's
       acceleration ``a_o = a w_o^2 (1 + k^2)`` (the filter assumes a constant velocity)
       plus the bend of the robot's arc at speed ``v`` (the crowd limit near people) and
-      turn rate ``w`` (``twist_scale[2]``) - must fit in ``filter.obstacle_margin``.
+      turn rate ``w`` (``twist_scale[2]``) - must fit in ``filter.obstacle_margin``; so
+      must the arc's bend at a wall, ``v w dt^2 / 2`` at the highest limit a robot can
+      have near one (the walls keep the same margin).
 
     The STL barrier has no such threshold (its discrete-time error is O(dt) at every
     dt; see ``benchmarks/dt_study.py``), so it is not part of this rule.
@@ -634,7 +664,7 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
         need = bounds["step_error"]
         raise ValueError(
             f"field 'dt' = {sc.dt} s is too large for field 'filter.obstacle_margin' = {sc.filter.obstacle_margin} m: "
-            f"one step can drift {need:.4g} m past the obstacle CBF ((person accel {bounds['obstacle_accel']:.3g} m/s^2 "
+            f"one step can drift {need:.4g} m past an obstacle's or a wall's CBF ((person accel {bounds['obstacle_accel']:.3g} m/s^2 "
             f"+ robot speed {bounds['robot_speed']:.3g} m/s * turn rate {bounds['robot_turn']:.3g} rad/s) * dt^2 / 2); "
             f"use dt <= {bounds['dt_max']:.4g} s or raise 'filter.obstacle_margin' to >= {need:.4g} m"
         )

@@ -63,7 +63,7 @@ def _collect(batches, episodes=3):
     from stlcbf_gym.cli.evaluate import run_episodes
 
     args = argparse.Namespace(workers=1, config="x.yaml", controller="zero", shield=True, mode="adaptive",
-                              model=None, vecnormalize=None, num_envs=1, no_progress=True,
+                              model=None, vecnormalize=None, num_envs=1, shield_device="numpy", no_progress=True,
                               runner=_Replaying(batches))
     return run_episodes(args, list(range(episodes)))
 

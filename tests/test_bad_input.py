@@ -121,15 +121,32 @@ def test_formula_errors_in_a_scenario_give_the_position(text, position, words):
 
 def test_station_dt_limit_from_hand_computation(station):
     """Station people: a w^2 (1 + k^2) = 1.2*0.25^2*5, 1.0*0.2^2*10, 1.2*0.3^2*5 -> 0.54 m/s^2;
-    near people the robot runs at <= 1.05 m/s turning <= 1 rad/s: drift (0.54 + 1.05) dt^2 / 2
-    fits in 0.05 m for dt <= sqrt(0.1 / 1.59) = 0.2508 s; the gains allow dt <= 1/2 s."""
+    near people the robot runs at <= 1.05 m/s turning <= 1 rad/s: drift (0.54 + 1.05) / 2 =
+    0.795 m/s^2. At a wall the robot's own arc: the corridor (3 m/s) keeps 1 m off the
+    south wall, beyond reach (0.2 + 2 * 0.05 + 3 dt) while dt < 0.7 / 3 = 0.2333 s, so there
+    the default 1.5 m/s applies, turning 1 rad/s: 0.75 m/s^2, below the people's; drift
+    0.795 dt^2 would fit in 0.05 m up to sqrt(0.1 / 1.59) = 0.2508 s. From 0.2333 s on the
+    corridor counts: 3 / 2 = 1.5 m/s^2 fits only up to sqrt(0.05 / 1.5) = 0.1826 s. So dt
+    must stay below 0.2333 s; the gains allow dt <= 1/2 s."""
     b = discrete_time_bounds(station)
     assert b["obstacle_accel"] == pytest.approx(0.54)
     assert b["robot_speed"] == 1.05 and b["robot_turn"] == 1.0
-    assert b["dt_max"] == pytest.approx(np.sqrt(0.1 / 1.59), rel=1e-9)
+    assert b["step_error"] == pytest.approx(0.795 * 0.01**2)
+    assert b["dt_max"] == pytest.approx(0.7 / 3, rel=1e-9)
 
 
-@pytest.mark.parametrize("dt,ok", [(0.01, True), (0.1, True), (0.25, True), (0.26, False), (0.5, False)])
+def test_a_fast_zone_at_a_wall_sets_the_wall_drift(station):
+    """The corridor moved onto the south wall (y from 0.1 m): a robot there runs at 3 m/s
+    turning 1 rad/s, an arc's drift of 3 / 2 = 1.5 m/s^2 dt^2, which fits in 0.05 m for
+    dt <= sqrt(0.05 / 1.5) = 0.1826 s (no person in it: obstacle_accel 0)."""
+    corridor = station.zones.regions[0].model_copy(update={"polygon": [(8.0, 0.1), (32.0, 0.1), (32.0, 4.0), (8.0, 4.0)]})
+    at_wall = station.model_copy(update={"zones": station.zones.model_copy(update={"regions": [corridor]})})
+    b = discrete_time_bounds(at_wall)
+    assert b["obstacle_accel"] == 0.0 and b["robot_speed"] == 3.0
+    assert b["dt_max"] == pytest.approx(np.sqrt(0.05 / 1.5), rel=1e-9)
+
+
+@pytest.mark.parametrize("dt,ok", [(0.01, True), (0.1, True), (0.23, True), (0.24, False), (0.5, False)])
 def test_dt_too_large_for_margins_is_rejected(dt, ok):
     data = copy.deepcopy(BASE)
     data["dt"] = dt
@@ -137,13 +154,13 @@ def test_dt_too_large_for_margins_is_rejected(dt, ok):
         assert sg.Scenario.from_dict(data).dt == dt
         return
     msg = broken(lambda d: d.__setitem__("dt", dt))
-    assert f"field 'dt' = {dt} s" in msg and "filter.obstacle_margin" in msg and "dt <= 0.2508 s" in msg
+    assert f"field 'dt' = {dt} s" in msg and "filter.obstacle_margin" in msg and "dt <= 0.2333 s" in msg
 
 
 def test_raising_the_margin_admits_the_larger_dt():
     data = copy.deepcopy(BASE)
     data["dt"] = 0.5
-    data["filter"]["obstacle_margin"] = 0.2  # >= 1.59 * 0.25 / 2 = 0.199 m
+    data["filter"]["obstacle_margin"] = 0.4  # the corridor reaches the walls' band: >= 1.5 * 0.25 = 0.375 m
     assert sg.Scenario.from_dict(data).dt == 0.5
 
 

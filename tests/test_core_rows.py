@@ -39,7 +39,7 @@ def reference_rows(p, theta, b, db_dp, db_dt, v_max, pos, vel, radius, margin):
         upper.append(NO_BOUND)
     for n, gap in (([1, 0], p[0] - x0), ([-1, 0], x1 - p[0]), ([0, 1], p[1] - y0), ([0, -1], y1 - p[1])):
         normals.append(n)
-        lower.append(-k_wall * (gap - L))
+        lower.append(-k_wall * (gap - L - obstacle_margin))  # the walls keep the obstacles' margin
         upper.append(NO_BOUND)
     A = np.vstack([np.array(normals, dtype=float) @ G, np.eye(3)])
     return A, np.array(lower + [-robot.u_max] * 3), np.array(upper + [robot.u_max] * 3)

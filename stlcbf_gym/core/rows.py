@@ -11,7 +11,7 @@ rows           N row                                  bounds (on ``N_row . v``)
 STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt + mu``
 speed (n)      ``[cos 2pi k/n, sin 2pi k/n]``         ``<= v_max cos(pi/n)`` (inscribed polygon)
 obstacle (M)   ``(p - p_o) / |p - p_o|``              ``>= n . v_o - k_o h_o / (2 |p - p_o|)``
-wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L)``
+wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L - margin)``
 user (5 or 0)  (view, band, personal space: rows in u) :mod:`stlcbf_gym.core.user`'s table
 wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
 =============  =====================================  =========================================
@@ -20,7 +20,11 @@ wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
 The obstacle row is ``dh_o/dx g u + dh_o/dt >= -k_o h_o`` with
 ``h_o = |p - p_o|^2 - (L + r_o + margin)^2`` divided by ``2 |p - p_o|`` so that it is in
 m/s like the others (the same half-space); at an obstacle's centre, where the normal is
-undefined, it is ``e_x`` (the row is then infeasible, and the ladder reports it). Units
+undefined, it is ``e_x`` (the row is then infeasible, and the ladder reports it). The walls
+keep the same ``margin`` as the obstacles (``filter.obstacle_margin``; METHOD.md names
+no wall rows, this is the package's choice): with the input held over a step the robot
+moves along an arc, which bends up to ``v w dt^2 / 2`` past the straight prediction the
+rows make, and the margin absorbs it (``scenario.discrete_time_bounds``). Units
 of the rows: m/s, wheel rows rad/s. An absent bound is ``NO_BOUND`` = 1e30 (OSQP's
 infinity: finite, so bounds need no clipping).
 """
@@ -47,7 +51,7 @@ class BatchRows:
     Args:
         n: robots. robot: kinematics and wheel bound. n_sides: polygon sides.
         n_obstacles: M. map_bounds: ``(x_low, x_high, y_low, y_high)``, m.
-        k_alpha, k_obstacle, k_wall: CBF gains, 1/s. margin: obstacle margin, m.
+        k_alpha, k_obstacle, k_wall: CBF gains, 1/s. margin: the obstacles' and walls' margin, m.
         user: the guided user's row constants, or None (no user: no user rows).
     """
 
@@ -88,7 +92,8 @@ class BatchRows:
         self._gains = np.array([k_alpha, k_obstacle, -k_wall, self.speed_scale])
         L = robot.body_radius
         x0, x1, y0, y1 = map_bounds
-        self._walls = np.array([x0 + L, x1 - L, y0 + L, y1 - L])
+        keep = L + margin
+        self._walls = np.array([x0 + keep, x1 - keep, y0 + keep, y1 - keep])
 
     def update(self, robots: np.ndarray | slice, p: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray,
                db_dt: np.ndarray, v_max: np.ndarray, obs_pos: np.ndarray, obs_vel: np.ndarray,
