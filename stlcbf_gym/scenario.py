@@ -297,7 +297,9 @@ class UserSpec(_Model):
 
     Attributes:
         start: the user's start relative to the robot's start pose, in the robot's frame
-            (x along the heading), m.
+            (x along the heading, the camera's axis), m. Default 1.5 m ahead of the
+            camera, at the comfort distance; a start out of view makes the robot turn to
+            the user first, through the emergency rung (the view rows cannot all hold).
         body_radius: the person's disc, m (kept off the static obstacles and the walls).
         personal_space: the user as an obstacle for the robot: the robot keeps
             ``L + personal_space + filter.obstacle_margin`` m from the user's centre, and
@@ -314,7 +316,7 @@ class UserSpec(_Model):
             user walks and counts as an obstacle, but the robot ignores view and band).
     """
 
-    start: Point = (-1.5, 0.0)
+    start: Point = (1.5, 0.0)
     body_radius: PositiveFloat = 0.25
     personal_space: PositiveFloat = 0.4
     speed_max: Annotated[float, Field(gt=0.0, le=3.0)] = 1.3

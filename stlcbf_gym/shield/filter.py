@@ -35,8 +35,12 @@ The ladder, when a rung fails (each reported in ``info["ladder"]``):
    robot escapes a stall (``params.stall_escape``, below) the STL row is dropped here
    instead, so that its pull into the obstacle cannot hold the robot;
 3. emergency: minimise the violation of speed, obstacle and wall constraints (slacks
-   weighted 100x ``slack_weight``) with the wheel bounds hard. Should even that solve
-   fail (a solver fault), the filter brakes (``u = 0``) and says so in ``solver_status``.
+   weighted 100x ``slack_weight``) with the wheel bounds hard. A guided user's
+   personal-space row is a collision row like the obstacles' (100x); the user's view and
+   band rows, comfort rather than safety, weigh ``slack_weight`` (1x), so that the
+   emergency gives up the view before it backs into the user (METHOD.md is silent on the
+   ranking; this is the package's choice). Should even that solve fail (a solver
+   fault), the filter brakes (``u = 0``) and says so in ``solver_status``.
 
 The filter never returns NaN and never passes an unchecked input through.
 
@@ -190,7 +194,8 @@ class SafetyFilter:
         hard = [(np.arange(c.speed.start, c.speed.stop), -1.0, HARD_SLACK_FACTOR * w)]
         hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.obstacle.start, c.obstacle.stop)]
         hard += [(np.arange(c.wall.start, c.wall.stop), 1.0, HARD_SLACK_FACTOR * w)]
-        hard += [(np.array([i]), 1.0, HARD_SLACK_FACTOR * w) for i in range(c.user.start, c.user.stop)]
+        hard += [(np.array([c.user.start + i]), 1.0, (HARD_SLACK_FACTOR if name == "personal_space" else 1.0) * w)
+                 for i, name in enumerate(USER_ROWS) if c.user.start + i < c.user.stop]  # comfort rows give way first
         stl = (np.array([c.stl]), 1.0, w)
         solver = self.params.solver
         self.qp = SlackQP(Qz, c.m, solver=solver)
