@@ -85,10 +85,7 @@ class BatchShield:
         self.n, self.mode, self.dt = world.n, mode, scenario.dt
         self.device = None
         if device is not None:
-            import torch  # only with a torch device
-
-            self.device = torch.device(device)
-            self._torch = torch
+            self.device, self._torch = _torch_device(device)
         self.robot, self.params, self.world, self.mission = tpl.robot, tpl.params, world, mission
         p = self.params
         self.barrier = BatchBarrier(mission, mode, p.eta, p.b0, p.P_i, p.P_r, p.P_c_floor)
@@ -286,6 +283,28 @@ class BatchShield:
         result = active_set3.solve_batch3(H, f, A, lo, hi, start=start)
         return active_set.ActiveSetResult(*(getattr(result, field.name).cpu().numpy()
                                             for field in dataclasses.fields(result)))
+
+
+def _torch_device(device):
+    """``(torch.device, torch)`` for a device name (``"cpu"``, ``"cuda"``, ``"cuda:1"``) or a
+    ``torch.device``; ``ValueError`` naming ``device`` for anything else, or for a CUDA
+    device this machine does not have (found here, not at the first step)."""
+    import torch  # only with a torch device
+
+    if not isinstance(device, (str, torch.device)):
+        raise ValueError(f"device must be None (numpy), a torch device name such as 'cpu' or 'cuda', or a "
+                         f"torch.device, got {device!r:.80}")
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"device must be None (numpy) or a torch device such as 'cpu' or 'cuda', "
+                         f"got {device!r}") from None
+    if dev.type == "cuda" and not (torch.cuda.is_available() and (dev.index or 0) < torch.cuda.device_count()):
+        raise ValueError(f"device {device!r}: torch sees no such CUDA device here ({torch.cuda.device_count()} "
+                         f"available); use None (numpy) or 'cpu'")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device must be a CPU or CUDA torch device, got {device!r}")
+    return dev, torch
 
 
 def next_start(result: active_set.ActiveSetResult) -> np.ndarray:

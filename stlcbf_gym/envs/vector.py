@@ -52,6 +52,11 @@ from .station import COLLISION_PENALTY, FAILURE_PENALTY, SPEED_TOL, TASK_REWARD,
 SHIELDS = (*MODES, None)
 
 
+def _is_seed(value) -> bool:
+    """An integer seed >= 0 (Python's or numpy's, not a bool)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0
+
+
 class StationVectorEnv(gym.vector.VectorEnv):
     """N copies of a scenario, stepped as arrays.
 
@@ -79,8 +84,14 @@ class StationVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if shield not in SHIELDS:
             raise ValueError(f"shield must be one of {SHIELDS}, got {shield!r}")
-        if not 0 <= render_index < num_envs:
-            raise ValueError(f"render_index must lie in [0, num_envs = {num_envs}), got {render_index!r}")
+        if isinstance(render_index, bool) or not isinstance(render_index, (int, np.integer)) \
+                or not 0 <= render_index < num_envs:
+            raise ValueError(f"render_index must be an integer in [0, num_envs = {num_envs}), got {render_index!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']} (the vector env "
+                             f"draws one sub-env as an image), got {render_mode!r}")
+        if episode_seeds is not None and not callable(episode_seeds):
+            raise ValueError(f"episode_seeds must be None or a callable (i, k) -> seed, got {episode_seeds!r:.80}")
         self.template = StationEnv(config, render_mode=render_mode)
         sc = self.scenario = self.template.scenario
         self.metadata = {**self.metadata, "render_fps": self.template.metadata["render_fps"]}
@@ -132,13 +143,15 @@ class StationVectorEnv(gym.vector.VectorEnv):
         n = self.num_envs
         if seed is None:
             seeds = [None] * n
-        elif isinstance(seed, (int, np.integer)):
+        elif _is_seed(seed):
             seeds = [int(seed) + i for i in range(n)]
             super().reset(seed=int(seed))
         else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be an int, None or a list of {n} seeds, got {len(seeds)}")
+            seeds = list(seed) if isinstance(seed, (list, tuple, np.ndarray)) else None
+            if seeds is None or len(seeds) != n or not all(s is None or _is_seed(s) for s in seeds):
+                raise ValueError(f"seed must be an integer >= 0, None or a list of {n} such seeds (or None each), "
+                                 f"got {seed!r:.80}")
+            seeds = [None if s is None else int(s) for s in seeds]
         fresh = [i for i, s in enumerate(seeds) if s is not None or not self._started]
         self._generators.seed(fresh, [seeds[i] for i in fresh])
         self._started = True
@@ -150,11 +163,19 @@ class StationVectorEnv(gym.vector.VectorEnv):
 
     @interruptible
     def step(self, actions):
-        actions = np.asarray(actions, dtype=float)
         n = self.num_envs
-        if actions.shape != (n, 3) or not np.all(np.isfinite(actions)):
-            raise ValueError(f"actions must be a finite array of shape ({n}, 3) (normalised world twists), "
+        try:
+            actions = np.asarray(actions, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be a numeric array of shape ({n}, 3) (normalised world twists), "
+                             f"got {type(actions).__name__} {actions!r:.80}") from None
+        if actions.shape != (n, 3):
+            raise ValueError(f"actions must be an array of shape ({n}, 3) (normalised world twists), "
                              f"got shape {actions.shape}")
+        if not np.all(np.isfinite(actions)):
+            i = int(np.flatnonzero(~np.isfinite(actions).all(axis=1))[0])
+            raise ValueError(f"actions must be finite (normalised world twists, clipped to [-1, 1]), got "
+                             f"{actions[i].tolist()} for sub-env {i}")
         if not self._started:
             raise RuntimeError("StationVectorEnv.step() was called before reset(); call reset(seed=...) first")
         u = action_to_wheels_batch(self.robot, self.twist_scale, self.state[:, 2], actions)

@@ -1,0 +1,65 @@
+"""The vector env refuses bad arguments by name, at construction or at the call, never
+later and never from deep inside torch, numpy or Gymnasium (the review's probe)."""
+import numpy as np
+import pytest
+import torch
+
+from stlcbf_gym import CONFIG_DIR
+from stlcbf_gym.envs.vector import StationVectorEnv
+
+CONFIG = CONFIG_DIR / "train_station_random.yaml"
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"device": "tpu"}, "device must be None (numpy) or a torch device"),
+    ({"device": 3}, "device must be None (numpy), a torch device name"),
+    ({"device": "mps"}, "device must be a CPU or CUDA torch device"),
+    ({"render_index": 0.5}, "render_index must be an integer in [0, num_envs = 2)"),
+    ({"render_index": True}, "render_index must be an integer"),
+    ({"render_index": 2}, "render_index must be an integer in [0, num_envs = 2)"),
+    ({"render_mode": "human"}, "render_mode must be None or one of ['rgb_array']"),
+    ({"episode_seeds": 5}, "episode_seeds must be None or a callable"),
+])
+def test_bad_construction_arguments_are_named(kwargs, words):
+    with pytest.raises(ValueError) as err:
+        StationVectorEnv(2, CONFIG, **kwargs)
+    assert words in str(err.value)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")
+def test_cuda_without_a_gpu_is_refused_at_construction():
+    with pytest.raises(ValueError, match="torch sees no such CUDA device here"):
+        StationVectorEnv(2, CONFIG, device="cuda")
+
+
+@pytest.fixture(scope="module")
+def venv():
+    return StationVectorEnv(2, CONFIG, shield="adaptive")
+
+
+@pytest.mark.parametrize("seed", [1.5, "ab", True, -1, [1, 2, 3], [1, "x"], {"a": 1}])
+def test_bad_seeds_are_named(venv, seed):
+    with pytest.raises(ValueError, match="seed must be an integer >= 0, None or a list of 2"):
+        venv.reset(seed=seed)
+
+
+def test_numpy_seeds_and_none_entries_are_seeds(venv):
+    a, _ = venv.reset(seed=np.array([3, 4]))
+    b, _ = venv.reset(seed=[3, 4])
+    np.testing.assert_array_equal(a, b)
+    c, _ = venv.reset(seed=[np.int64(3), None])
+    np.testing.assert_array_equal(c[0], a[0])
+
+
+@pytest.mark.parametrize("actions, words", [
+    ([["a", "b", "c"]] * 2, "actions must be a numeric array of shape (2, 3)"),
+    (np.zeros((3, 3)), "actions must be an array of shape (2, 3)"),
+    (np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]), "actions must be finite"),
+])
+def test_bad_actions_are_named(venv, actions, words):
+    venv.reset(seed=0)
+    with pytest.raises(ValueError) as err:
+        venv.step(actions)
+    assert words in str(err.value)
+    if "finite" in words:
+        assert "sub-env 1" in str(err.value)
