@@ -19,9 +19,12 @@ repairs, one at a time, the most violated constraint ``p`` (most violated in dis
   ``r`` = how their multipliers change per unit of ``p``'s multiplier;
 * the full step lands on ``p`` and adds it to the active set; a partial step stops where
   an active multiplier reaches 0 and drops that constraint first;
-* ``z = 0`` means ``p`` depends linearly on the active set (a duplicate row, the other
-  side of an equality): then only the multipliers move, and if no active multiplier
-  can block either, no point satisfies the active rows and ``p``: infeasible.
+* ``z = 0`` means ``p`` depends linearly on the active set (a duplicate row): then only
+  the multipliers move, and if no active multiplier can block either, no point
+  satisfies the active rows and ``p``: infeasible;
+* an active row is left out of the scan whole (its other side holds while one side is an
+  equality), and a row that contradicts itself (``lo - hi > tol``, from the bounds as
+  given) is infeasible as soon as one side enters.
 
 The active rows stay linearly independent, so at most n are active, and the answer is
 the exact vertex even where more than n rows meet. All N problems advance together in
@@ -196,7 +199,12 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
         x = np.where(fresh[:, None], x_a, x)
         u = np.where(fresh[:, None], u_a, u)
         Ax = _matvec(A_l, x)
-        s = np.where(present_l & ~in_set, np.concatenate([Ax, -Ax], axis=1) - b_l, np.inf)
+        # an active row is left out of the scan whole: its other side holds while one side
+        # is an equality (where lo <= hi + tol; a row that contradicts itself is caught as it
+        # enters, below), and its residual would be rounding, read at a large bound as a
+        # violation of a dependent constraint, hence "infeasible"
+        other = np.concatenate([in_set[:, m:], in_set[:, :m]], axis=1)
+        s = np.where(present_l & ~in_set & ~other, np.concatenate([Ax, -Ax], axis=1) - b_l, np.inf)
         violated = s < -(tol + rounding_l * np.sqrt(np.sum(x * x, axis=-1, keepdims=True)))
         pick = np.argmin(np.where(violated, s * inv_scale_l, np.inf), axis=1)
         solved = fresh & ~np.any(violated, axis=1)
@@ -220,9 +228,14 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
         s_p = s[live, p]
         t_full = np.where(dependent, np.inf, -s_p / np.where(dependent, 1.0, zz))
         infeasible = dependent & np.isinf(t_dual) & ~solved & ~out_of_iterations
-        done = solved | out_of_iterations | infeasible
-        step = ~done
+        step = ~(solved | out_of_iterations | infeasible)
         full = step & (t_full <= t_dual)
+        # a row whose bounds are further apart than tol the wrong way round (lo - hi > tol,
+        # from the bounds as given) is infeasible as soon as one side is active
+        q = (p + m) % (2 * m)  # p's other side
+        contradicts = present_l[live, p] & present_l[live, q] & (b_l[live, p] + b_l[live, q] > tol)
+        infeasible = infeasible | (full & contradicts)
+        done = solved | out_of_iterations | infeasible
         t = np.where(step, np.minimum(t_dual, t_full), 0.0)
         x = x + np.where(dependent, 0.0, t)[:, None] * z
         u = np.maximum(u - t[:, None] * r, 0.0)

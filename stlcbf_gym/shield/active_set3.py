@@ -32,8 +32,7 @@ Two-sided rows are scanned once (m residuals, not 2m): a row's excess is
 ``max(lo - tol - a z, a z - hi - tol) / |L^{-1} a|``, its distance beyond the tolerance,
 and the most violated row is the one of largest excess. An active row is left out of
 the scan whole, so a row that contradicts itself (``lo - hi > tol``) is declared
-infeasible as soon as one of its sides becomes active (``active_set`` finds the same one
-iteration later). Residuals are taken in z on the rows as given (``a z = n x``), so only
+infeasible as soon as one of its sides becomes active (as in ``active_set``). Residuals are taken in z on the rows as given (``a z = n x``), so only
 the few normals in play are ever transformed.
 
 A warm start (``start=``, per problem: e.g. its active set at the previous solve of a
@@ -239,9 +238,10 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
         infeasible = dependent & (t_dual == xp.inf) & ~solved & ~out_of_iterations
         step = live & ~(solved | out_of_iterations | infeasible)
         full = step & (t_full <= t_dual)
-        # a row whose bounds are further apart than tol the wrong way round (lo - hi > tol)
-        # is infeasible as soon as one side is active (the other is then violated)
-        infeasible = infeasible | (full & (lo_l[lanes, row_p] - hi_l[lanes, row_p] > -tol))
+        # a row whose bounds are further apart than tol the wrong way round (lo - hi > tol,
+        # from the bounds as given: lo - tol rounds to lo beyond |lo| ~ 1e7) is infeasible
+        # as soon as one side is active (the other is then violated)
+        infeasible = infeasible | (full & (lo[ids, row_p] - hi[ids, row_p] > tol))
         done = live & (solved | out_of_iterations | infeasible)
         t = xp.where(step, xp.minimum(t_dual, t_full), 0.0)
         x = x + xp.where(dependent, 0.0, t)[None] * z

@@ -284,7 +284,7 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
             infeasible = dependent and t_dual == np.inf and not out_of_iterations
             step = not (out_of_iterations or infeasible)
             full = step and t_full <= t_dual
-            if full and _lo_t(lo, i, row_p, tol) - _hi_t(hi, i, row_p, tol) > -tol:
+            if full and lo[i, row_p] - hi[i, row_p] > tol:  # the bounds as given (lo - tol rounds at 1e7)
                 infeasible = True
             t = _min(t_dual, t_full) if step else 0.0
             if not dependent:

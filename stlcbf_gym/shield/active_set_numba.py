@@ -176,9 +176,10 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
                 ax = 0.0
                 for c in range(n):
                     ax += A_t[j, c] * x[c]
+                whole = in_set[j] or in_set[j + m]  # an active row is left out of the scan whole
                 for half in range(2):
                     jj = j + half * m
-                    s[jj] = ((-ax if half else ax) - b[jj]) if present[jj] and not in_set[jj] else np.inf
+                    s[jj] = ((-ax if half else ax) - b[jj]) if present[jj] and not whole else np.inf
                     violated = s[jj] < -(tol + rounding[jj] * norm_x)
                     any_violated = any_violated or violated
                     score[jj] = s[jj] * inv_scale[jj] if violated else np.inf
@@ -210,9 +211,12 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
             t_dual = ratio[k_drop]
             t_full = np.inf if dependent else -s[p] / zz
             infeasible = dependent and t_dual == np.inf and not solved and not out_of_iterations
-            done = solved or out_of_iterations or infeasible
-            step = not done
+            step = not (solved or out_of_iterations or infeasible)
             full = step and t_full <= t_dual
+            q = p + m if p < m else p - m  # p's other side: lo - hi > tol, infeasible as one side enters
+            if full and present[p] and present[q] and b[p] + b[q] > tol:
+                infeasible = True
+            done = solved or out_of_iterations or infeasible
             t = _min(t_dual, t_full) if step else 0.0
             if not dependent:
                 for c in range(n):
