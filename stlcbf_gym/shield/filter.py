@@ -59,10 +59,15 @@ Discrete time. The CBF conditions hold in continuous time, but the input is held
 ``dt``. ``h`` of a reach predicate is concave and a held twist with ``omega != 0`` bends
 the path, so ``b`` can fall below its linear prediction by up to ``loss`` (m) over a step
 (:meth:`~stlcbf_gym.core.barrier.BatchBarrier.linearisation_loss` for ``|D| <= v_max dt``, plus
-``v_max |omega_ref| dt^2 / 2``: the QP never raises ``|omega|`` above the reference's,
-its cost being separable in ``(v, omega)``). The STL row asks for ``mu = loss / dt``
-more, so that ``b_{k+1} >= (1 - k_alpha dt) b_k`` holds at the samples, not only in the
-limit ``dt -> 0``. The obstacle barriers are convex in ``p`` and need no such term.
+``v_max |omega_ref| dt^2 / 2``: without a guided user's view rows, and with ``Q`` a
+multiple of the identity, the QP never raises ``|omega|`` above the reference's, its
+cost being separable in ``(v, omega)`` and no other row holding ``omega``). The STL row
+asks for ``mu = loss / dt`` more, so that ``b_{k+1} >= (1 - k_alpha dt) b_k`` holds at
+the samples, not only in the limit ``dt -> 0``. The obstacle barriers are convex in
+``p`` and need no such term. Where the view rows turn the robot (or a ``Q`` couples the
+wheels unevenly) the arc term can fall short: the review measured ``|omega|`` up to
+0.46 rad/s at ``omega_ref = 0`` in a guided scenario, and one step where ``b`` fell
+9.5e-5 m below ``(1 - k_alpha dt) b``; a known limitation, O(dt^2) per step.
 """
 from __future__ import annotations
 
