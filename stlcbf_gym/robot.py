@@ -73,11 +73,11 @@ class OmniRobot:
 
     def twist(self, theta: float, u) -> np.ndarray:
         """World twist ``g(theta) @ u`` (3,) in m/s, m/s, rad/s for wheel speeds u (3,) rad/s."""
-        return twist_batch(self, np.array([theta], dtype=float), np.asarray(u, dtype=float)[None])[0]
+        return twist_batch(self, _heading(theta), _three("u", u, "wheel speeds, rad/s"))[0]
 
     def wheel_speeds(self, theta: float, twist) -> np.ndarray:
         """Inverse map: wheel speeds (3,) rad/s for a world twist (3,) in m/s, m/s, rad/s."""
-        return wheel_speeds_batch(self, np.array([theta], dtype=float), np.asarray(twist, dtype=float)[None])[0]
+        return wheel_speeds_batch(self, _heading(theta), _three("twist", twist, "world twist v_x, v_y, omega"))[0]
 
     def max_planar_speed(self) -> float:
         """Largest planar speed (m/s) reachable in every direction with omega = 0.
@@ -98,3 +98,22 @@ class OmniRobot:
             The next state, shape (3,), theta wrapped to [-pi, pi).
         """
         return step_batch(self, np.asarray(state, dtype=float)[None], np.asarray(u, dtype=float)[None], dt)[0]
+
+
+def _heading(theta) -> np.ndarray:
+    """A heading (a real number, rad) as the (1,) array of the batch functions."""
+    if isinstance(theta, bool) or not isinstance(theta, (int, float, np.integer, np.floating)):
+        raise ValueError(f"theta must be one heading in rad (a real number), got {type(theta).__name__} "
+                         f"{theta!r:.60} (the batch functions of stlcbf_gym.core.robot take arrays)")
+    return np.array([theta], dtype=float)
+
+
+def _three(name: str, value, what: str) -> np.ndarray:
+    """A (3,) vector as the (1, 3) array of the batch functions; ValueError naming ``name``."""
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be 3 numbers ({what}), got {value!r:.60}") from None
+    if v.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,) ({what}), got shape {v.shape}")
+    return v[None]

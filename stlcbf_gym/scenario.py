@@ -143,10 +143,32 @@ class Region(_Model):
         for i, (a, b) in enumerate(zip(pts, pts[1:] + pts[:1])):
             if a == b:
                 raise ValueError(f"field 'polygon': vertices {i} and {(i + 1) % len(pts)} are the same point {list(a)}")
-        area = 0.5 * abs(sum(ax * by - bx * ay for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1])))
+        edges = list(zip(pts, pts[1:] + pts[:1]))
+        for i in range(len(edges)):
+            for j in range(i + 2, len(edges) - (1 if i == 0 else 0)):  # edges that share no vertex
+                if _segments_meet(*edges[i], *edges[j]):
+                    raise ValueError(f"field 'polygon' = {[list(p) for p in pts]} crosses itself: edges {i} and "
+                                     f"{j} meet (the vertices must go round the zone once, in order)")
+        area = 0.5 * abs(sum(ax * by - bx * ay for (ax, ay), (bx, by) in edges))
         if area <= 1e-9:
             raise ValueError(f"field 'polygon' = {[list(p) for p in pts]} encloses no area (collinear vertices)")
         return self
+
+
+def _segments_meet(a, b, c, d) -> bool:
+    """Whether the closed segments ab and cd (points (2,)) have a point in common."""
+    def side(p, q, r):  # the sign of the turn p -> q -> r
+        cross = (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+        return (cross > 0) - (cross < 0)
+
+    def within(p, q, r):  # r, on the line pq, lies on the segment
+        return min(p[0], q[0]) <= r[0] <= max(p[0], q[0]) and min(p[1], q[1]) <= r[1] <= max(p[1], q[1])
+
+    s1, s2, s3, s4 = side(a, b, c), side(a, b, d), side(c, d, a), side(c, d, b)
+    if s1 * s2 < 0 and s3 * s4 < 0:
+        return True
+    return any(s == 0 and within(p, q, r) for s, (p, q, r) in
+               ((s1, (a, b, c)), (s2, (a, b, d)), (s3, (c, d, a)), (s4, (c, d, b))))
 
 
 class Crowd(_Model):
@@ -414,8 +436,22 @@ class Scenario(_Model):
             raise ValueError(f"field 'robot.start_perturbation' = {half} m can start the robot outside the map: "
                              f"the start {list(start)} leaves room for at most {max(room, 0.0):.4g} m")
         _check_places_clear_of_obstacles(self)
-        if self.obstacles.placement == "random" and self.obstacles.random is None:
+        obs = self.obstacles
+        if obs.placement == "random" and obs.random is None:
             raise ValueError("field 'obstacles.random' is required when 'obstacles.placement' is 'random'")
+        if obs.placement == "fixed" and obs.random is not None:
+            raise ValueError("field 'obstacles.random' is for 'obstacles.placement: random'; with 'fixed' the "
+                             "obstacles are those listed under 'static' and 'moving' (it would be ignored)")
+        if obs.placement == "random" and (obs.static or obs.moving):
+            raise ValueError("fields 'obstacles.static' and 'obstacles.moving' are for 'obstacles.placement: fixed';"
+                             " with 'random' the obstacles are drawn from 'obstacles.random' (they would be ignored)")
+        if obs.placement == "random":
+            region, m = obs.random.region, self.map
+            if not (m.x.low <= region.x.low and region.x.high <= m.x.high
+                    and m.y.low <= region.y.low and region.y.high <= m.y.high):
+                raise ValueError(f"field 'obstacles.random.region' = x {[region.x.low, region.x.high]}, y "
+                                 f"{[region.y.low, region.y.high]} m must lie inside the map x "
+                                 f"{[m.x.low, m.x.high]}, y {[m.y.low, m.y.high]} m")
         if self.robot.wheel_radius * self.robot.u_max < max(
             [self.zones.default_limit] + [r.limit for r in self.zones.regions]
         ):

@@ -57,10 +57,35 @@ def test_closed_polygon_ring_is_opened():
 @pytest.mark.parametrize("polygon,problem", [
     ([[8, 1], [8, 1], [32, 1], [32, 4]], "same point"),
     ([[0, 0], [1, 1], [2, 2]], "no area"),
+    ([[0, 0], [2, 2], [2, 0], [0, 2]], "crosses itself: edges 0 and 2 meet"),  # a bow tie (its area is 0 too)
+    ([[0, 0], [4, 0], [4, 4], [1, -1], [0, 4]], "crosses itself"),  # an edge across another, area > 0
+    ([[0, 0], [4, 0], [2, 0], [2, 3]], "crosses itself"),  # an edge back along another
 ])
 def test_degenerate_polygons(polygon, problem):
     msg = broken(lambda d: d["zones"]["regions"][0].__setitem__("polygon", polygon))
     assert "field 'zones.regions[0]'" in msg and "field 'polygon'" in msg and problem in msg
+
+
+def test_a_concave_polygon_is_a_zone():
+    data = copy.deepcopy(BASE)
+    data["zones"]["regions"][0]["polygon"] = [[8, 1], [32, 1], [32, 4], [20, 2], [8, 4]]
+    assert len(sg.Scenario.from_dict(data).zones.regions[0].polygon) == 5
+
+
+def random_obstacles(d, region=None):
+    d["obstacles"] = {"placement": "random", "random": {"region": region or {"x": [2, 30], "y": [2, 16]}}}
+
+
+@pytest.mark.parametrize("mutate, words", [
+    (lambda d: random_obstacles(d, {"x": [50, 60], "y": [2, 16]}), "field 'obstacles.random.region' = x [50.0, 60.0]"),
+    (lambda d: random_obstacles(d, {"x": [-5, 10], "y": [2, 16]}), "must lie inside the map x [0.0, 34.0]"),
+    (lambda d: d["obstacles"].__setitem__("random", {"region": {"x": [2, 30], "y": [2, 16]}}),
+     "field 'obstacles.random' is for 'obstacles.placement: random'"),
+    (lambda d: (random_obstacles(d), d["obstacles"].__setitem__("static", [{"center": [5, 5], "radius": 0.3}])),
+     "fields 'obstacles.static' and 'obstacles.moving' are for 'obstacles.placement: fixed'"),
+])
+def test_obstacle_settings_that_would_be_ignored_or_lie_outside(mutate, words):
+    assert words in broken(mutate)
 
 
 # ------------------------------------------------------------------ files
@@ -197,3 +222,15 @@ def test_filter_refuses_a_reference_beyond_its_limit_and_takes_one_within():
         shield(state, 0.0, np.array([1e100, 0.0, 0.0]))
     u, info = shield(state, 0.0, np.array([1e5, 0.0, 0.0]))  # 500 u_max: projected, bounded
     assert np.all(np.abs(u) <= shield.robot.u_max * (1 + 1e-6)) and np.all(np.isfinite(u))
+
+
+@pytest.mark.parametrize("call, words", [
+    (lambda r: r.twist(np.zeros(3), [1.0, 2.0, 3.0]), "theta must be one heading in rad"),
+    (lambda r: r.twist(0.0, [1.0, 2.0]), "u must have shape (3,)"),
+    (lambda r: r.wheel_speeds(0.0, "abc"), "twist must be 3 numbers"),
+    (lambda r: r.wheel_speeds(True, [0.0, 0.0, 0.0]), "theta must be one heading"),
+])
+def test_robot_maps_name_bad_arguments(call, words):
+    with pytest.raises(ValueError) as err:
+        call(OmniRobot())
+    assert words in str(err.value)
