@@ -128,7 +128,8 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
             bounds ``s >= 0`` of slacks whose cost rises at 0: the solve then starts
             there, without the iterations that would add them one at a time (a slack that
             ends positive costs one to drop its bound again). A problem whose start breaks
-            the promise (a multiplier < 0, or dependent normals) starts cold instead.
+            the promise (a multiplier < 0, dependent normals, or a row that contradicts
+            itself, ``lo - hi > tol``) starts cold instead.
             Default: none (the unconstrained minimiser).
 
     Returns:
@@ -177,7 +178,9 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     in_set = np.zeros((N, 2 * m), dtype=bool)
     in_set[:, start] = True
     if start.size:  # a start that is not what the caller vouched for is dropped: the cold start
-        cold = ~_dual_feasible(A_t, act, b, x0)
+        other = (start + m) % (2 * m)  # a start row that contradicts itself (its other side is never scanned)
+        contradicts = np.any(present[:, start] & present[:, other] & (b[:, start] + b[:, other] > tol), axis=1)
+        cold = ~_dual_feasible(A_t, act, b, x0) | contradicts
         act[cold], in_set[cold] = -1, False
     p = np.full(N, -1)                 # the constraint being added, -1 = none
     u_p = np.zeros(N)                  # its multiplier so far

@@ -241,7 +241,7 @@ def solve_batch3(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = No
         # a row whose bounds are further apart than tol the wrong way round (lo - hi > tol,
         # from the bounds as given: lo - tol rounds to lo beyond |lo| ~ 1e7) is infeasible
         # as soon as one side is active (the other is then violated)
-        infeasible = infeasible | (full & (lo[ids, row_p] - hi[ids, row_p] > tol))
+        infeasible = infeasible | (full & _contradicts(xp, lo[ids, row_p], hi[ids, row_p], tol))
         done = live & (solved | out_of_iterations | infeasible)
         t = xp.where(step, xp.minimum(t_dual, t_full), 0.0)
         x = x + xp.where(dependent, 0.0, t)[None] * z
@@ -350,11 +350,18 @@ def _checked_start(xp, start, lo, hi, tol):
     lo_np, hi_np = (np.asarray(v.cpu() if is_torch_array(v) else v) for v in (lo, hi))
     lanes = np.arange(N)[:, None]
     row_lo, row_hi = lo_np[lanes, rows % m], hi_np[lanes, rows % m]
-    startable = (np.abs(np.where(values >= m, row_hi, row_lo)) < NO_BOUND) & ~(row_lo - row_hi > tol)
+    startable = (np.abs(np.where(values >= m, row_hi, row_lo)) < NO_BOUND) & ~_contradicts(np, row_lo, row_hi, tol)
     values = np.where(filled & startable, values, -1)
     order = np.argsort(values < 0, axis=1, kind="stable")                 # the entries first, in their order
     values = np.take_along_axis(values, order, axis=1)
     return xp.asarray(values, device=device_of(lo))
+
+
+def _contradicts(xp, lo, hi, tol):
+    """Whether rows with bounds lo, hi (as given) contradict themselves: both bounds present
+    and ``lo - hi > tol`` (the kernel's ``_contradicts``)."""
+    present = (lo < NO_BOUND) & (hi > -NO_BOUND)
+    return present & (xp.where(present, lo, 0.0) - xp.where(present, hi, 0.0) > tol)
 
 
 def _sum3(parts):

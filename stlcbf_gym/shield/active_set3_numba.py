@@ -284,7 +284,7 @@ def kernel(L_inv, diagonal, H, f, A, lo, hi, tol, max_iter, start, out_x, out_st
             infeasible = dependent and t_dual == np.inf and not out_of_iterations
             step = not (out_of_iterations or infeasible)
             full = step and t_full <= t_dual
-            if full and lo[i, row_p] - hi[i, row_p] > tol:  # the bounds as given (lo - tol rounds at 1e7)
+            if full and _contradicts(lo[i, row_p], hi[i, row_p], tol):  # the bounds as given (lo - tol rounds at 1e7)
                 infeasible = True
             t = _min(t_dual, t_full) if step else 0.0
             if not dependent:
@@ -340,7 +340,14 @@ def _startable(lo, hi, upper, tol):
     itself (``lo - hi > tol``: the active row is left out of the scan, so its other side
     would never be checked; the cold start finds it infeasible when it adds it)."""
     bound = hi if upper else lo
-    return abs(bound) < NO_BOUND and not lo - hi > tol
+    return abs(bound) < NO_BOUND and not _contradicts(lo, hi, tol)
+
+
+@numba.njit(cache=True, nogil=True)
+def _contradicts(lo, hi, tol):
+    """Whether a row with bounds lo, hi (as given) contradicts itself: both bounds present
+    (an absent one, of magnitude >= ``NO_BOUND``, either sign) and ``lo - hi > tol``."""
+    return lo < NO_BOUND and hi > -NO_BOUND and lo - hi > tol
 
 
 @numba.njit(cache=True, nogil=True)

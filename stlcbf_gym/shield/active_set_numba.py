@@ -150,7 +150,7 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
             factored = count
             fresh = p < 0
             if its == 0 and count > 0 and fresh and not _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A,
-                                                                             x0, y, v, mult):
+                                                                             x0, y, v, mult, present, tol):
                 # a start that is not what the caller vouched for is dropped: the cold start
                 for slot in range(n):
                     if act[slot] >= 0:
@@ -270,12 +270,18 @@ def _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult):
 
 
 @numba.njit(cache=True, nogil=True)
-def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult):
+def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult, present, tol):
     """Whether the ``count`` start constraints in ``act`` (their QR in V, tau, R) have
     independent normals (no pivot ``|R[j, j]|`` below ``DEPENDENT`` times its column's
-    norm) and multipliers >= 0 on them as equalities (:func:`_on_active_set`; b_A, y, v,
-    mult: scratch)."""
+    norm), lie on no row that contradicts itself (``lo - hi > tol``: its other side is
+    never scanned while one side is active) and have multipliers >= 0 on them as
+    equalities (:func:`_on_active_set`; b_A, y, v, mult: scratch)."""
     n = x0.shape[0]
+    for slot in range(count):
+        j = act[slot]
+        q = j + m if j < m else j - m
+        if present[j] and present[q] and b[j] + b[q] > tol:
+            return False
     for slot in range(count):
         norm = 0.0
         for c in range(n):

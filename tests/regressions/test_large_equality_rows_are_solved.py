@@ -61,3 +61,24 @@ def test_rows_that_contradict_themselves_are_still_infeasible(name):
     A[:, 1] = A[:, 0]
     result = numpy_result(SOLVERS[name](H, f, A, lo, hi))
     assert np.all(result.status == INFEASIBLE)
+
+
+@pytest.mark.parametrize("name", SOLVERS)
+@pytest.mark.parametrize("lo, hi", [(np.inf, 1.0), (1e30, 1.0), (-1.0, -np.inf), (-1.0, -1e30)])
+def test_an_absent_bound_of_either_sign_is_no_bound(name, lo, hi):
+    """An absent bound (magnitude >= 1e30, or infinite) spelled with the other sign is no
+    bound: the row is one-sided, not a row that contradicts itself (review of the fix above)."""
+    f = np.array([[5.0 if hi < 0 else -5.0, 0.0, 0.0]])  # pushes x1 against the present bound
+    result = numpy_result(SOLVERS[name](np.eye(3), f, np.array([[[1.0, 0.0, 0.0]]]), np.array([[lo]]),
+                                        np.array([[hi]])))
+    assert result.status[0] == SOLVED
+    assert result.x[0, 0] == pytest.approx(-1.0 if hi < 0 else 1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_start_on_a_row_that_contradicts_itself_is_infeasible(compiled):
+    """``0 <= x1 <= -1`` started on its lower side: that side's row is left out of the scan,
+    so the start is dropped for the cold start, which finds the row infeasible."""
+    result = solve_batch(np.eye(2), np.zeros((1, 2)), np.array([[[1.0, 0.0]]]), np.array([[0.0]]),
+                         np.array([[-1.0]]), start=np.array([0]), compiled=compiled)
+    assert result.status[0] == INFEASIBLE
