@@ -14,7 +14,7 @@ import gymnasium as gym
 
 from . import numba_cache
 
-numba_cache.refresh()  # before any kernel runs: cached kernels compiled from other sources are dropped
+numba_cache.refresh()  # before any kernel is defined: the cache folder of these sources
 
 from .envs import StationEnv  # noqa: E402
 from .robot import OmniRobot  # noqa: E402

@@ -1,10 +1,14 @@
-"""The package's numba cache is dropped when any of its sources changes
+"""The package's numba cache is kept per version of its sources
 (:mod:`stlcbf_gym.numba_cache`): numba alone keeps a cached kernel whose callee in another
-module was edited."""
+module was edited, and a process that imported the old sources must not hand its
+kernels to later ones."""
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
+
+import numba
 
 from stlcbf_gym import numba_cache
 
@@ -25,25 +29,32 @@ def value():
 """
 
 
-def run_twice(root: Path, refresh: bool) -> int:
-    """``pkg.caller.twice()`` in a fresh interpreter (after :func:`numba_cache.refresh` of pkg)."""
-    script = textwrap.dedent(f"""
+def script(root: Path, guarded: bool, wait: bool = False) -> str:
+    """A fresh interpreter's ``pkg.caller.twice()`` (after :func:`numba_cache.refresh` of pkg;
+    with ``wait``, imported first and called after a line on stdin)."""
+    return textwrap.dedent(f"""
         import sys
         from pathlib import Path
         sys.path.insert(0, {str(root)!r})
         from stlcbf_gym.numba_cache import refresh
-        if {refresh}:
-            refresh(Path({str(root / "pkg")!r}), Path({str(root / "pkg" / "__pycache__" / "stamp")!r}))
+        if {guarded}:
+            refresh(Path({str(root / "pkg")!r}))
         from pkg.caller import twice
-        print(twice())
+        if {wait}:
+            print("imported", flush=True)
+            sys.stdin.readline()
+        print(twice(), flush=True)
     """)
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+
+
+def run_twice(root: Path, guarded: bool) -> int:
+    done = subprocess.run([sys.executable, "-c", script(root, guarded)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     return int(done.stdout.split()[-1])
 
 
 def package(root: Path, value: int) -> None:
-    (root / "pkg").mkdir(exist_ok=True)
+    (root / "pkg").mkdir(parents=True, exist_ok=True)
     (root / "pkg" / "__init__.py").write_text("")
     (root / "pkg" / "caller.py").write_text(CALLER)
     (root / "pkg" / "callee.py").write_text(CALLEE.format(value))
@@ -51,29 +62,35 @@ def package(root: Path, value: int) -> None:
 
 def test_an_edited_callee_is_compiled_afresh(tmp_path):
     plain, guarded = tmp_path / "plain", tmp_path / "guarded"
-    for root, refresh in ((plain, False), (guarded, True)):
-        root.mkdir()
+    for root, guard in ((plain, False), (guarded, True)):
         package(root, 1)
-        assert run_twice(root, refresh) == 2  # compiled and cached
+        assert run_twice(root, guard) == 2  # compiled and cached
         package(root, 5)  # the callee edited, the caller's file not
     assert run_twice(plain, False) == 2, "numba now tracks callees in other files: numba_cache may be unneeded"
     assert run_twice(guarded, True) == 10
     assert run_twice(guarded, True) == 10  # from the new cache
+    assert len(list((guarded / "pkg" / "__pycache__").glob(f"{numba_cache.PREFIX}*"))) == 1  # the old one deleted
 
 
-def test_refresh_deletes_the_cache_only_when_the_sources_change(tmp_path):
-    pkg, stamp = tmp_path / "pkg", tmp_path / "pkg" / "__pycache__" / "stamp"
+def test_a_process_of_the_old_sources_does_not_hand_on_its_kernels(tmp_path):
+    """A imports, the callee is edited, B imports, then A compiles (the old callee in its
+    memory) and caches: C, started after, must compile from the new sources."""
     package(tmp_path, 1)
-    cache = pkg / "__pycache__" / "caller.twice-5.py311.nbi"
-    cache.parent.mkdir()
-    cache.write_text("cached")
-    assert numba_cache.refresh(pkg, stamp)  # no stamp yet: dropped
-    assert not cache.exists() and stamp.read_text() == numba_cache.sources_digest(pkg)
-    cache.write_text("cached")
-    assert not numba_cache.refresh(pkg, stamp) and cache.exists()  # the same sources: kept
-    (pkg / "callee.py").write_text(CALLEE.format(2))
-    assert numba_cache.refresh(pkg, stamp) and not cache.exists()
+    a = subprocess.Popen([sys.executable, "-c", script(tmp_path, True, wait=True)], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert a.stdout.readline().strip() == "imported"
+        time.sleep(0.05)
+        package(tmp_path, 5)
+        assert run_twice(tmp_path, True) == 10  # B
+        out, err = a.communicate("go\n", timeout=120)
+        assert out.split()[-1] == "2", err  # A runs what it imported
+    finally:
+        a.kill()
+    assert run_twice(tmp_path, True) == 10  # C
 
 
-def test_the_package_is_stamped_with_its_sources():
-    assert numba_cache.STAMP.read_text() == numba_cache.sources_digest()
+def test_the_package_caches_in_the_folder_of_its_sources():
+    folder = Path(numba.config.CACHE_DIR)
+    assert folder.name == numba_cache.PREFIX + numba_cache.sources_digest()[:16]
+    assert folder.parent in (numba_cache.PACKAGE / "__pycache__",) or "NUMBA_CACHE_DIR" in __import__("os").environ
