@@ -609,7 +609,7 @@ def _predicates(formula: Formula) -> list[Predicate]:
     return [pred for child in children for pred in _predicates(child)]
 
 
-def discrete_time_bounds(sc: "Scenario") -> dict:
+def discrete_time_bounds(sc: "Scenario", margin: float | None = None) -> dict:
     """The quantities behind :func:`_check_dt_against_margins` (SI units).
 
     Returns ``gains`` (name -> 1/s), ``obstacle_accel`` (largest |p''| of a person,
@@ -617,9 +617,12 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
     (largest speed near an obstacle, or near a wall where a wall's drift is the larger, m/s),
     ``robot_turn`` (largest turn rate, ``twist_scale[2]``, rad/s), ``step_error`` (the
     second-order drift per step at ``sc.dt``, m: the larger of an obstacle's and a wall's)
-    and ``dt_max`` (the largest dt that passes, s).
+    ``dt_max`` (the largest dt that passes, s: 0 where none does) and ``drift_source``
+    (``"people"`` or ``"wall"``, whose drift ``step_error`` is); for
+    ``filter.obstacle_margin`` = ``margin`` where given (m).
     """
     f, zones, L = sc.filter, sc.zones, sc.robot.body_radius
+    margin = f.obstacle_margin if margin is None else margin
     gains = {"filter.k_alpha": f.k_alpha, "filter.k_obstacle": f.k_obstacle, "filter.k_wall": f.k_wall}
     obs = sc.obstacles
     if obs.placement == "random" and obs.random is not None:
@@ -632,7 +635,7 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
         r_max = max([o.radius for o in obs.static] + [o.radius for o in obs.moving], default=0.0)
         any_obstacle = bool(obs.static or obs.moving)
     highest = max([zones.default_limit] + [reg.limit for reg in zones.regions])
-    near = L + r_max + f.obstacle_margin
+    near = L + r_max + margin
     speed = zones.crowd.limit if zones.crowd is not None and zones.crowd.radius >= near else highest
     turn = sc.robot.twist_scale[2]
     person = (accel + speed * turn) / 2.0 if any_obstacle else 0.0  # m / s^2
@@ -644,7 +647,7 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
     counts_from: dict[float, float] = {}  # a region's limit -> the step (s) from which it counts
     for reg in zones.regions:
         gap = min(min(x - m.x.low, m.x.high - x, y - m.y.low, m.y.high - y) for x, y in reg.polygon)
-        start = max(0.0, (gap - L - 2.0 * f.obstacle_margin) / highest)
+        start = max(0.0, (gap - L - 2.0 * margin) / highest)
         counts_from[reg.limit] = min(counts_from.get(reg.limit, math.inf), start)
 
     def terms(dt: float) -> tuple[float, float, float]:
@@ -653,21 +656,22 @@ def discrete_time_bounds(sc: "Scenario") -> dict:
         return (person, accel, speed) if person >= wall * turn / 2.0 else (wall * turn / 2.0, 0.0, wall)
 
     drift, accel, speed = terms(sc.dt)
+    source = "people" if drift == person and any_obstacle else "wall"
     # the largest dt that passes: the drift is a step function of dt, constant between the
     # steps where another region starts to count, and the step error drift dt^2 grows with dt
     dt_max = min(1.0 / g for g in gains.values())
     edges = sorted({0.0, *counts_from.values()})
     for lo, hi in zip(edges, edges[1:] + [math.inf]):
         d = terms(lo)[0]
-        fits = math.sqrt(f.obstacle_margin / d) if d > 0.0 else math.inf
+        fits = math.sqrt(margin / d) if d > 0.0 else math.inf
         if fits < lo:
             break
-        passes = min(fits, hi)
+        passes = fits if fits < hi else math.nextafter(hi, 0.0)  # from hi on the next region counts
         if fits < hi:
             break
     dt_max = min(dt_max, passes)
     return {"gains": gains, "obstacle_accel": accel, "robot_speed": speed, "robot_turn": turn,
-            "step_error": drift * sc.dt**2, "dt_max": dt_max}
+            "step_error": drift * sc.dt**2, "dt_max": dt_max, "drift_source": source}
 
 
 def _check_dt_against_margins(sc: "Scenario") -> None:
@@ -696,16 +700,40 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
         if k * sc.dt > 1.0:
             raise ValueError(
                 f"field 'dt' = {sc.dt} s is too large for field '{name}' = {k} 1/s: the discrete-time CBF "
-                f"step needs {name.split('.')[1]} * dt <= 1; use dt <= {1.0 / k:.4g} s or lower the gain"
+                f"step needs {name.split('.')[1]} * dt <= 1; use dt <= {_down(1.0 / k)} s or lower the gain"
             )
-    if bounds["step_error"] > sc.filter.obstacle_margin:
+    margin = sc.filter.obstacle_margin
+    if bounds["step_error"] > margin:
+        # the margin that passes: a larger margin brings more of the fast zones within reach
+        # of a wall, so its drift grows with it (a step function: a few rounds)
         need = bounds["step_error"]
+        while discrete_time_bounds(sc, need)["step_error"] > need:
+            need = discrete_time_bounds(sc, need)["step_error"]
+        if bounds["drift_source"] == "people":
+            terms = (f"(person accel {bounds['obstacle_accel']:.3g} m/s^2 + robot speed {bounds['robot_speed']:.3g} "
+                     f"m/s * turn rate {bounds['robot_turn']:.3g} rad/s) * dt^2 / 2")
+        else:
+            terms = (f"robot speed {bounds['robot_speed']:.3g} m/s * turn rate {bounds['robot_turn']:.3g} rad/s "
+                     f"* dt^2 / 2, the arc of a turning robot near a wall")
+        fix = (f"use dt <= {_down(bounds['dt_max'])} s or raise" if bounds["dt_max"] > 0.0 else
+               "no dt passes with this margin (the held step's arc always bends): raise")
         raise ValueError(
-            f"field 'dt' = {sc.dt} s is too large for field 'filter.obstacle_margin' = {sc.filter.obstacle_margin} m: "
-            f"one step can drift {need:.4g} m past an obstacle's or a wall's CBF ((person accel {bounds['obstacle_accel']:.3g} m/s^2 "
-            f"+ robot speed {bounds['robot_speed']:.3g} m/s * turn rate {bounds['robot_turn']:.3g} rad/s) * dt^2 / 2); "
-            f"use dt <= {bounds['dt_max']:.4g} s or raise 'filter.obstacle_margin' to >= {need:.4g} m"
+            f"field 'dt' = {sc.dt} s is too large for field 'filter.obstacle_margin' = {margin} m: one step can "
+            f"drift {bounds['step_error']:.4g} m past an obstacle's or a wall's CBF ({terms}); {fix} "
+            f"'filter.obstacle_margin' to >= {_up(need)} m"
         )
+
+
+def _down(value: float) -> str:
+    """``value`` > 0 to 4 significant digits, rounded down (a limit that still passes)."""
+    scale = 10.0 ** (math.floor(math.log10(value)) - 3)
+    return f"{math.floor(value / scale * (1 - 1e-12)) * scale:.4g}"
+
+
+def _up(value: float) -> str:
+    """``value`` > 0 to 4 significant digits, rounded up (a minimum that passes)."""
+    scale = 10.0 ** (math.floor(math.log10(value)) - 3)
+    return f"{math.ceil(value / scale * (1 + 1e-12)) * scale:.4g}"
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -167,7 +167,7 @@ def test_raising_the_margin_admits_the_larger_dt():
 @pytest.mark.parametrize("gain", ["k_alpha", "k_obstacle", "k_wall"])
 def test_gain_times_dt_above_one_is_rejected(gain):
     msg = broken(lambda d: d["filter"].__setitem__(gain, 150.0))  # 150 * 0.01 = 1.5 > 1
-    assert "field 'dt' = 0.01 s" in msg and f"filter.{gain}" in msg and "dt <= 0.006667 s" in msg
+    assert "field 'dt' = 0.01 s" in msg and f"filter.{gain}" in msg and "dt <= 0.006666 s" in msg
 
 
 def test_random_placement_uses_its_bounds():
@@ -285,3 +285,29 @@ def test_an_unknown_key_names_the_closest_allowed_one(path, hint):
     if hint == "(allowed: ":  # the list is the robot section's own fields, exactly
         listed = message.split("(allowed: ")[1].split(")")[0].split(", ")
         assert set(listed) == set(sg.Scenario.model_fields["robot"].annotation.model_fields)
+
+
+def test_the_dt_rules_hints_pass_when_followed(station):
+    """The limits the message gives pass when used: dt_max itself (the corridor starts to
+    count at 0.7 / 3 s, so just below it), and the margin it asks for even where raising
+    the margin brings the corridor (moved to y >= 0.85 m) within reach of the wall."""
+    b = discrete_time_bounds(station)
+    assert sg.Scenario.model_validate(station.model_dump() | {"dt": b["dt_max"]}).dt == b["dt_max"]  # re-validated
+    data = copy.deepcopy(BASE)
+    data["dt"], data["filter"]["obstacle_margin"] = 0.2, 0.02
+    data["zones"]["regions"][0]["polygon"] = [[8.0, 0.85], [32.0, 0.85], [32.0, 4.0], [8.0, 4.0]]
+    msg = broken(lambda d: d.update(data))
+    need = float(msg.split("'filter.obstacle_margin' to >= ")[1].split(" m")[0])
+    data["filter"]["obstacle_margin"] = need
+    assert sg.Scenario.from_dict(data).filter.obstacle_margin == need
+    dt_max = float(msg.split("use dt <= ")[1].split(" s")[0])
+    data["dt"], data["filter"]["obstacle_margin"] = dt_max, 0.02
+    assert sg.Scenario.from_dict(data).dt == dt_max
+
+
+def test_a_zero_margin_admits_no_dt():
+    """The arc of a turning robot bends at every dt: with margin 0 no dt passes, and the
+    message says so rather than 'use dt <= 0'."""
+    msg = broken(lambda d: d["filter"].__setitem__("obstacle_margin", 0.0))
+    assert "no dt passes with this margin" in msg and "dt <= 0 s" not in msg
+    assert "'filter.obstacle_margin' to >= " in msg
