@@ -102,6 +102,8 @@ class OmniRobot:
 
 def _heading(theta) -> np.ndarray:
     """A heading (a real number, rad) as the (1,) array of the batch functions."""
+    if isinstance(theta, np.ndarray) and theta.ndim == 0 and theta.dtype.kind in "iuf":
+        theta = theta.item()
     if isinstance(theta, bool) or not isinstance(theta, (int, float, np.integer, np.floating)):
         raise ValueError(f"theta must be one heading in rad (a real number), got {type(theta).__name__} "
                          f"{theta!r:.60} (the batch functions of stlcbf_gym.core.robot take arrays)")

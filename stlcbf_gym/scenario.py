@@ -424,10 +424,12 @@ class Scenario(_Model):
             )
         L = self.robot.body_radius
         for name, p in self.places.items():
-            if not self.map.contains(p, margin=L):
+            keep = L + self.filter.obstacle_margin  # the walls keep the obstacles' margin
+            if not self.map.contains(p, margin=keep):
                 raise ValueError(
-                    f"field 'places.{name}' = {list(p)} lies outside the map x in [{self.map.x.low + L}, "
-                    f"{self.map.x.high - L}], y in [{self.map.y.low + L}, {self.map.y.high - L}] (map less body radius)"
+                    f"field 'places.{name}' = {list(p)} lies outside the map x in [{self.map.x.low + keep:.4g}, "
+                    f"{self.map.x.high - keep:.4g}], y in [{self.map.y.low + keep:.4g}, {self.map.y.high - keep:.4g}] "
+                    f"(map less body radius and filter.obstacle_margin: the robot keeps that far from the walls)"
                 )
         start, half = self.places[self.robot.start_place], self.robot.start_perturbation
         room = min(start[0] - self.map.x.low, self.map.x.high - start[0],

@@ -234,3 +234,8 @@ def test_robot_maps_name_bad_arguments(call, words):
     with pytest.raises(ValueError) as err:
         call(OmniRobot())
     assert words in str(err.value)
+
+
+def test_a_numpy_scalar_heading_is_a_heading():
+    robot = OmniRobot()
+    np.testing.assert_array_equal(robot.twist(np.array(0.3), [1.0, 2.0, 3.0]), robot.twist(0.3, [1.0, 2.0, 3.0]))

@@ -139,3 +139,10 @@ def test_zero_tolerance_is_rejected_with_the_field_named():
     data["formula"] = "F[0,10](dist(goal) <= 0)"
     with pytest.raises(sg.ScenarioError, match=r"field 'formula'.*eps.*> 0"):
         sg.Scenario.from_dict(data)
+
+
+def test_a_place_in_the_walls_margin_is_outside():
+    """The walls keep L + filter.obstacle_margin = 0.25 m: a place 0.22 m from the south
+    wall could only be reached by crossing that band (review)."""
+    msg = broken(lambda d: d["places"].__setitem__("corridor", [20.0, 0.22]))
+    assert "field 'places.corridor' = [20.0, 0.22] lies outside the map" in msg and "y in [0.25," in msg

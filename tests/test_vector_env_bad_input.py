@@ -49,6 +49,8 @@ def test_numpy_seeds_and_none_entries_are_seeds(venv):
     np.testing.assert_array_equal(a, b)
     c, _ = venv.reset(seed=[np.int64(3), None])
     np.testing.assert_array_equal(c[0], a[0])
+    d, _ = venv.reset(seed=np.array(3))  # a 0-d array: the int seed 3, sub-env i gets 3 + i
+    np.testing.assert_array_equal(d, a)
 
 
 @pytest.mark.parametrize("actions, words", [

@@ -169,9 +169,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error(f"--shield-device {args.shield_device} is the vector shield's (--num-envs > 1, shielded); "
                      f"got --num-envs {args.num_envs}{'' if args.shield else ' with --no-shield'}")
     if args.shield_device == "cuda":
-        import torch
+        from ..core.shield import torch_device
 
-        if not torch.cuda.is_available():
+        try:  # as the workers will (a fork-safe check: no CUDA context in this process)
+            torch_device("cuda")
+        except ValueError:
             parser.error("--shield-device cuda needs a CUDA GPU, and torch sees none here (use numpy or cpu)")
     if args.controller == "ppo" and args.model is None:
         parser.error("--controller ppo needs --model PATH (a stable-baselines3 PPO zip)")

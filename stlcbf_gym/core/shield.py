@@ -85,7 +85,7 @@ class BatchShield:
         self.n, self.mode, self.dt = world.n, mode, scenario.dt
         self.device = None
         if device is not None:
-            self.device, self._torch = _torch_device(device)
+            self.device, self._torch = torch_device(device)
         self.robot, self.params, self.world, self.mission = tpl.robot, tpl.params, world, mission
         p = self.params
         self.barrier = BatchBarrier(mission, mode, p.eta, p.b0, p.P_i, p.P_r, p.P_c_floor)
@@ -285,12 +285,17 @@ class BatchShield:
                                             for field in dataclasses.fields(result)))
 
 
-def _torch_device(device):
+def torch_device(device):
     """``(torch.device, torch)`` for a device name (``"cpu"``, ``"cuda"``, ``"cuda:1"``) or a
     ``torch.device``; ``ValueError`` naming ``device`` for anything else, or for a CUDA
     device this machine does not have (found here, not at the first step)."""
+    import os
+
     import torch  # only with a torch device
 
+    # NVML's count, not the CUDA runtime's: a CUDA context made here would not survive the
+    # fork of a process pool's workers (torch.cuda.is_available's note)
+    os.environ.setdefault("PYTORCH_NVML_BASED_CUDA_CHECK", "1")
     if not isinstance(device, (str, torch.device)):
         raise ValueError(f"device must be None (numpy), a torch device name such as 'cpu' or 'cuda', or a "
                          f"torch.device, got {device!r:.80}")

@@ -141,6 +141,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
         ``VectorEnv.reset``); a list or None leaves it as it is (as ``SyncVectorEnv``, whose
         seeds go to the sub-envs only)."""
         n = self.num_envs
+        if isinstance(seed, np.ndarray) and seed.ndim == 0:  # a numpy scalar as an array
+            seed = seed.item()
         if seed is None:
             seeds = [None] * n
         elif _is_seed(seed):
