@@ -6,7 +6,7 @@ from qp_helpers import (TOL, assert_kkt, contradictory_batch, random_batch, refe
                         solve_with_a_bad_argument)
 
 from stlcbf_gym.shield.active_set import (
-    INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, factor, solve, solve_batch, solve_factored,
+    INFEASIBLE, MAX_ITER, NO_BOUND, SOLVED, STATUS_NAMES, factor, solve, solve_batch, solve_factored, start_from_active,
 )
 
 
@@ -295,6 +295,79 @@ def test_a_start_that_breaks_the_promise_starts_cold(compiled):
     assert kept.iterations[1] == 0 and cold.iterations[1] == 1  # f_0 = +1, f_1 inside: the start was kept
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_each_problem_starts_from_its_own_start_then_the_fallback_then_cold(compiled):
+    """The hand problem above with per-problem starts (N, 2), -1 for none, and the
+    fallback x_1 >= 0 (constraint 1, multiplier f_1 there). Cold, from x = -f: 0, 1, 1
+    and 2 iterations (rows violated at -f). Problem 0's own start breaks (multiplier -1)
+    and so does the fallback (-0.5): cold (kept, either would end at x_0 or x_1 = 0);
+    problem 1's own start holds: no iteration; problem 2 has none and the fallback breaks
+    (-3): cold; problem 3's own start is dependent, the fallback holds (2): one iteration."""
+    H = np.eye(2)
+    f = np.array([[-1.0, -0.5], [1.0, -0.5], [-1.0, -3.0], [1.0, 2.0]])
+    A = np.broadcast_to(np.eye(2), (4, 2, 2))
+    lo, hi = np.zeros((4, 2)), np.array([[NO_BOUND, 1.0]] * 4)
+    want = np.column_stack([np.maximum(-f[:, 0], 0.0), np.clip(-f[:, 1], 0.0, 1.0)])
+    start = np.array([[0, -1], [-1, 0], [-1, -1], [1, 3]])
+    result = solve_batch(H, f, A, lo, hi, start=start, fallback=np.array([1]), compiled=compiled)
+    cold = solve_batch(H, f, A, lo, hi, compiled=compiled)
+    assert np.all(result.status == SOLVED)
+    np.testing.assert_allclose(result.x, want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(cold.iterations, [0, 1, 1, 2])
+    np.testing.assert_array_equal(result.iterations, [0, 0, 1, 1])
+
+
+@pytest.mark.parametrize("start, fallback, message", [
+    (np.array([[0, 0], [1, -1]]), None, "start must be distinct"),
+    (np.array([[0], [10]]), None, r"integers in \[0, 10\)"),
+    (np.array([[0], [-2]]), None, "start must be distinct"),
+    (np.array([[0], [1], [2]]), None, r"\(N, k\) = \(2, k\)"),
+    (np.full((2, 4), -1), None, r"at most n = 3 constraints"),
+    (None, np.array([[0], [1]]), r"fallback must be distinct one-sided constraints \(k,\)"),
+    (None, np.array([-1]), "fallback must be distinct"),
+    (None, np.array([9]), "fallback names a constraint whose bound is absent"),
+])
+def test_a_bad_per_problem_start_or_fallback_is_named(start, fallback, message):
+    hi = np.ones((2, 5))
+    hi[:, 4] = NO_BOUND
+    for compiled in (False, True):
+        with pytest.raises(ValueError, match=message):
+            solve_batch(np.eye(3), np.zeros((2, 3)), np.zeros((2, 5, 3)), np.zeros((2, 5)), hi, start=start,
+                        fallback=fallback, compiled=compiled)
+
+
+def test_start_from_active_lists_each_problems_sides_in_row_order():
+    """By hand: m = 3 rows; +1 is row j's lower side (j), -1 its upper side (3 + j)."""
+    active = np.array([[1, 0, -1], [0, 0, 0], [-1, 1, 0]], dtype=np.int8)
+    np.testing.assert_array_equal(start_from_active(active, 3), [[0, 5, -1], [-1, -1, -1], [3, 1, -1]])
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_warm_start_from_a_neighbouring_solve_gives_the_same_minimiser(compiled):
+    """The emergency shape, each problem started from the active set of the same problem
+    with a perturbed reference (a robot's previous step), the slacks' bounds as fallback:
+    the cold start's minimiser and active set, quadprog's answer and the KKT conditions,
+    in fewer iterations than from the fallback; from its own final set, no iteration."""
+    rng = np.random.default_rng(12)
+    H, f, A, lo, hi = emergency_batch(rng)
+    n, k = A.shape[2], 30
+    bounds = np.arange(A.shape[1] - k, A.shape[1])
+    cold = solve_batch(H, f, A, lo, hi, compiled=compiled)
+    own = solve_batch(H, f, A, lo, hi, compiled=compiled, start=start_from_active(cold.active, n), fallback=bounds)
+    assert np.all(own.iterations == 0)
+    np.testing.assert_allclose(own.x, cold.x, rtol=0, atol=1e-9)
+    previous = solve_batch(H, f + 0.05 * rng.normal(size=f.shape), A, lo, hi, compiled=compiled, start=bounds)
+    warm = solve_batch(H, f, A, lo, hi, compiled=compiled, start=start_from_active(previous.active, n),
+                       fallback=bounds)
+    from_bounds = solve_batch(H, f, A, lo, hi, compiled=compiled, start=bounds)
+    assert np.all(warm.status == SOLVED)
+    np.testing.assert_allclose(warm.x, cold.x, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(warm.active, cold.active)
+    assert warm.iterations.sum() < from_bounds.iterations.sum() / 2
+    assert_matches_reference(H, f, A, lo, hi, warm)
+    assert_kkt(H, f, A, lo, hi, warm)
+
+
 def test_an_empty_start_is_the_cold_start():
     rng = np.random.default_rng(2)
     H, f, A, lo, hi = random_batch(rng, 10, 3, 12)
@@ -361,7 +434,8 @@ def emergency_batch(rng, N=30, k=30, m_z=40):
 
 
 @pytest.mark.parametrize("kind", ["random 3x46", "random 6x52", "random 10x5", "per-problem H", "no rows",
-                                  "emergency", "emergency from its slack bounds", "contradictory"])
+                                  "emergency", "emergency from its slack bounds", "emergency from a neighbour's set",
+                                  "contradictory"])
 def test_compiled_kernel_gives_the_array_codes_answers(kind):
     """solve_batch(compiled=True) (the shield's slack rungs) against the array code: the same
     status; where solved the same iterations, x to 1e-9, objectives to 1e-9 relative, the same active sets and
@@ -379,8 +453,14 @@ def test_compiled_kernel_gives_the_array_codes_answers(kind):
     else:
         H, f, A, lo, hi = contradictory_batch(rng)
     start = np.arange(A.shape[1] - 30, A.shape[1]) if kind.endswith("slack bounds") else None  # its 30 s >= 0
-    array = solve_batch(H, f, A, lo, hi, start=start)
-    kernel = solve_batch(H, f, A, lo, hi, compiled=True, start=start)
+    fallback = None
+    if kind.endswith("set"):  # each problem from a perturbed one's active set, a third of them emptied
+        fallback = np.arange(A.shape[1] - 30, A.shape[1])
+        previous = solve_batch(H, f + 0.05 * rng.normal(size=f.shape), A, lo, hi, start=fallback)
+        start = start_from_active(previous.active, A.shape[2])
+        start[::3] = -1
+    array = solve_batch(H, f, A, lo, hi, start=start, fallback=fallback)
+    kernel = solve_batch(H, f, A, lo, hi, compiled=True, start=start, fallback=fallback)
     np.testing.assert_array_equal(kernel.status, array.status)
     assert kernel.status.dtype == np.int8 and kernel.active.dtype == np.int8
     ok = array.status == SOLVED  # (an infeasible problem's path to its verdict may differ by rounding)

@@ -4,6 +4,7 @@ compiled loops, against the definitions written as array expressions (SlackQP's 
 import numpy as np
 
 from stlcbf_gym.core.shield import _slack_row_violation, _with_slacks
+from stlcbf_gym.shield.active_set import SOLVED
 from stlcbf_gym.shield.constraints import NO_BOUND
 
 
@@ -55,3 +56,55 @@ def test_slack_row_violation_is_the_definition():
     _slack_row_violation(np.ones((1, 1, 3)), -np.ones((1, 1)), np.ones((1, 1)), np.ones((1, 1)), inside, 0.0,
                          np.ones(1), out)
     assert out[0] == 0.0
+
+
+def test_slack_rungs_from_each_robots_last_set_give_the_answer_from_the_slack_bounds():
+    """The shield's slack rungs start from each robot's active set of its last solve of
+    that QP (its fallback the slacks' bounds, as the single filter starts). On the
+    randomised station, nominal, rung 2's answers of a step taken from those sets are the
+    ones solved afresh from the slacks' bounds (to rounding), and that step's iterations
+    are fewer; solved again from the sets the step left, no iteration is needed. The
+    emergency rung likewise, on robots put inside an obstacle."""
+    from stlcbf_gym import CONFIG_DIR
+    from stlcbf_gym.envs.vector import StationVectorEnv
+
+    n = 256
+    venv = StationVectorEnv(n, CONFIG_DIR / "train_station_random.yaml", shield="adaptive")
+    venv.reset(seed=0)
+    shield = venv.filter
+    relaxed = shield.template.qp_stl_relaxed
+    hard = shield.rows.speed.start
+    had_start = np.zeros(n, dtype=bool)
+    for _ in range(400):
+        had_start = np.any(shield._slack_start[relaxed] >= 0, axis=1)
+        report = venv.step(np.zeros((n, 3)))[4]["safety_filter"]
+        warm = np.nonzero((report["ladder"] == 2) & ~report["escaping"] & had_start)[0]
+        if warm.size >= 3:
+            break
+    assert warm.size >= 3, "no robot stayed on rung 2 for two steps"
+    u_ref, iterations = report["u_ref"], report["solver_iterations"][warm]
+    for from_sets in (False, True):
+        if not from_sets:
+            shield._slack_start[relaxed][warm] = -1
+        u, status, its = np.zeros((n, 3)), np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.int64)
+        assert shield._rung(relaxed, warm, u_ref, u, status, its, hard).size == 0
+        np.testing.assert_allclose(u[warm], report["u_safe"][warm], rtol=0, atol=1e-9)
+        if from_sets:
+            assert np.all(its[warm] == 0)
+        else:
+            assert iterations.sum() < its[warm].sum()
+
+    emergency = shield.template.qp_emergency
+    state, t = venv.state.copy(), venv.time
+    pos, _, radii = venv.world.obstacles(t)
+    some = np.arange(0, n, 50)
+    state[some, :2] = pos[some, 0] + 0.5 * radii[some, 0, None] * np.array([1.0, 0.0])  # half way out from a centre
+    shield._slack_start[emergency][:] = -1
+    answers = []
+    for _ in range(2):
+        u, report = shield(state, t, np.zeros((n, 3)), np.zeros_like(venv._activated))
+        assert np.all(report["ladder"][some] == 3) and np.all(report["solver_status"][some] == SOLVED)
+        answers.append((u[some], report["solver_iterations"][some]))
+    # rad/s: the rounding of two paths to one minimiser, through the heavy slack weights
+    np.testing.assert_allclose(answers[1][0], answers[0][0], rtol=0, atol=1e-9)
+    assert np.all(answers[0][1] > 0) and np.all(answers[1][1] == 0)

@@ -22,9 +22,14 @@ from one step to the next the active set seldom changes, so most QPs are solved 
 check of that start alone (zero iterations), where the cold start adds each active row
 in turn. The answer is the same (the QP's unique minimiser, to the solver's tolerance:
 ``solve_batch3``), only the iterations differ; a start that is not dual feasible there,
-or whose normals are nearly dependent, is dropped for the cold start. The single
-filter's exact solver starts cold at every step, so ``solver_iterations`` is not
-compared between the two paths.
+or whose normals are nearly dependent, is dropped for the cold start. The slack rungs
+start likewise from the robot's active set of its last solve of that rung's QP
+(``solve_batch``'s per-problem ``start``), and where there is none, or it breaks the
+promise, from the slacks' bounds ``s >= 0`` (its ``fallback``), then cold: a robot on
+rung 2 or 3 tends to stay there for a stretch of steps (the paper's station: deadlines
+that press, a robot that must squeeze past a person). The single filter's exact solver
+starts cold at every step (its slack QPs from the slacks' bounds), so
+``solver_iterations`` is not compared between the two paths.
 """
 from __future__ import annotations
 
@@ -100,6 +105,9 @@ class BatchShield:
         self._has_F = np.array([task.kind == "F" for task in mission.tasks])
         # the slack rungs' metrics, checked and factored once (their QPs are built here, every step)
         self._slack_factors = {qp: active_set.factor(qp.certifier._H) for qp in (tpl.qp_stl_relaxed, tpl.qp_emergency)}
+        # the slack rungs' warm starts: each robot's active set of its last solve of that QP
+        # (N, 3 + n_s), one-sided constraints of its 2 (m + n_s) (int16: a robot's bytes count)
+        self._slack_start = {qp: np.full((self.n, 3 + qp.n_s), -1, dtype=np.int16) for qp in self._slack_factors}
         self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
         # the plain rungs' warm start: each robot's active set of its last plain solve (N, 3)
         self._start = np.full((self.n, 3), -1, dtype=np.int64)
@@ -112,6 +120,8 @@ class BatchShield:
         self.barrier.reset(index)
         self._last_v_max[index] = np.nan
         self._start[index] = -1
+        for start in self._slack_start.values():
+            start[index] = -1
         self.stall.reset(index)
         radii = self.world.obstacles(np.zeros(self.n))[2]
         self._keep_out2 = (self.robot.body_radius + radii + self.params.obstacle_margin) ** 2
@@ -248,8 +258,8 @@ class BatchShield:
         if qp.n_s:
             H, L_inv = self._slack_factors[qp]
             _slack_rung(*common, qp._q[3:], qp._S_rows, L_inv[None], H[None], active_set.TOL,
-                        4 * (3 + qp.n_s + rows.m + qp.n_s), qp.slack_bounds, p.feasibility_tol, u, status,
-                        iterations, failed)
+                        4 * (3 + qp.n_s + rows.m + qp.n_s), self._slack_start[qp], qp.slack_bounds,
+                        p.feasibility_tol, u, status, iterations, failed)
         else:
             _plain_rung(*common, *self._plain_factor, active_set3.TOL, active_set3.max_iterations(rows.m),
                         p.feasibility_tol, self._start, u, status, iterations, failed)
@@ -425,16 +435,19 @@ def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
 
 @numba.njit(cache=True, nogil=True)
 def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
-                stl, q_slack, S_rows, L_inv, H, tol, max_iter, slack_bounds, feasibility_tol, u, status, iterations,
-                failed):
+                stl, q_slack, S_rows, L_inv, H, tol, max_iter, start, slack_bounds, feasibility_tol, u, status,
+                iterations, failed):
     """A slack rung for robots ``sub`` (k,): :data:`BLOCK` robots at a time, their
     tightened rows in z formed (:func:`_gather_qp_rows`; with ``stl_off`` row ``stl``
     unbounded), extended by the slacks (:func:`_with_slacks`: S_rows (m, n_s), their
     linear costs ``q_slack`` (n_s,)), solved by the general active-set kernel (H, L_inv
-    (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter; from the
-    slacks' bounds ``slack_bounds`` (n_s,) active, ``SlackQP.slack_bounds``) and checked
-    against the rows and the rung's own slack rows (:func:`_slack_row_violation`,
-    :func:`_accept`). Writes u, status, iterations (N, ...) and ``failed`` (k,) bool."""
+    (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter; from
+    ``start[r]`` (N, n_x) ints, robot r's active set of its last solve of this QP, -1 for
+    none, else from the slacks' bounds ``slack_bounds`` (n_s,) active,
+    ``SlackQP.slack_bounds``) and checked against the rows and the rung's own slack rows
+    (:func:`_slack_row_violation`, :func:`_accept`). Writes u, status, iterations (N, ...),
+    ``failed`` (k,) bool and ``start``: robot r's active set where it was solved, none
+    (-1) where not."""
     m, n_s = A.shape[1], S_rows.shape[1]
     n_x, m_x = 3 + n_s, m + n_s
     Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
@@ -443,8 +456,9 @@ def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
     block_status, block_iterations = np.empty(BLOCK, dtype=np.int8), np.empty(BLOCK, dtype=np.int64)
     active, inside = np.empty((BLOCK, m_x), dtype=np.int8), np.zeros(BLOCK, dtype=np.bool_)
     x_checked, own = np.empty((BLOCK, n_x)), np.empty(BLOCK)
-    for start in range(0, sub.shape[0], BLOCK):
-        block = sub[start:start + BLOCK]
+    block_start = np.empty((BLOCK, n_x), dtype=np.int64)
+    for first in range(0, sub.shape[0], BLOCK):
+        block = sub[first:first + BLOCK]
         k = _gather_qp_rows(A, lower, upper, block, scaled, u_max, A_fixed, tight, row_scale, False, u_ref, two_Q,
                             checked_from, Az, lo, hi, f, inside)
         if stl_off:
@@ -453,13 +467,14 @@ def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
         for i in range(k):
             f_x[i, :3] = f[i]
             f_x[i, 3:] = q_slack
+            block_start[i] = start[block[i]]
         x[:k] = np.nan
         block_status[:k] = MAX_ITER
         block_iterations[:k] = 0
         y[:k] = np.nan
         active[:k] = 0
-        general_kernel(L_inv, H, f_x[:k], A_x[:k], lo_x[:k], hi_x[:k], tol, max_iter, slack_bounds, x[:k],
-                       block_status[:k], block_iterations[:k], obj[:k], y[:k], active[:k])
+        general_kernel(L_inv, H, f_x[:k], A_x[:k], lo_x[:k], hi_x[:k], tol, max_iter, block_start[:k], slack_bounds,
+                       x[:k], block_status[:k], block_iterations[:k], obj[:k], y[:k], active[:k])
         for i in range(k):  # the candidate the slack rows are checked at: 0 unless solved and finite
             usable = block_status[i] == SOLVED
             for c in range(n_x):
@@ -468,7 +483,10 @@ def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
                 x_checked[i, c] = x[i, c] if usable else 0.0
         _slack_row_violation(Az[:k], lo[:k], hi[:k], S_rows, x_checked[:k], tight, row_scale, own[:k])
         _accept(x[:k], block_status[:k] == SOLVED, block_status[:k], block_iterations[:k], block, u_max, A, lower,
-                upper, checked_from, own[:k], feasibility_tol, u, status, iterations, failed[start:start + k])
+                upper, checked_from, own[:k], feasibility_tol, u, status, iterations, failed[first:first + k])
+        start_of(active[:k], block_start[:k])  # all -1 where not solved: its active is 0
+        for i in range(k):
+            start[block[i]] = block_start[i]
 
 
 @numba.njit(cache=True, nogil=True)

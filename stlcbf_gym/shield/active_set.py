@@ -106,7 +106,7 @@ def solve(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None) -> 
 
 
 def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = None,
-                compiled: bool = False, start=None) -> ActiveSetResult:
+                compiled: bool = False, start=None, fallback=None) -> ActiveSetResult:
     """Solve N problems ``min 1/2 x'Hx + f'x  s.t.  lo <= A x <= hi``.
 
     Args:
@@ -121,16 +121,20 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
         compiled: solve with the compiled kernel (:mod:`~stlcbf_gym.shield.active_set_numba`,
             the same steps one problem at a time: far less per call on a few problems) instead
             of this array code (the default, as the single filter has always solved).
-        start: one-sided constraints (k,) active from the start, shared by all problems:
-            ``j`` is ``A_j x >= lo_j``, ``m + j`` is ``A_j x <= hi_j`` (their bounds
-            present). The caller vouches that their normals are independent and that the
-            minimiser on them as equalities is dual feasible (multipliers >= 0), e.g. the
-            bounds ``s >= 0`` of slacks whose cost rises at 0: the solve then starts
-            there, without the iterations that would add them one at a time (a slack that
-            ends positive costs one to drop its bound again). A problem whose start breaks
-            the promise (a multiplier < 0, dependent normals, or a row that contradicts
-            itself, ``lo - hi > tol``) starts cold instead.
-            Default: none (the unconstrained minimiser).
+        start: one-sided constraints active from the start: ``j`` is ``A_j x >= lo_j``,
+            ``m + j`` is ``A_j x <= hi_j``. Either (k,), shared by all problems, their
+            bounds present, or (N, k), each problem's own (entries -1: none; e.g. the
+            active set of its last solve, :func:`start_from_active`). The caller vouches
+            that their normals are independent and that the minimiser on them as
+            equalities is dual feasible (multipliers >= 0), e.g. the bounds ``s >= 0`` of
+            slacks whose cost rises at 0: the solve then starts there, without the
+            iterations that would add them one at a time (a slack that ends positive costs
+            one to drop its bound again). A problem whose start is empty, or breaks the
+            promise (a multiplier < 0, dependent normals, a bound absent, or a row that
+            contradicts itself, ``lo - hi > tol``), starts from ``fallback`` instead, and
+            where that breaks it too, cold. Default: none (the unconstrained minimiser).
+        fallback: one-sided constraints (k',), shared, their bounds present: where a
+            problem's ``start`` is empty or breaks the promise. Default: none.
 
     Returns:
         :class:`ActiveSetResult`. Each problem's answer is the one it gets alone.
@@ -145,9 +149,10 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
         raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
 
     start = _checked_start(start, lo, hi, n)
+    fallback = _checked_start(fallback, lo, hi, n, name="fallback")
     L_inv = _inverse_cholesky(H)                                  # (n, n) or (N, n, n)
     if compiled:
-        return solve_factored((H, L_inv), f, A, lo, hi, tol, max_iter, start)
+        return solve_factored((H, L_inv), f, A, lo, hi, tol, max_iter, start, fallback)
     L_inv_t = np.swapaxes(L_inv, -1, -2)
     # (N, m, n): the rows in x~ = L' x (one (N m, n) product for a shared H: numpy's
     # broadcast matmul over a stack is ~7x slower)
@@ -173,15 +178,21 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     ids = np.arange(N) if m else np.arange(0)
     data = (A_t, b, present, inv_scale, ROUNDING * norm, x0)
     act = np.full((N, n), -1)          # active constraints, in leading slots, -1 = empty
-    act[:, : start.size] = start
+    if m:
+        own = np.broadcast_to(start, (N, start.shape[-1]))
+        act[:, : own.shape[1]] = np.take_along_axis(own, np.argsort(own < 0, axis=1, kind="stable"), axis=1)
+        on_fallback = ~np.any(act >= 0, axis=1)
+        act[on_fallback, : fallback.size] = fallback
+        # a start that is not what the caller vouched for is dropped: the fallback, then the cold start
+        broken = _breaks_promise(act, A_t, b, present, x0, tol)
+        act[broken] = -1
+        retry = np.nonzero(broken & ~on_fallback)[0]
+        act[retry, : fallback.size] = fallback
+        act[retry[_breaks_promise(act[retry], A_t[retry], b[retry], present[retry], x0[retry], tol)]] = -1
     u = np.zeros((N, n))               # their multipliers (the start's: the first iteration's)
     in_set = np.zeros((N, 2 * m), dtype=bool)
-    in_set[:, start] = True
-    if start.size:  # a start that is not what the caller vouched for is dropped: the cold start
-        other = (start + m) % (2 * m)  # a start row that contradicts itself (its other side is never scanned)
-        contradicts = np.any(present[:, start] & present[:, other] & (b[:, start] + b[:, other] > tol), axis=1)
-        cold = ~_dual_feasible(A_t, act, b, x0) | contradicts
-        act[cold], in_set[cold] = -1, False
+    filled = np.nonzero(act >= 0)
+    in_set[filled[0], act[filled]] = True
     p = np.full(N, -1)                 # the constraint being added, -1 = none
     u_p = np.zeros(N)                  # its multiplier so far
     its = np.zeros(N, dtype=np.int64)
@@ -295,45 +306,65 @@ def factor(H) -> tuple[np.ndarray, np.ndarray]:
 
 def solve_factored(factor: tuple[np.ndarray, np.ndarray], f: np.ndarray, A: np.ndarray, lo: np.ndarray,
                    hi: np.ndarray, tol: float = TOL, max_iter: int | None = None,
-                   start: np.ndarray | None = None) -> ActiveSetResult:
+                   start: np.ndarray | None = None, fallback: np.ndarray | None = None) -> ActiveSetResult:
     """:func:`solve_batch` by the compiled kernel, without its input checks: for a caller
     that builds the problems itself and vouches for them, where the checks would cost
     more than the few solves (:func:`solve_batch` after its checks).
 
     factor: :func:`factor`'s, for H (n, n) or (N, n, n). f (N, n), A (N, m, n) finite
     float64; lo, hi (N, m) float64 without NaN. tol > 0; max_iter default ``4 (n + m)``;
-    start (k,) int64 as :func:`solve_batch`'s (default none).
+    start (k,) or (N, k) and fallback (k',) int64 as :func:`solve_batch`'s (default none).
     """
     from . import active_set_numba  # numba compiles on first use
 
     H, L_inv = factor
     n, m = A.shape[2], A.shape[1]
+    start = NO_START if start is None else start
     return ActiveSetResult(*active_set_numba.solve(L_inv, H, f, A, lo, hi, tol,
                                                    4 * (n + m) if max_iter is None else max_iter,
-                                                   NO_START if start is None else start))
+                                                   np.ascontiguousarray(start[None] if start.ndim == 1 else start),
+                                                   NO_START if fallback is None else fallback))
 
 
 #: :func:`solve_factored`'s default ``start``: none.
 NO_START = np.zeros(0, dtype=np.int64)
 
 
-def _checked_start(start, lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
-    """``start`` as an int64 array (k,) of distinct one-sided constraints of the rows lo,
-    hi (N, m), each bound present in every problem, k <= n; or a ``ValueError`` that
-    names it."""
+def start_from_active(active: np.ndarray, n: int) -> np.ndarray:
+    """Each problem's active set as a ``start`` (N, n) int64 for its next solve: the
+    one-sided constraints of ``ActiveSetResult.active`` (N, m) int8 (+1: ``j``, the
+    lower bound; -1: ``m + j``, the upper), in row order, -1 in the empty slots (all -1
+    for a problem not solved: its ``active`` is 0)."""
+    from .active_set3_numba import start_of
+
+    out = np.empty((active.shape[0], n), dtype=np.int64)
+    start_of(np.ascontiguousarray(active, dtype=np.int8), out)
+    return out
+
+
+def _checked_start(start, lo: np.ndarray, hi: np.ndarray, n: int, name: str = "start") -> np.ndarray:
+    """``start`` as an int64 array: (k,) distinct one-sided constraints of the rows lo, hi
+    (N, m), each bound present in every problem, k <= n; or, for ``start`` only, (N, k),
+    each row's entries >= 0 distinct, -1 for none, k <= n. A ``ValueError`` names it."""
     if start is None or (np.ndim(start) == 1 and np.size(start) == 0):
         return NO_START
-    m = lo.shape[1]
+    N, m = lo.shape
     value = np.asarray(start)
-    if value.ndim != 1 or value.dtype.kind not in "iu" or np.unique(value).size != value.size \
-            or np.any((value < 0) | (value >= 2 * m)):
-        raise ValueError(f"start must be distinct one-sided constraints, integers in [0, {2 * m}) (j: lo_j, "
-                         f"m + j: hi_j), got {start!r:.80}")
-    if value.size > n:
-        raise ValueError(f"start must name at most n = {n} constraints (independent normals), got {value.size}")
-    bounds = np.concatenate([lo, -hi], axis=1)[:, value]
-    if not np.all(np.abs(bounds) < NO_BOUND):
-        raise ValueError(f"start names a constraint whose bound is absent (|bound| >= {NO_BOUND:g}): {start!r:.80}")
+    shared = value.ndim == 1
+    per_problem = name == "start" and value.ndim == 2 and value.shape[0] == N
+    ok = (shared or per_problem) and value.dtype.kind in "iu" and np.all((value >= -per_problem) & (value < 2 * m))
+    if ok:
+        ordered = np.sort(value.reshape(-1, value.shape[-1]), axis=1)
+        ok = not np.any((ordered[:, 1:] == ordered[:, :-1]) & (ordered[:, 1:] >= 0))
+    if not ok:
+        shapes = "(k,)" if name == "fallback" else f"(k,) or (N, k) = ({N}, k) with -1 for none"
+        raise ValueError(f"{name} must be distinct one-sided constraints {shapes}, integers in [0, {2 * m}) "
+                         f"(j: lo_j, m + j: hi_j), got {start!r:.80}")
+    if value.shape[-1] > n:
+        raise ValueError(f"{name} must name at most n = {n} constraints (independent normals), got {value.shape[-1]}")
+    if shared and not np.all(np.abs(np.concatenate([lo, -hi], axis=1)[:, value]) < NO_BOUND):
+        raise ValueError(f"{name} names a constraint whose bound is absent (|bound| >= {NO_BOUND:g}): "
+                         f"{start!r:.80}")
     return value.astype(np.int64)
 
 
@@ -383,6 +414,19 @@ def _on_active_set(Q, R, filled, act, b, x0):
         filled, _matvec(np.swapaxes(Q, -1, -2), x0), 0.0)
     lam = np.linalg.solve(R, v[..., None])[..., 0]
     return x0 + _matvec(Q, v), lam
+
+
+def _breaks_promise(act, A, b, present, x0, tol):
+    """(L,) bool: problems whose start ``act`` (L, n) (leading slots, -1 empty) is not
+    empty and names an absent bound, a row that contradicts itself (``lo - hi > tol``) or
+    a set that is not :func:`_dual_feasible`; rows A (L, m, n) in ``x~``, bounds b and
+    present (L, 2m), x0 (L, n)."""
+    m = A.shape[1]
+    filled = act >= 0
+    j, q = np.where(filled, act, 0), np.where(filled, (act + m) % (2 * m), 0)
+    rows = np.arange(act.shape[0])[:, None]
+    bad = ~present[rows, j] | (present[rows, q] & (b[rows, j] + b[rows, q] > tol))
+    return np.any(filled, axis=1) & (np.any(filled & bad, axis=1) | ~_dual_feasible(A, act, b, x0))
 
 
 def _dual_feasible(A, act, b, x0):

@@ -389,17 +389,17 @@ def _usable_start(normal, k, det):
 
 @numba.njit(cache=True, nogil=True)
 def start_of(active, out):
-    """``out[i]`` (N, 3) int64: the one-sided constraints of problem i's active set
+    """``out[i]`` (N, k) ints: the one-sided constraints of problem i's active set
     ``active[i]`` (N, m) int8 (+1: row j's lower bound, j; -1: its upper bound, m + j) in
-    row order, -1 after (the first three)."""
-    m = active.shape[1]
+    row order, -1 after (the first k; k = 3 for this solver)."""
+    m, slots = active.shape[1], out.shape[1]
     for i in range(active.shape[0]):
         k = 0
         for j in range(m):
-            if active[i, j] != 0 and k < 3:
+            if active[i, j] != 0 and k < slots:
                 out[i, k] = j if active[i, j] > 0 else m + j
                 k += 1
-        for s in range(k, 3):
+        for s in range(k, slots):
             out[i, s] = -1
 
 

@@ -27,9 +27,10 @@ from .active_set3_numba import _min  # np.minimum's NaN rule, shared by both ker
 
 
 def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-          tol: float, max_iter: int, start: np.ndarray):
-    """Solve the N problems; arguments as ``solve_batch``'s after its checks (``start`` (k,)
-    int64), plus ``L_inv`` (n, n) or (N, n, n), the inverse of H's Cholesky factor. Returns x (N, n), status (N,)
+          tol: float, max_iter: int, start: np.ndarray, fallback: np.ndarray):
+    """Solve the N problems; arguments as ``solve_batch``'s after its checks (``start`` (1, k)
+    shared or (N, k), -1 an empty entry, and ``fallback`` (k',), int64), plus ``L_inv`` (n, n)
+    or (N, n, n), the inverse of H's Cholesky factor. Returns x (N, n), status (N,)
     int8, iterations (N,) int64, objective (N,), multipliers (N, m), active (N, m) int8."""
     N, m, n = A.shape
     x = np.full((N, n), np.nan)
@@ -40,7 +41,7 @@ def solve(L_inv: np.ndarray, H: np.ndarray, f: np.ndarray, A: np.ndarray, lo: np
     active = np.zeros((N, m), dtype=np.int8)
     kernel(np.ascontiguousarray(L_inv.reshape(-1, n, n)), np.ascontiguousarray(H.reshape(-1, n, n)),
             np.ascontiguousarray(f), np.ascontiguousarray(A), np.ascontiguousarray(lo), np.ascontiguousarray(hi),
-            float(tol), int(max_iter), start, x, status, iterations, objective, y, active)
+            float(tol), int(max_iter), start, fallback, x, status, iterations, objective, y, active)
     return x, status, iterations, objective, y, active
 
 
@@ -67,11 +68,13 @@ def _max0(a):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_iter, out_obj, out_y, out_active):
+def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, fallback, out_x, out_status, out_iter, out_obj, out_y,
+           out_active):
     """The N problems solved into the outputs, which :func:`solve` initialises (x and y
     NaN, status ``MAX_ITER``, iterations and active 0); arguments as :func:`solve`'s,
-    contiguous, with L_inv and H (1, n, n) or (N, n, n), and ``start`` (k,) the one-sided
-    constraints active from the start (``solve_batch``'s)."""
+    contiguous, with L_inv and H (1, n, n) or (N, n, n), ``start`` (1, k) or (N, k) the
+    one-sided constraints active from the start (-1: none) and ``fallback`` (k',) those
+    tried where a problem's start is empty or breaks the promise (``solve_batch``'s)."""
     N, m, n = A.shape
     shared = L_inv.shape[0] == 1
     A_t = np.empty((m, n))
@@ -130,9 +133,10 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
         act[:] = -1
         u[:] = 0.0
         in_set[:] = False
-        for slot in range(start.shape[0]):
-            act[slot] = start[slot]
-            in_set[start[slot]] = True
+        own = start[0] if start.shape[0] == 1 else start[i]
+        on_fallback = _load_start(own, act, in_set) == 0
+        if on_fallback:
+            _load_start(fallback, act, in_set)
         x[:] = x0
         p, u_p, its = -1, 0.0, 0
         factored = 0  # the leading slots whose QR columns are current
@@ -151,12 +155,16 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
             fresh = p < 0
             if its == 0 and count > 0 and fresh and not _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A,
                                                                              x0, y, v, mult, present, tol):
-                # a start that is not what the caller vouched for is dropped: the cold start
+                # a start that is not what the caller vouched for is dropped: the fallback, then
+                # the cold start
                 for slot in range(n):
                     if act[slot] >= 0:
                         in_set[act[slot]] = False
                     act[slot] = -1
                 factored = 0
+                if not on_fallback:
+                    on_fallback = True
+                    _load_start(fallback, act, in_set)
                 continue
             if fresh:  # the minimiser on the active rows as equalities, and its multipliers
                 _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult)
@@ -254,6 +262,19 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, out_x, out_status, out_
         _objective(Hi, f, out_x, out_obj, i)
 
 
+@numba.njit(cache=True, nogil=True)
+def _load_start(start, act, in_set):
+    """The entries >= 0 of ``start`` (k,) into the leading slots of ``act`` (and
+    ``in_set``), in order. Returns how many."""
+    count = 0
+    for j in range(start.shape[0]):
+        if start[j] >= 0:
+            act[count] = start[j]
+            in_set[start[j]] = True
+            count += 1
+    return count
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult):
     """On the ``count`` active constraints ``act`` as equalities (their QR in V, tau, R):
@@ -272,15 +293,15 @@ def _on_active_set(R, count, act, V, tau, b, b_A, x0, y, v, mult):
 @numba.njit(cache=True, nogil=True)
 def _dual_feasible_start(R, count, A_t, act, m, V, tau, b, b_A, x0, y, v, mult, present, tol):
     """Whether the ``count`` start constraints in ``act`` (their QR in V, tau, R) have
-    independent normals (no pivot ``|R[j, j]|`` below ``DEPENDENT`` times its column's
-    norm), lie on no row that contradicts itself (``lo - hi > tol``: its other side is
-    never scanned while one side is active) and have multipliers >= 0 on them as
-    equalities (:func:`_on_active_set`; b_A, y, v, mult: scratch)."""
+    their bounds present, independent normals (no pivot ``|R[j, j]|`` below ``DEPENDENT``
+    times its column's norm), lie on no row that contradicts itself (``lo - hi > tol``:
+    its other side is never scanned while one side is active) and have multipliers >= 0
+    on them as equalities (:func:`_on_active_set`; b_A, y, v, mult: scratch)."""
     n = x0.shape[0]
     for slot in range(count):
         j = act[slot]
         q = j + m if j < m else j - m
-        if present[j] and present[q] and b[j] + b[q] > tol:
+        if not present[j] or (present[q] and b[j] + b[q] > tol):
             return False
     for slot in range(count):
         norm = 0.0
