@@ -178,17 +178,20 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
     ids = np.arange(N) if m else np.arange(0)
     data = (A_t, b, present, inv_scale, ROUNDING * norm, x0)
     act = np.full((N, n), -1)          # active constraints, in leading slots, -1 = empty
-    if m:
+    if m and (start.size or fallback.size):
         own = np.broadcast_to(start, (N, start.shape[-1]))
-        act[:, : own.shape[1]] = np.take_along_axis(own, np.argsort(own < 0, axis=1, kind="stable"), axis=1)
+        if start.ndim == 2:  # each problem's own start: its entries into the leading slots
+            own = np.take_along_axis(own, np.argsort(own < 0, axis=1, kind="stable"), axis=1)
+        act[:, : own.shape[1]] = own
         on_fallback = ~np.any(act >= 0, axis=1)
         act[on_fallback, : fallback.size] = fallback
         # a start that is not what the caller vouched for is dropped: the fallback, then the cold start
         broken = _breaks_promise(act, A_t, b, present, x0, tol)
         act[broken] = -1
         retry = np.nonzero(broken & ~on_fallback)[0]
-        act[retry, : fallback.size] = fallback
-        act[retry[_breaks_promise(act[retry], A_t[retry], b[retry], present[retry], x0[retry], tol)]] = -1
+        if retry.size and fallback.size:
+            act[retry, : fallback.size] = fallback
+            act[retry[_breaks_promise(act[retry], A_t[retry], b[retry], present[retry], x0[retry], tol)]] = -1
     u = np.zeros((N, n))               # their multipliers (the start's: the first iteration's)
     in_set = np.zeros((N, 2 * m), dtype=bool)
     filled = np.nonzero(act >= 0)
