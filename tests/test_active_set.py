@@ -336,10 +336,34 @@ def test_a_bad_per_problem_start_or_fallback_is_named(start, fallback, message):
                         fallback=fallback, compiled=compiled)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_an_empty_per_problem_start_is_no_start(compiled):
+    """A start (N, 0) names nothing: the same answer and iterations as no start."""
+    rng = np.random.default_rng(4)
+    A, lo = rng.normal(size=(2, 5, 3)), rng.uniform(0.5, 1.0, (2, 5))
+    args = (np.eye(3), rng.normal(size=(2, 3)), A, lo, np.full((2, 5), NO_BOUND))
+    cold = solve_batch(*args, compiled=compiled)
+    empty = solve_batch(*args, compiled=compiled, start=np.zeros((2, 0), dtype=int))
+    np.testing.assert_array_equal(empty.x, cold.x)
+    np.testing.assert_array_equal(empty.iterations, cold.iterations)
+
+
 def test_start_from_active_lists_each_problems_sides_in_row_order():
     """By hand: m = 3 rows; +1 is row j's lower side (j), -1 its upper side (3 + j)."""
     active = np.array([[1, 0, -1], [0, 0, 0], [-1, 1, 0]], dtype=np.int8)
     np.testing.assert_array_equal(start_from_active(active, 3), [[0, 5, -1], [-1, -1, -1], [3, 1, -1]])
+
+
+@pytest.mark.parametrize("active", [
+    np.array([1, 0, -1], dtype=np.int8),             # not (N, m)
+    np.zeros((1, 2, 2), dtype=np.int8),
+    np.array([[0.7, -0.2]]),                         # not integers
+    np.array([[2, 0, 0]]),                           # not in {-1, 0, +1}
+    np.ones((1, 4), dtype=np.int8),                  # more than n = 3 active
+])
+def test_a_bad_active_set_is_named(active):
+    with pytest.raises(ValueError, match="active must be an"):
+        start_from_active(active, 3)
 
 
 @pytest.mark.parametrize("compiled", [False, True])

@@ -106,8 +106,10 @@ class BatchShield:
         # the slack rungs' metrics, checked and factored once (their QPs are built here, every step)
         self._slack_factors = {qp: active_set.factor(qp.certifier._H) for qp in (tpl.qp_stl_relaxed, tpl.qp_emergency)}
         # the slack rungs' warm starts: each robot's active set of its last solve of that QP
-        # (N, 3 + n_s), one-sided constraints of its 2 (m + n_s) (int16: a robot's bytes count)
-        self._slack_start = {qp: np.full((self.n, 3 + qp.n_s), -1, dtype=np.int16) for qp in self._slack_factors}
+        # (N, 3 + n_s), one-sided constraints of its 2 (m + n_s): int16 where they fit (a robot's bytes count)
+        self._slack_start = {qp: np.full((self.n, 3 + qp.n_s), -1,
+                                         dtype=np.result_type(np.int16, np.min_scalar_type(2 * (qp.m + qp.n_s))))
+                             for qp in self._slack_factors}
         self._last_v_max = np.full(self.n, np.nan)  # the previous step's limit (NaN: none yet)
         # the plain rungs' warm start: each robot's active set of its last plain solve (N, 3)
         self._start = np.full((self.n, 3), -1, dtype=np.int64)

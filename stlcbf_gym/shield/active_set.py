@@ -133,6 +133,10 @@ def solve_batch(H, f, A, lo, hi, *, tol: float = TOL, max_iter: int | None = Non
             promise (a multiplier < 0, dependent normals, a bound absent, or a row that
             contradicts itself, ``lo - hi > tol``), starts from ``fallback`` instead, and
             where that breaks it too, cold. Default: none (the unconstrained minimiser).
+            The minimiser is the same from any start, to the solver's tolerance: a row
+            violated by less than ``tol`` is not added by a cold start, but is kept exact
+            by a start that holds it, so where two nearly parallel rows meet the two
+            answers may differ by about ``tol / sin(angle)``, both feasible to ``tol``.
         fallback: one-sided constraints (k',), shared, their bounds present: where a
             problem's ``start`` is empty or breaks the promise. Default: none.
 
@@ -337,11 +341,18 @@ def start_from_active(active: np.ndarray, n: int) -> np.ndarray:
     """Each problem's active set as a ``start`` (N, n) int64 for its next solve: the
     one-sided constraints of ``ActiveSetResult.active`` (N, m) int8 (+1: ``j``, the
     lower bound; -1: ``m + j``, the upper), in row order, -1 in the empty slots (all -1
-    for a problem not solved: its ``active`` is 0)."""
+    for a problem not solved: its ``active`` is 0). A ``ValueError`` names a bad
+    ``active``: not (N, m) integers in {-1, 0, +1}, or more than n nonzero in a row."""
     from .active_set3_numba import start_of
 
-    out = np.empty((active.shape[0], n), dtype=np.int64)
-    start_of(np.ascontiguousarray(active, dtype=np.int8), out)
+    value = np.asarray(active)
+    if value.ndim != 2 or value.dtype.kind not in "iu" or np.any(np.abs(value) > 1) \
+            or np.any(np.sum(value != 0, axis=1) > n):
+        limit = "three" if n == 3 else f"n = {n}"
+        raise ValueError(f"active must be an (N, m) integer array of -1, 0, +1 with at most {limit} nonzero entries "
+                         f"a row, got shape {value.shape}, dtype {value.dtype}")
+    out = np.empty((value.shape[0], n), dtype=np.int64)
+    start_of(np.ascontiguousarray(value, dtype=np.int8), out)
     return out
 
 
@@ -349,7 +360,7 @@ def _checked_start(start, lo: np.ndarray, hi: np.ndarray, n: int, name: str = "s
     """``start`` as an int64 array: (k,) distinct one-sided constraints of the rows lo, hi
     (N, m), each bound present in every problem, k <= n; or, for ``start`` only, (N, k),
     each row's entries >= 0 distinct, -1 for none, k <= n. A ``ValueError`` names it."""
-    if start is None or (np.ndim(start) == 1 and np.size(start) == 0):
+    if start is None or (np.ndim(start) in (1, 2) and np.size(start) == 0):  # (0,) or (N, 0): none
         return NO_START
     N, m = lo.shape
     value = np.asarray(start)

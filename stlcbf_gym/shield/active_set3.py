@@ -66,7 +66,7 @@ from array_api_compat import array_namespace, is_torch_array
 from array_api_compat import device as device_of
 from array_api_compat import numpy as xp_numpy
 
-from . import active_set3_numba
+from . import active_set, active_set3_numba
 from .active_set3_numba import START_INDEPENDENCE
 from .active_set import DEPENDENT, INFEASIBLE, MAX_ITER, NO_BOUND, ROUNDING, SOLVED, ActiveSetResult
 
@@ -450,13 +450,7 @@ def start_from_active(active) -> np.ndarray:
     (N, m) int8 (``ActiveSetResult.active``: +1 lower bound, -1 upper bound active, at
     most three rows per problem), in row order; numpy in, numpy out (a torch tensor is
     read on the CPU)."""
-    active = np.ascontiguousarray(active.cpu() if is_torch_array(active) else active, dtype=np.int8)
-    if active.ndim != 2 or np.any(np.sum(active != 0, axis=1) > 3):
-        raise ValueError(f"active must be an (N, m) array with at most three nonzero entries a row, "
-                         f"got shape {active.shape}")
-    out = np.empty((active.shape[0], 3), dtype=np.int64)
-    active_set3_numba.start_of(active, out)
-    return out
+    return active_set.start_from_active(active.cpu() if is_torch_array(active) else active, 3)
 
 
 def _factor(xp, H):
