@@ -91,6 +91,48 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
         assert episodes >= n  # autoreset was exercised
 
 
+def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
+    """60 obstacles (15 of them people) drawn afresh per episode and deadlines that press,
+    so most steps go to rung 2 (the slack QPs, which the batch starts from each robot's
+    last active set, the single env from the slacks' bounds). Free-running, robots on long
+    rung-2 stretches part by rounding amplified in the loop (two single envs 1e-13 m apart
+    do too), so each step starts the batch from the single envs' poses: then every
+    step's input, rung and pose agree."""
+    n, seed, steps = 6, 7, 250
+    config = exact_scenario("train_station_random.yaml", 0.05)
+    config["obstacles"]["random"].update(region={"x": [1.0, 33.0], "y": [1.0, 17.0]}, n_static=45, n_moving=15,
+                                         radius=[0.2, 0.4], amplitude=[0.5, 1.5], angular_speed=[0.3, 0.8],
+                                         clearance=0.1)
+    config["formula"] = ("F[0,6](dist(home_pose) <= 0.2) & F[6,16](dist(platform_1) <= 0.2) & "
+                         "F[16,22](dist(corridor) <= 0.2) & F[22,28](dist(charge_pose) <= 0.2)")
+    config["horizon"] = 30.0
+    venv = StationVectorEnv(n, config, shield="adaptive")
+    envs = singles(config, n, "adaptive", None)
+    venv.reset(seed=seed)
+    obs_s = [env.reset(seed=seed + i)[0] for i, env in enumerate(envs)]
+    policies = [make_policy(("random", "ram", "chase_person")[i % 3], env, seed + i) for i, env in enumerate(envs)]
+    rungs = np.zeros(4, dtype=int)
+    for _ in range(steps):
+        for i, env in enumerate(envs):
+            venv.state[i] = env.unwrapped.state
+        actions = np.array([p(o) for p, o in zip(policies, obs_s)], dtype=float)
+        _, _, term_v, trunc_v, info_v = venv.step(actions)
+        for i, env in enumerate(envs):
+            o, _, term, trunc, info = env.step(actions[i])
+            sf = info["safety_filter"]
+            assert (term_v[i], trunc_v[i]) == (term, trunc)
+            assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
+            rungs[sf["ladder"]] += 1
+            np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
+                                       atol=1e-9 * env.unwrapped.robot.u_max)
+            if term or trunc:
+                o, _ = env.reset()
+            else:
+                assert_same_pose(venv.state[i], env.unwrapped.state, 1e-9)
+            obs_s[i] = o
+    assert rungs[2] > 0.3 * n * steps, rungs  # the slack rungs were exercised
+
+
 def test_make_vec_builds_it_for_every_registered_id():
     for env_id in stlcbf_gym.ENV_IDS:
         for shield in ("adaptive", "fixed", None):
