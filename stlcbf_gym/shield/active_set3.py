@@ -32,8 +32,9 @@ Two-sided rows are scanned once (m residuals, not 2m): a row's excess is
 ``max(lo - tol - a z, a z - hi - tol) / |L^{-1} a|``, its distance beyond the tolerance,
 and the most violated row is the one of largest excess. An active row is left out of
 the scan whole, so a row that contradicts itself (``lo - hi > tol``) is declared
-infeasible as soon as one of its sides becomes active (as in ``active_set``). Residuals are taken in z on the rows as given (``a z = n x``), so only
-the few normals in play are ever transformed.
+infeasible as soon as one of its sides becomes active (as in ``active_set``). Residuals
+are taken in z on the rows as given (``a z = n x``), so only the few normals in play are
+ever transformed.
 
 A warm start (``start=``, per problem: e.g. its active set at the previous solve of a
 sequence) fills the leading slots; it is kept if the minimiser with its constraints as
