@@ -38,7 +38,7 @@ import math
 import numba
 import numpy as np
 
-from .mission import BatchMission, _smooth_tasks, robot_mask, select
+from .mission import BatchMission, _remaining_tasks, _smooth_tasks, robot_mask, select
 
 #: The barrier's modes: ``"adaptive"`` (the paper's deadline ``t*`` rebuilt as the robot
 #: goes) and ``"fixed"`` (Lindemann 2018: ``t* = b``, never rebuilt). The first is the default.
@@ -112,12 +112,14 @@ class BatchBarrier:
     def _build(self, rows: np.ndarray, sel: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
         """:meth:`build` of tasks ``sel`` (T, k) of robots ``rows`` (k,) int, unchecked: t (k,)
         s, p (k, 2) m, v_max (k,) m/s."""
+        _rebuild(rows, np.ascontiguousarray(sel), np.ascontiguousarray(t, dtype=float),
+                 np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(v_max, dtype=float), *self._constants())
+
+    def _constants(self) -> tuple:
+        """:func:`_rebuild`'s arguments after v_max: the mission's literals and this barrier's rules and state."""
         mission = self.mission
-        h = mission._smooth(p, tasks=sel)[0]
-        adaptive = self.mode == "adaptive"
-        remaining = mission._remaining(p) if adaptive else h  # (unread in fixed mode)
-        _build(rows, sel, t, h, remaining, v_max, self._is_F[:, 0], self._a, self._b, self._gamma_inf, self.b0,
-               self.P_i, self.P_r, adaptive, self._gamma, self._at_risk, self._P_c)
+        return (mission._lit, mission._members, mission._multi, mission.eta, self.mode == "adaptive", self._is_F[:, 0],
+                self._a, self._b, self._gamma_inf, self.b0, self.P_i, self.P_r, self._gamma, self._at_risk, self._P_c)
 
     def rebuild_adaptive(self, robots: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
         """Rebuild every active ``F`` task of the robots of the bool mask (N,) (adaptive mode
@@ -140,16 +142,12 @@ class BatchBarrier:
         """The ladder's rung 1 for robots ``rows`` (k,) int, unchecked:
         :meth:`increment_counter` then :meth:`rebuild_adaptive` of their active tasks, at
         t (k,) s, p (k, 2) m, v_max (k,) m/s."""
-        active = self.mission._active[:, rows]  # (T, k)
-        self._increment(rows, active)
-        if self.mode == "adaptive":
-            self._build(rows, self.adaptive_tasks(active), t, p, v_max)
+        _retry(rows, t, p, v_max, self.mission._active, self.P_c_max, *self._constants())
 
     def _increment(self, rows: np.ndarray, tasks: np.ndarray) -> None:
         """:meth:`increment_counter` of the ``F`` tasks of the mask (T, k) of robots ``rows``
         (k,) int."""
-        P_c = self._P_c[:, rows]
-        self._P_c[:, rows] = P_c + (tasks & self._is_F & (P_c < self.P_c_max))
+        _increment(rows, np.ascontiguousarray(tasks), self._is_F[:, 0], self.P_c_max, self._P_c)
 
     def evaluate(self, t: np.ndarray, p: np.ndarray, robots: np.ndarray | None = None):
         """Composite barrier at (p (N, 2) m, t (N,) s) of all robots, or of those of the bool
@@ -195,6 +193,51 @@ class BatchBarrier:
                  np.zeros(k) if step is None else np.ascontiguousarray(step), step is not None, active,
                  np.ascontiguousarray(t), index, self._gamma, b, db_dp, db_dt, b_l, loss)
         return b, db_dp, db_dt, b_l, None if step is None else loss
+
+
+@numba.njit(cache=True, nogil=True)
+def _increment(rows, tasks, is_F, P_c_max, P_c):
+    """``P_c += 1`` (P_c (T, N) int) for the ``F`` tasks (is_F (T,)) of the mask ``tasks``
+    (T, k) of robots ``rows`` (k,) below ``P_c_max``: the one ``P_c`` rule."""
+    for i in range(rows.shape[0]):
+        for l in range(tasks.shape[0]):
+            if tasks[l, i] and is_F[l] and P_c[l, rows[i]] < P_c_max:
+                P_c[l, rows[i]] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _rebuild(rows, sel, t, p, v_max, lit, members, multi, eta, adaptive, is_F, a, b, gamma_inf, b0, P_i, P_r, gamma,
+             at_risk, P_c):
+    """:meth:`BatchBarrier.build` of the tasks ``sel`` (T, k) of robots ``rows`` (k,) at t
+    (k,) s, p (k, 2) m, v_max (k,) m/s: their smooth h (and, adaptive, remaining distance:
+    the mission's literals ``lit``, ``members``, ``multi``, ``eta``) into :func:`_build`."""
+    k = rows.shape[0]
+    smooth = np.empty((4, sel.shape[0], k))
+    _smooth_tasks(lit, members, multi, eta, p, np.zeros(k), False, sel, True, smooth)
+    remaining = np.empty((sel.shape[0], k))
+    if adaptive:
+        _remaining_tasks(lit, members, p, remaining)
+    _build(rows, sel, t, smooth[0], remaining, v_max, is_F, a, b, gamma_inf, b0, P_i, P_r, adaptive, gamma, at_risk,
+           P_c)
+
+
+@numba.njit(cache=True, nogil=True)
+def _retry(rows, t, p, v_max, active, P_c_max, lit, members, multi, eta, adaptive, is_F, a, b, gamma_inf, b0, P_i,
+           P_r, gamma, at_risk, P_c):
+    """:meth:`BatchBarrier._retry` in one pass: robots ``rows`` (k,)' active tasks
+    (``active`` (T, N)) get :func:`_increment`, then (adaptive mode) their ``F`` tasks
+    :func:`_rebuild`."""
+    tasks = np.empty((active.shape[0], rows.shape[0]), dtype=np.bool_)
+    for i in range(rows.shape[0]):
+        for l in range(active.shape[0]):
+            tasks[l, i] = active[l, rows[i]]
+    _increment(rows, tasks, is_F, P_c_max, P_c)
+    if adaptive:
+        for i in range(rows.shape[0]):
+            for l in range(active.shape[0]):
+                tasks[l, i] = tasks[l, i] and is_F[l]
+        _rebuild(rows, tasks, t, p, v_max, lit, members, multi, eta, adaptive, is_F, a, b, gamma_inf, b0, P_i, P_r,
+                 gamma, at_risk, P_c)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -118,6 +118,15 @@ class BatchRows:
             user_rows(self.user_rows, p, theta, user_position, user_velocity, v_max, A_user, low_user, h_user)
             self.A[index, self.user], self.lower[index, self.user], self.h_user[index] = A_user, low_user, h_user
 
+    def update_stl(self, robots: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray, db_dt: np.ndarray,
+                   stl_margin: np.ndarray) -> None:
+        """Refill the STL row alone of robots ``robots`` (k,) int (as :meth:`update` fills it,
+        from entry i of theta (k,) rad, b (k,) m, db_dp (k, 2), db_dt (k,) m/s, stl_margin
+        (k,) m/s): after a rebuild of their barriers (the ladder's rung 1) no other row changes."""
+        f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+        _fill_stl_rows(np.asarray(robots, dtype=np.int64), f(theta), f(b), f(db_dp), f(db_dt), f(stl_margin),
+                       self._G0, self.k_alpha, self.A, self.lower)
+
     def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:
         """Largest violation (k,) (>= 0; NaN where ``A u`` is) of the bounds over ``rows``
         (a contiguous slice) by u (k, 3) of the robots ``robots`` (k,):
@@ -175,18 +184,8 @@ def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_
     G = np.empty((2, 3))
     for i in range(robots.shape[0]):
         r = robots[i]
-        c, s = math.cos(theta[i]), math.sin(theta[i])
-        for col in range(3):
-            G[0, col] = c * G0[0, col] + (-s) * G0[1, col]
-            G[1, col] = s * G0[0, col] + c * G0[1, col]
-        if b[i] < np.inf:
-            n0, n1 = db_dp[i, 0], db_dp[i, 1]
-            lower[r, 0] = -k_alpha * b[i] - db_dt[i] + stl_margin[i]
-        else:
-            n0, n1 = 0.0, 0.0
-            lower[r, 0] = -NO_BOUND
-        for col in range(3):
-            A[r, 0, col] = n0 * G[0, col] + n1 * G[1, col]
+        _planar_G(theta[i], G0, G)
+        _stl_row(A, lower, r, G, b[i], db_dp[i, 0], db_dp[i, 1], db_dt[i], stl_margin[i], k_alpha)
         limit = v_max[i] * speed_scale
         for j in range(speed_start, speed_stop):
             upper[r, j] = limit
@@ -215,3 +214,35 @@ def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_
         for j in range(wall_start, wall_start + 4):
             for col in range(3):
                 A[r, j, col] = normals[j, 0] * G[0, col] + normals[j, 1] * G[1, col]
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_stl_rows(robots, theta, b, db_dp, db_dt, stl_margin, G0, k_alpha, A, lower):
+    """The STL row alone of robot ``robots[i]`` from entry i of the inputs (:meth:`BatchRows.update_stl`)."""
+    G = np.empty((2, 3))
+    for i in range(robots.shape[0]):
+        _planar_G(theta[i], G0, G)
+        _stl_row(A, lower, robots[i], G, b[i], db_dp[i, 0], db_dp[i, 1], db_dt[i], stl_margin[i], k_alpha)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _planar_G(theta, G0, G):
+    """``G = Rot(theta) G(0)`` (2, 3) from G(0)'s planar rows G0 (2, 3)."""
+    c, s = math.cos(theta), math.sin(theta)
+    for col in range(3):
+        G[0, col] = c * G0[0, col] + (-s) * G0[1, col]
+        G[1, col] = s * G0[0, col] + c * G0[1, col]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _stl_row(A, lower, r, G, b, db_dx, db_dy, db_dt, stl_margin, k_alpha):
+    """Robot r's STL row (row 0): ``A = db/dp G``, ``lower = -k_alpha b - db/dt + mu``; off
+    (normal 0, no bound) where b = +inf (no active task)."""
+    if b < np.inf:
+        n0, n1 = db_dx, db_dy
+        lower[r, 0] = -k_alpha * b - db_dt + stl_margin
+    else:
+        n0, n1 = 0.0, 0.0
+        lower[r, 0] = -NO_BOUND
+    for col in range(3):
+        A[r, 0, col] = n0 * G[0, col] + n1 * G[1, col]

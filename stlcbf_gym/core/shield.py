@@ -160,7 +160,7 @@ class BatchShield:
             bias = self.stall.bias(p, self.mission.active, pos, radii)
             u_target = u_ref + wheel_speeds_batch(self.robot, theta, np.column_stack([bias, np.zeros(n)]))
         escaping = self.stall.escaping.copy()
-        b = self._assemble(None, state, t, v_max, omega_ref, pos, vel)
+        b = self._assemble(state, t, v_max, omega_ref, pos, vel)
 
         u = np.zeros((n, 3))
         ladder = np.zeros(n, dtype=np.int8)
@@ -169,10 +169,10 @@ class BatchShield:
         hard = self.rows.speed.start  # rung 2 keeps the rows from the speed polygon on; plain rungs all
         left = self._rung(self.template.qp, np.arange(n), u_target, u, status, iterations, 0)
         if self.mode == "adaptive" and left.size:
-            retry = left[self.mission.active[left][:, self._has_F].any(axis=1)]
+            retry = _with_task(left, self.mission._active, self._has_F)
             if retry.size:
                 self.barrier._retry(retry, t[retry], p[retry], v_max[retry])
-                b[retry] = self._assemble(retry, state, t, v_max, omega_ref, pos, vel)
+                b[retry] = self._reassemble_stl(retry, state, t, v_max, omega_ref)
                 ladder[retry] = 1
                 failed = self._rung(self.template.qp, retry, u_target, u, status, iterations, 0)
                 left = _still_left(n, left, retry, failed)
@@ -205,17 +205,29 @@ class BatchShield:
             report["user_rows_violation"] = rows.violation(np.arange(n), u, rows.user)
         return u, report
 
-    def _assemble(self, robots: np.ndarray | None, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
-        """Barrier and rows of robots ``robots`` (k,) int, or of all (None: views, the rows
-        in place). Returns their b (k,) m."""
-        rows_of = slice(None) if robots is None else robots
-        step = v_max * self.dt
-        b, db_dp, db_dt, _, loss = self.barrier._evaluate(rows_of, t[rows_of], state[rows_of, :2], step[rows_of])
-        margin = np.where(b < np.inf, (loss + step[rows_of] * omega_ref[rows_of] * self.dt / 2.0) / self.dt, 0.0)
-        rows = self.rows
-        rows.update(rows_of, state[rows_of, :2], state[rows_of, 2], b, db_dp, db_dt, v_max[rows_of], pos[rows_of],
-                    vel[rows_of], self._keep_out2[rows_of], margin, *self._user_state(rows_of))
+    def _assemble(self, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
+        """Barriers and rows of every robot (views, the rows in place). Returns b (N,) m."""
+        b, db_dp, db_dt, margin = self._stl_terms(slice(None), state, t, v_max, omega_ref)
+        self.rows.update(slice(None), state[:, :2], state[:, 2], b, db_dp, db_dt, v_max, pos, vel, self._keep_out2,
+                         margin, *self._user_state(slice(None)))
         return b
+
+    def _reassemble_stl(self, robots: np.ndarray, state, t, v_max, omega_ref) -> np.ndarray:
+        """The STL row alone of robots ``robots`` (k,) int after their barriers' rebuild
+        (rung 1): their other rows depend on the pose, the limit and the world, not on the
+        barrier. Returns their b (k,) m."""
+        b, db_dp, db_dt, margin = self._stl_terms(robots, state, t, v_max, omega_ref)
+        self.rows.update_stl(robots, state[robots, 2], b, db_dp, db_dt, margin)
+        return b
+
+    def _stl_terms(self, rows_of, state, t, v_max, omega_ref):
+        """The barrier of robots ``rows_of`` (a slice of all, or k indices) and its row's
+        margin: b (k,) m, db/dp (k, 2), db/dt (k,) m/s, margin (k,) m/s (the linearisation
+        loss and the held input's arc over the step, per second; 0 where b = +inf)."""
+        step = v_max[rows_of] * self.dt
+        b, db_dp, db_dt, _, loss = self.barrier._evaluate(rows_of, t[rows_of], state[rows_of, :2], step)
+        margin = np.where(b < np.inf, (loss + step * omega_ref[rows_of] * self.dt / 2.0) / self.dt, 0.0)
+        return b, db_dp, db_dt, margin
 
     def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray, two_Q: np.ndarray, checked_from: int):
         """The tightened rows in z = u / u_max of the robots ``sub`` (k,) whose reference
@@ -330,14 +342,31 @@ def next_start(result: active_set.ActiveSetResult) -> np.ndarray:
     return np.where((result.status == SOLVED)[:, None], active_set3.start_from_active(result.active), -1)
 
 
+@numba.njit(cache=True, nogil=True)
 def _still_left(n: int, left: np.ndarray, tried: np.ndarray, failed: np.ndarray) -> np.ndarray:
     """The robots (sorted indices) of ``left`` less those of ``tried`` (a subset) that did
     not fail (``failed``, a subset of ``tried``): a mask over the N robots, not set operations."""
-    keep = np.zeros(n, dtype=bool)
-    keep[left] = True
-    keep[tried] = False
-    keep[failed] = True
+    keep = np.zeros(n, dtype=np.bool_)
+    for r in left:
+        keep[r] = True
+    for r in tried:
+        keep[r] = False
+    for r in failed:
+        keep[r] = True
     return np.flatnonzero(keep)
+
+
+@numba.njit(cache=True, nogil=True)
+def _with_task(robots: np.ndarray, active: np.ndarray, tasks: np.ndarray) -> np.ndarray:
+    """The robots of ``robots`` (k,) (in order) with one of the tasks of the mask ``tasks``
+    (T,) active (``active`` (T, N) bool)."""
+    keep = np.zeros(robots.shape[0], dtype=np.bool_)
+    for i in range(robots.shape[0]):
+        for task in range(tasks.shape[0]):
+            if tasks[task] and active[task, robots[i]]:
+                keep[i] = True
+                break
+    return robots[keep]
 
 
 @numba.njit(cache=True, nogil=True)
