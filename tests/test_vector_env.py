@@ -94,7 +94,8 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
 def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     """60 obstacles (15 of them people) drawn afresh per episode and deadlines that press,
     so most steps go to rung 2 (the slack QPs, which the batch starts from each robot's
-    last active set, the single env from the slacks' bounds). Free-running, robots on long
+    last active set, the single env from the slacks' bounds) and some end on rung 1 (P_c
+    raised and the STL row re-formed alone). Free-running, robots on long
     rung-2 stretches part by rounding amplified in the loop (two single envs 1e-13 m apart
     do too), so each step starts the batch from the single envs' poses: then every
     step's input, rung and pose agree."""
@@ -122,6 +123,8 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
             sf = info["safety_filter"]
             assert (term_v[i], trunc_v[i]) == (term, trunc)
             assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
+            assert info_v["safety_filter"]["P_c"][i] == sf["P_c"]  # rung 1's P_c rule
+            assert info_v["safety_filter"]["b"][i] == pytest.approx(sf["b"], rel=1e-9, abs=1e-12)
             rungs[sf["ladder"]] += 1
             np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
                                        atol=1e-9 * env.unwrapped.robot.u_max)
@@ -130,7 +133,7 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
             else:
                 assert_same_pose(venv.state[i], env.unwrapped.state, 1e-9)
             obs_s[i] = o
-    assert rungs[2] > 0.3 * n * steps, rungs  # the slack rungs were exercised
+    assert rungs[2] > 0.3 * n * steps and rungs[1] > 0.02 * n * steps, rungs  # the slack rungs and rung 1 were exercised
 
 
 def test_make_vec_builds_it_for_every_registered_id():

@@ -138,12 +138,6 @@ class BatchBarrier:
         rows = np.flatnonzero(robot_mask(self.mission.n, robots))
         self._increment(rows, self.mission._active[:, rows])
 
-    def _retry(self, rows: np.ndarray, t: np.ndarray, p: np.ndarray, v_max: np.ndarray) -> None:
-        """The ladder's rung 1 for robots ``rows`` (k,) int, unchecked:
-        :meth:`increment_counter` then :meth:`rebuild_adaptive` of their active tasks, at
-        t (k,) s, p (k, 2) m, v_max (k,) m/s."""
-        _retry(rows, t, p, v_max, self.mission._active, self.P_c_max, *self._constants())
-
     def _increment(self, rows: np.ndarray, tasks: np.ndarray) -> None:
         """:meth:`increment_counter` of the ``F`` tasks of the mask (T, k) of robots ``rows``
         (k,) int."""
@@ -224,9 +218,11 @@ def _rebuild(rows, sel, t, p, v_max, lit, members, multi, eta, adaptive, is_F, a
 @numba.njit(cache=True, nogil=True)
 def _retry(rows, t, p, v_max, active, P_c_max, lit, members, multi, eta, adaptive, is_F, a, b, gamma_inf, b0, P_i,
            P_r, gamma, at_risk, P_c):
-    """:meth:`BatchBarrier._retry` in one pass: robots ``rows`` (k,)' active tasks
-    (``active`` (T, N)) get :func:`_increment`, then (adaptive mode) their ``F`` tasks
-    :func:`_rebuild`."""
+    """The ladder's rung 1 for robots ``rows`` (k,) at t (k,) s, p (k, 2) m, v_max (k,) m/s:
+    their active tasks (``active`` (T, N)) get :func:`_increment`, then (adaptive mode)
+    their ``F`` tasks :func:`_rebuild` (:meth:`BatchBarrier.increment_counter` then
+    :meth:`BatchBarrier.rebuild_adaptive`); the arguments after P_c_max are
+    :meth:`BatchBarrier._constants`."""
     tasks = np.empty((active.shape[0], rows.shape[0]), dtype=np.bool_)
     for i in range(rows.shape[0]):
         for l in range(active.shape[0]):

@@ -118,15 +118,6 @@ class BatchRows:
             user_rows(self.user_rows, p, theta, user_position, user_velocity, v_max, A_user, low_user, h_user)
             self.A[index, self.user], self.lower[index, self.user], self.h_user[index] = A_user, low_user, h_user
 
-    def update_stl(self, robots: np.ndarray, theta: np.ndarray, b: np.ndarray, db_dp: np.ndarray, db_dt: np.ndarray,
-                   stl_margin: np.ndarray) -> None:
-        """Refill the STL row alone of robots ``robots`` (k,) int (as :meth:`update` fills it,
-        from entry i of theta (k,) rad, b (k,) m, db_dp (k, 2), db_dt (k,) m/s, stl_margin
-        (k,) m/s): after a rebuild of their barriers (the ladder's rung 1) no other row changes."""
-        f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
-        _fill_stl_rows(np.asarray(robots, dtype=np.int64), f(theta), f(b), f(db_dp), f(db_dt), f(stl_margin),
-                       self._G0, self.k_alpha, self.A, self.lower)
-
     def violation(self, robots: np.ndarray, u: np.ndarray, rows: slice) -> np.ndarray:
         """Largest violation (k,) (>= 0; NaN where ``A u`` is) of the bounds over ``rows``
         (a contiguous slice) by u (k, 3) of the robots ``robots`` (k,):
@@ -218,7 +209,9 @@ def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_
 
 @numba.njit(cache=True, nogil=True)
 def _fill_stl_rows(robots, theta, b, db_dp, db_dt, stl_margin, G0, k_alpha, A, lower):
-    """The STL row alone of robot ``robots[i]`` from entry i of the inputs (:meth:`BatchRows.update_stl`)."""
+    """The STL row alone of robot ``robots[i]`` (k,) from entry i of theta (k,) rad, b
+    (k,) m, db_dp (k, 2), db_dt (k,) m/s, stl_margin (k,) m/s (as :meth:`BatchRows.update`
+    forms it; G0, k_alpha as its)."""
     G = np.empty((2, 3))
     for i in range(robots.shape[0]):
         _planar_G(theta[i], G0, G)

@@ -47,10 +47,10 @@ from ..shield.active_set3_numba import kernel, start_of
 from ..shield.active_set_numba import kernel as general_kernel
 from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
-from .barrier import BatchBarrier
+from .barrier import BatchBarrier, _barrier, _retry
 from .mission import BatchMission
 from .robot import wheel_speeds_batch
-from .rows import BatchRows, robot_satisfies, robot_violation
+from .rows import BatchRows, _fill_stl_rows, robot_satisfies, robot_violation
 from .stall import StallMonitor, reach_goals
 from .world import BatchWorld
 
@@ -171,8 +171,9 @@ class BatchShield:
         if self.mode == "adaptive" and left.size:
             retry = _with_task(left, self.mission._active, self._has_F)
             if retry.size:
-                self.barrier._retry(retry, t[retry], p[retry], v_max[retry])
-                b[retry] = self._reassemble_stl(retry, state, t, v_max, omega_ref)
+                barrier = self.barrier
+                _retry_rows(retry, t, p, theta, v_max, omega_ref, self.dt, self.mission._active, barrier.P_c_max,
+                            barrier._constants(), self.rows._G0, self.rows.k_alpha, self.rows.A, self.rows.lower, b)
                 ladder[retry] = 1
                 failed = self._rung(self.template.qp, retry, u_target, u, status, iterations, 0)
                 left = _still_left(n, left, retry, failed)
@@ -212,21 +213,14 @@ class BatchShield:
                          margin, *self._user_state(slice(None)))
         return b
 
-    def _reassemble_stl(self, robots: np.ndarray, state, t, v_max, omega_ref) -> np.ndarray:
-        """The STL row alone of robots ``robots`` (k,) int after their barriers' rebuild
-        (rung 1): their other rows depend on the pose, the limit and the world, not on the
-        barrier. Returns their b (k,) m."""
-        b, db_dp, db_dt, margin = self._stl_terms(robots, state, t, v_max, omega_ref)
-        self.rows.update_stl(robots, state[robots, 2], b, db_dp, db_dt, margin)
-        return b
-
     def _stl_terms(self, rows_of, state, t, v_max, omega_ref):
         """The barrier of robots ``rows_of`` (a slice of all, or k indices) and its row's
         margin: b (k,) m, db/dp (k, 2), db/dt (k,) m/s, margin (k,) m/s (the linearisation
         loss and the held input's arc over the step, per second; 0 where b = +inf)."""
         step = v_max[rows_of] * self.dt
         b, db_dp, db_dt, _, loss = self.barrier._evaluate(rows_of, t[rows_of], state[rows_of, :2], step)
-        margin = np.where(b < np.inf, (loss + step * omega_ref[rows_of] * self.dt / 2.0) / self.dt, 0.0)
+        margin = np.empty(len(b))
+        _stl_margin(b, loss, step, omega_ref[rows_of], self.dt, margin)
         return b, db_dp, db_dt, margin
 
     def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray, two_Q: np.ndarray, checked_from: int):
@@ -354,6 +348,40 @@ def _still_left(n: int, left: np.ndarray, tried: np.ndarray, failed: np.ndarray)
     for r in failed:
         keep[r] = True
     return np.flatnonzero(keep)
+
+
+@numba.njit(cache=True, nogil=True)
+def _stl_margin(b, loss, step, omega_ref, dt, out):
+    """The STL row's margin ``out`` (k,) m/s: the barrier's linearisation ``loss`` (k,) m
+    and the held input's arc ``step omega_ref dt / 2`` (step (k,) m, omega_ref (k,)
+    rad/s, dt s) per second of the step; 0 where b (k,) = +inf (no row)."""
+    for i in range(b.shape[0]):
+        out[i] = (loss[i] + step[i] * omega_ref[i] * dt / 2.0) / dt if b[i] < np.inf else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _retry_rows(retry, t, p, theta, v_max, omega_ref, dt, active, P_c_max, constants, G0, k_alpha, A, lower, b):
+    """Rung 1's barrier and row of robots ``retry`` (k,) in one pass, read from the N
+    robots' t (N,) s, p (N, 2) m, theta, v_max, omega_ref (N,): their ``F`` tasks' P_c
+    raised and rebuilt (barrier's ``_retry``; ``constants`` its ``_constants()``), their
+    barriers evaluated (into b (N,) m) and their STL rows re-formed (the rows'
+    ``_fill_stl_rows`` with :func:`_stl_margin`): their other rows depend on the pose, the
+    limit and the world, not on the barrier."""
+    k = retry.shape[0]
+    t_k, p_k, v_k = t[retry], p[retry], v_max[retry]
+    _retry(retry, t_k, p_k, v_k, active, P_c_max, *constants)
+    lit, members, multi, eta, gamma = constants[0], constants[1], constants[2], constants[3], constants[12]
+    tasks = np.empty((active.shape[0], k), dtype=np.bool_)
+    for i in range(k):
+        for l in range(active.shape[0]):
+            tasks[l, i] = active[l, retry[i]]
+    step = v_k * dt
+    b_k, db_dp, db_dt, b_l, loss = np.empty(k), np.empty((k, 2)), np.empty(k), np.empty((k, active.shape[0])), np.empty(k)
+    _barrier(lit, members, multi, eta, p_k, step, True, tasks, t_k, retry, gamma, b_k, db_dp, db_dt, b_l, loss)
+    margin = np.empty(k)
+    _stl_margin(b_k, loss, step, omega_ref[retry], dt, margin)
+    _fill_stl_rows(retry, theta[retry], b_k, db_dp, db_dt, margin, G0, k_alpha, A, lower)
+    b[retry] = b_k
 
 
 @numba.njit(cache=True, nogil=True)
