@@ -143,7 +143,9 @@ def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
 
 
 def fallback_cost(n: int, repeats: int) -> dict:
-    """The shield's call time with 1 % of the robots on every rung against none."""
+    """The shield's call time with 1 % of the robots on every rung against none: medians
+    over ``25 * repeats`` calls of each batch, alternating (a call takes about a
+    millisecond, so a handful of them is at the mercy of this machine's noise)."""
     venv = StationVectorEnv(n, CONFIG, shield="adaptive")
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -160,7 +162,7 @@ def fallback_cost(n: int, repeats: int) -> dict:
     # centre (at the centre itself a row's normal is undefined and its bounds of order 1e11)
     samples: dict[str, list[float]] = {"none": [], "1pct": []}
     rungs = {}
-    for call in range(repeats + 1):  # the two batches alternate; the first call of each warms up
+    for call in range(25 * repeats + 1):  # the two batches alternate; the first call of each warms up
         for name, s in (("none", state), ("1pct", falling)):
             tic = time.perf_counter()
             _, report = shield(s, t, u_ref, activated)
