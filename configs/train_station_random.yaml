@@ -11,8 +11,8 @@
 #     - radius uniform in [0.3, 0.5] m (people and furniture alike);
 #     - people: amplitude uniform in [0.8, 1.2] m, petals 2 or 3, angular speed
 #       uniform in [0.15, 0.25] rad/s with a random sign, phase uniform in [0, 2 pi);
-#       so a person's speed never exceeds a w sqrt(1 + k^2) = 1.2 * 0.25 * sqrt(10)
-#       = 0.95 m/s, below the crowd limit 1.05 m/s: the robot can always keep away;
+#       so a person's speed never exceeds |a w| max(1, k) = 1.2 * 0.25 * 3 = 0.9 m/s,
+#       below the crowd limit 1.05 m/s: the robot can always keep away;
 #     - a draw is rejected (and redrawn) when its whole sweep plus the body radius plus
 #       0.5 m of clearance reaches a place, another obstacle's sweep, or (plus the crowd
 #       radius) the staff corridor.

@@ -18,7 +18,7 @@ numba_cache.refresh()  # before any kernel is defined: the cache folder of these
 
 from .envs import StationEnv  # noqa: E402
 from .robot import OmniRobot  # noqa: E402
-from .scenario import Scenario, ScenarioError, load_scenario  # noqa: E402
+from .scenario import Scenario, ScenarioError, ScenarioWarning, load_scenario  # noqa: E402
 from .shield import SafetyFilter  # noqa: E402
 from .world import World  # noqa: E402
 from .wrappers import ShieldWrapper  # noqa: E402
@@ -54,5 +54,5 @@ for _env_id, _file in ENV_IDS.items():
                      vector_entry_point="stlcbf_gym.envs.vector:StationVectorEnv",
                      kwargs={"config": str(CONFIG_DIR / _file)})
 
-__all__ = ["CONFIG_DIR", "ENV_IDS", "OmniRobot", "SafetyFilter", "Scenario", "ScenarioError", "ShieldWrapper",
-           "StationEnv", "World", "load_scenario"]
+__all__ = ["CONFIG_DIR", "ENV_IDS", "OmniRobot", "SafetyFilter", "Scenario", "ScenarioError", "ScenarioWarning",
+           "ShieldWrapper", "StationEnv", "World", "load_scenario"]

@@ -14,6 +14,7 @@ Units: metres, seconds, radians; speeds m/s; wheel speeds rad/s.
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -31,6 +32,11 @@ NonNegativeFloat = Annotated[float, Field(ge=0)]
 
 class ScenarioError(ValueError):
     """A scenario file or dict is invalid; the message names the field and the allowed range."""
+
+
+class ScenarioWarning(UserWarning):
+    """A valid scenario in which one of the filter's guarantees cannot hold (the message
+    says which, and the fields that decide it)."""
 
 
 class _Model(BaseModel):
@@ -462,6 +468,7 @@ class Scenario(_Model):
                 f"direction: need u_max >= limit / wheel_radius"
             )
         _check_dt_against_margins(self)
+        _warn_if_people_outrun_the_robot(self)
         if self.user is not None:
             _check_user_start(self)
         object.__setattr__(self, "_formula", formula)
@@ -724,6 +731,48 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
             f"drift {bounds['step_error']:.4g} m past an obstacle's or a wall's CBF ({terms}); {fix} "
             f"'filter.obstacle_margin' to >= {_up(need)} m"
         )
+
+
+def fastest_person(sc: "Scenario") -> tuple[float, str]:
+    """The highest speed (m/s) a moving obstacle of ``sc`` can reach, and the field it
+    comes from. On the rose ``p = c + a cos(ks) e^{is}``, ``s = w t + phase``, the speed is
+    ``|a w| sqrt(cos^2 ks + k^2 sin^2 ks)``, whose maximum is ``|a w| max(1, k)``; a random
+    placement's, that of its largest amplitude, angular speed and petals. (0.0, "") without
+    movers."""
+    obs = sc.obstacles
+    if obs.placement == "random" and obs.random is not None:
+        r = obs.random
+        if not r.n_moving:
+            return 0.0, ""
+        w = max(abs(r.angular_speed.low), abs(r.angular_speed.high))
+        return r.amplitude.high * w * max(1.0, max(r.petals)), "obstacles.random"
+    speeds = [m.amplitude * abs(m.angular_speed) * max(1.0, m.petals) for m in obs.moving]
+    if not speeds:
+        return 0.0, ""
+    i = int(np.argmax(speeds))
+    return speeds[i], f"obstacles.moving[{i}]"
+
+
+def _warn_if_people_outrun_the_robot(sc: "Scenario") -> None:
+    """Warn (:class:`ScenarioWarning`) where a person can walk faster than the robot can
+    move away near people: then a person closing in head-on makes the obstacle row
+    infeasible together with the speed rows, the ladder relaxes them (rung 3) and the
+    robot can be hit, so the no-collision guarantee does not hold. Near people the limit
+    is the crowd's (the lowest of it and the default: where none is set, the default's;
+    a slower region a person walks through is not looked at), and the robot's speed in
+    any direction reaches the speed polygon's inscribed radius, ``limit cos(pi / sides)``.
+    A warning, not an error: such scenarios are valid stress tests of the fallbacks."""
+    speed, field = fastest_person(sc)
+    zones, sides = sc.zones, sc.filter.polygon_sides
+    limit = min(zones.default_limit, zones.crowd.limit) if zones.crowd is not None else zones.default_limit
+    escape = limit * math.cos(math.pi / sides)
+    if speed > escape:
+        warnings.warn(
+            f"field '{field}': a person can walk at up to {speed:.3g} m/s (amplitude * |angular_speed| * "
+            f"max(1, petals)), faster than the robot can move away near people, {escape:.3g} m/s (the speed "
+            f"limit there, {limit:g} m/s, times cos(pi / filter.polygon_sides)): a person closing in head-on "
+            f"can then hit the robot (the filter's no-collision guarantee assumes people slower than that)",
+            ScenarioWarning, stacklevel=2)
 
 
 def _down(value: float) -> str:

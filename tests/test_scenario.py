@@ -1,5 +1,6 @@
 """Scenario validation: every bad value raises ScenarioError naming the field."""
 import copy
+import warnings
 
 import pytest
 import yaml
@@ -146,3 +147,57 @@ def test_a_place_in_the_walls_margin_is_outside():
     wall could only be reached by crossing that band (review)."""
     msg = broken(lambda d: d["places"].__setitem__("corridor", [20.0, 0.22]))
     assert "field 'places.corridor' = [20.0, 0.22] lies outside the map" in msg and "y in [0.25," in msg
+
+
+@pytest.mark.filterwarnings("ignore::stlcbf_gym.ScenarioWarning")  # the last case walks at 1.2 m/s
+def test_a_roses_top_speed_is_its_velocitys_largest_norm():
+    """fastest_person's |a w| max(1, k) against the largest norm of the rose's velocity
+    by central differences of its positions (the definition, not the closed form)."""
+    import numpy as np
+
+    from stlcbf_gym.core.geometry import rose
+    for a, k, w in [(1.2, 2.0, 0.25), (1.0, 3.0, -0.2), (0.8, 0.5, 0.3), (1.5, 1.0, 0.8)]:
+        d = copy.deepcopy(BASE)
+        d["obstacles"]["moving"] = [dict(d["obstacles"]["moving"][0], amplitude=a, petals=k, angular_speed=w)]
+        speed, field = sg.scenario.fastest_person(sg.Scenario.from_dict(d))
+        t, h = np.linspace(0.0, 4.0 * np.pi / abs(w), 400_001), 1e-5
+        ahead, behind = (rose(0j, a, a * w, k, w, 0.0, t + s)[0] for s in (h, -h))
+        assert field == "obstacles.moving[0]"
+        assert speed == pytest.approx(np.abs(ahead - behind).max() / (2 * h), rel=1e-6)
+
+
+def test_a_person_faster_than_the_robot_near_people_is_warned_of():
+    """Mover 1 of the station (a = 1 m, k = 3) at w = 0.5 rad/s walks at up to 1.5 m/s;
+    near people the robot's limit is the crowd's 1.05 m/s, and in its worst direction
+    the 32-gon reaches 1.05 cos(pi / 32) = 1.0449 m/s."""
+    d = copy.deepcopy(BASE)
+    d["obstacles"]["moving"][1]["angular_speed"] = 0.5
+    with pytest.warns(sg.ScenarioWarning) as record:
+        sg.Scenario.from_dict(d)
+    message = str(record[0].message)
+    assert "obstacles.moving[1]" in message and "1.5 m/s" in message and "1.04 m/s" in message
+    d["obstacles"]["moving"][1]["angular_speed"] = 0.34  # 1.02 m/s: slower than 1.0449
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", sg.ScenarioWarning)
+        sg.Scenario.from_dict(d)
+
+
+def test_a_random_placements_fastest_person_is_its_bounds():
+    """amplitude.high * max |angular_speed| * max(1, max petals): 1.2 * 0.25 * 3 = 0.9 m/s
+    on the randomised station; raising the angular speed's bound to 0.3 gives 1.08 m/s,
+    above 1.0449."""
+    d = yaml.safe_load((sg.CONFIG_DIR / "train_station_random.yaml").read_text())
+    assert sg.scenario.fastest_person(sg.Scenario.from_dict(copy.deepcopy(d))) == (pytest.approx(0.9),
+                                                                                 "obstacles.random")
+    d["obstacles"]["random"]["angular_speed"] = [0.15, 0.3]
+    d["dt"] = 0.01  # the faster people's acceleration needs a shorter step for the margins
+    with pytest.warns(sg.ScenarioWarning, match="obstacles.random"):
+        sg.Scenario.from_dict(d)
+
+
+@pytest.mark.parametrize("name", ["train_station.yaml", "train_station_random.yaml", "example1.yaml",
+                                  "example2.yaml", "train_station_guided.yaml", "train_station_guided_random.yaml"])
+def test_the_shipped_scenarios_have_no_person_faster_than_the_robot(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", sg.ScenarioWarning)
+        sg.load_scenario(sg.CONFIG_DIR / name)
