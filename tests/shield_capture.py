@@ -8,8 +8,9 @@ def plain_qps(args):
     """The QPs a call ``_plain_rung(*args)`` solves, formed by the shield's own gather:
     H (3, 3), f (k, 3), A (k, m, 3), lo, hi (k, m) of the robots whose reference is not
     feasible, and ``inside`` (len(sub),) bool (those whose reference is)."""
-    (A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off, stl,
-     L_inv, diagonal, H) = args[:17]
+    rows, sub, u_ref, checked_from, stl_off, qp = args[:6]
+    A, lower, upper, scaled, u_max, A_fixed, tight, row_scale, stl = rows
+    two_Q, L_inv, diagonal, H = qp[:4]
     n, m = len(sub), A.shape[1]
     Az, lo, hi, f, inside = np.empty((n, m, 3)), np.empty((n, m)), np.empty((n, m)), np.empty((n, 3)), np.zeros(n, bool)
     k = shield._gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, True, u_ref, two_Q,

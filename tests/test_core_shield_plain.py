@@ -19,8 +19,9 @@ def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
     rung, seen = shield._plain_rung, {"robots": 0, "reference": 0, "solved": 0, "rejected": 0, "warm": 0}
 
     def compare(*args):
-        (A, lower, upper, sub, _, u_max, _, _, _, u_ref, _, checked_from, _, _, _, _, _, tol, max_iter,
-         feasibility_tol, start, u, status, iterations, failed) = args
+        rows, sub, u_ref, checked_from, _, qp, feasibility_tol, u, status, iterations, failed = args
+        A, lower, upper, _, u_max = rows[:5]
+        tol, max_iter, start = qp[4:]
         H, f, Az, lo, hi, inside = plain_qps(args)
         formed = sub[~inside]
         result = solve_factored3(factor3(H), f, Az, lo, hi, tol, max_iter, start[formed].copy())

@@ -3,7 +3,7 @@ compiled loops, against the definitions written as array expressions (SlackQP's 
 ``l <= A z + S s <= u``, ``s >= 0``)."""
 import numpy as np
 
-from stlcbf_gym.core.shield import _slack_row_violation, _with_slacks
+from stlcbf_gym.core.shield import _slack_row_violation, _slack_rung, _with_slacks
 from stlcbf_gym.shield.active_set import SOLVED
 from stlcbf_gym.shield.constraints import NO_BOUND
 
@@ -87,7 +87,10 @@ def test_slack_rungs_from_each_robots_last_set_give_the_answer_from_the_slack_bo
         if not from_sets:
             shield._slack_start[relaxed][warm] = -1
         u, status, its = np.zeros((n, 3)), np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.int64)
-        assert shield._rung(relaxed, warm, u_ref, u, status, its, hard).size == 0
+        failed = np.ones(len(warm), dtype=bool)
+        _slack_rung(shield._rows_args(), warm, np.ascontiguousarray(u_ref), hard, False, shield._slack_args(relaxed),
+                    shield.params.feasibility_tol, u, status, its, failed)
+        assert not failed.any()
         np.testing.assert_allclose(u[warm], report["u_safe"][warm], rtol=0, atol=1e-9)
         if from_sets:
             assert np.all(its[warm] == 0)

@@ -14,7 +14,10 @@ acceptance checks and the same ladder, which each robot climbs on its own:
    that fail, the robot brakes (``u = 0``).
 
 Each rung is one batched solve over the robots still on the ladder, so a robot that
-falls back costs the others nothing but that smaller solve.
+falls back costs the others nothing but that smaller solve; the few robots past rung 0
+take rung 1 (their barrier rebuilt and STL row re-formed in one pass, the plain QP again)
+and rungs 2 and 3 (one pass, :func:`_slack_ladder`) with little per-call glue between
+them, which would otherwise be most of their time.
 
 The plain rungs start from each robot's active set of its previous plain solve
 (``solve_batch3``'s ``start``; none after a reset, a failed solve or ``u_ref`` taken):
@@ -77,10 +80,11 @@ class BatchShield:
         world: the robots' obstacles and zones. mission: their shared mission bookkeeping
             (the caller updates it at every sample and passes what it activated).
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018).
-        device: where the plain rungs' QPs are solved: None (numpy, the default) or a
-            torch device (``"cpu"``, ``"cuda"``): the same solver on torch tensors
-            (:func:`~stlcbf_gym.shield.active_set3.solve_batch3` is written once for both).
-            The rest of the step, and the rare slack rungs, stay on the CPU.
+        device: where the plain QPs of rungs 0 and 1 are solved: None (numpy, the
+            default) or a torch device (``"cpu"``, ``"cuda"``): the same solver on torch
+            tensors (:func:`~stlcbf_gym.shield.active_set3.solve_batch3` is written once for
+            both). The rest of the step, and the rare rungs 2 and 3 (the escape's plain QP
+            among them), stay on the CPU.
     """
 
     def __init__(self, scenario: Scenario, world: BatchWorld, mission: BatchMission, mode: str = "adaptive",
@@ -166,8 +170,7 @@ class BatchShield:
         ladder = np.zeros(n, dtype=np.int8)
         status = np.full(n, MAX_ITER, dtype=np.int8)
         iterations = np.zeros(n, dtype=np.int64)
-        hard = self.rows.speed.start  # rung 2 keeps the rows from the speed polygon on; plain rungs all
-        left = self._rung(self.template.qp, np.arange(n), u_target, u, status, iterations, 0)
+        left = self._plain(np.arange(n), u_target, u, status, iterations)
         if self.mode == "adaptive" and left.size:
             retry = _with_task(left, self.mission._active, self._has_F)
             if retry.size:
@@ -175,23 +178,12 @@ class BatchShield:
                 _retry_rows(retry, t, p, theta, v_max, omega_ref, self.dt, self.mission._active, barrier.P_c_max,
                             barrier._constants(), self.rows._G0, self.rows.k_alpha, self.rows.A, self.rows.lower, b)
                 ladder[retry] = 1
-                failed = self._rung(self.template.qp, retry, u_target, u, status, iterations, 0)
-                left = _still_left(n, left, retry, failed)
+                left = _still_left(n, left, retry, self._plain(retry, u_target, u, status, iterations))
         if left.size:
-            relax = left[np.isfinite(b[left])]
-            if relax.size:
-                ladder[relax] = 2
-                out = escaping[relax]  # the escape: the STL row off, the hard rows kept
-                failed = [self._rung(qp, sub, u_target, u, status, iterations, hard, stl_off=stl_off)
-                          for qp, sub, stl_off in ((self.template.qp_stl_relaxed, relax[~out], False),
-                                                   (self.template.qp, relax[out], True)) if sub.size]
-                left = _still_left(n, left, relax, np.concatenate(failed))
-        if left.size:
-            ladder[left] = 3
-            failed = self._rung(self.template.qp_emergency, left, u_target, u, status, iterations,
-                                self.rows.wheel.start, stl_off=True)
-            u[failed] = 0.0
-            status[failed] = BRAKE
+            tpl, rows = self.template, self.rows
+            _slack_ladder(left, b, escaping, self._rows_args(), np.ascontiguousarray(u_target, dtype=float),
+                          self._slack_args(tpl.qp_stl_relaxed), self._plain_args(), self._slack_args(tpl.qp_emergency),
+                          rows.speed.start, rows.wheel.start, self.params.feasibility_tol, u, status, iterations, ladder)
 
         rows = self.rows
         norm, stl = np.empty(n), np.empty(n)
@@ -244,53 +236,63 @@ class BatchShield:
             return None, None
         return user.position[rows_of], user.velocity[rows_of]
 
-    def _rung(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
-              stl_off: bool = False) -> np.ndarray:
-        """Solve ``qp`` for robots ``sub`` (k,); write accepted inputs into ``u`` (and
-        ``status``, ``iterations``). Returns the robots of ``sub`` that failed.
+    def _plain(self, sub: np.ndarray, u_ref, u, status, iterations) -> np.ndarray:
+        """The plain QP (rungs 0 and 1) for robots ``sub`` (k,); write accepted inputs into
+        ``u`` (and ``status``, ``iterations``). Returns the robots of ``sub`` that failed.
 
-        On the CPU (and slack rungs always) one compiled pass forms, solves and checks
-        them in blocks of :data:`BLOCK` robots that stay in cache: plain rungs by the
-        closed-form kernel, slack rungs by the general one on their metric factored once.
-        Plain rungs on a torch device go :data:`CHUNK` robots at a time."""
+        On the CPU one compiled pass forms, solves and checks them in blocks of
+        :data:`BLOCK` robots that stay in cache (:func:`_plain_rung`); on a torch device
+        :data:`CHUNK` robots at a time."""
         sub = np.asarray(sub, dtype=np.int64)
         u_ref = np.ascontiguousarray(u_ref, dtype=float)
-        if not qp.n_s and self.device is not None:
-            return np.concatenate([self._rung_on_device(qp, sub[i:i + CHUNK], u_ref, u, status, iterations,
-                                                        checked_from, stl_off)
+        if self.device is not None:
+            return np.concatenate([self._plain_on_device(sub[i:i + CHUNK], u_ref, u, status, iterations)
                                    for i in range(0, len(sub), CHUNK)] or [sub])
-        rows, p = self.rows, self.params
         failed = np.empty(len(sub), dtype=bool)
-        common = (rows.A, rows.lower, rows.upper, sub, rows.wheel.start, self.robot.u_max, self._Az_wheels,
-                  p.tightening, self._row_scale, u_ref, qp._two_Q, checked_from, stl_off, rows.stl)
-        if qp.n_s:
-            H, L_inv = self._slack_factors[qp]
-            _slack_rung(*common, qp._q[3:], qp._S_rows, L_inv[None], H[None], active_set.TOL,
-                        4 * (3 + qp.n_s + rows.m + qp.n_s), self._slack_start[qp], qp.slack_bounds,
-                        p.feasibility_tol, u, status, iterations, failed)
-        else:
-            _plain_rung(*common, *self._plain_factor, active_set3.TOL, active_set3.max_iterations(rows.m),
-                        p.feasibility_tol, self._start, u, status, iterations, failed)
+        _plain_rung(self._rows_args(), sub, u_ref, 0, False, self._plain_args(), self.params.feasibility_tol, u, status,
+                    iterations, failed)
         return sub[failed]
 
-    def _rung_on_device(self, qp: SlackQP, sub: np.ndarray, u_ref, u, status, iterations, checked_from: int,
-                        stl_off: bool) -> np.ndarray:
-        """A plain rung for at most :data:`CHUNK` robots on the torch device (:meth:`_rung`)."""
+    def _rows_args(self) -> tuple:
+        """The compiled rungs' rows: ``(A, lower, upper, scaled, u_max, A_fixed, tight,
+        row_scale, stl)``: the rows in physical units (N, m, 3), (N, m), (N, m), the first
+        fixed row (the wheels', ``A_fixed`` (m - scaled, 3) in z), u_max rad/s, the
+        tightening, the rows' scales in z (m,) and the STL row's index."""
         rows = self.rows
-        Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, qp._two_Q, checked_from)
+        return (rows.A, rows.lower, rows.upper, rows.wheel.start, self.robot.u_max, self._Az_wheels,
+                self.params.tightening, self._row_scale, rows.stl)
+
+    def _plain_args(self) -> tuple:
+        """The plain QP's for :func:`_plain_rung`: ``(two_Q, L_inv, diagonal, H, tol,
+        max_iter, start)``: its metric factored once, the closed-form kernel's tolerance and
+        iterations, and the robots' warm starts (N, 3)."""
+        return (self.template.qp._two_Q, *self._plain_factor, active_set3.TOL, active_set3.max_iterations(self.rows.m),
+                self._start)
+
+    def _slack_args(self, qp: SlackQP) -> tuple:
+        """A slack QP's for :func:`_slack_rung`: ``(two_Q, q_slack, S_rows, L_inv, H, tol,
+        max_iter, start, slack_bounds)``: the slacks' costs (n_s,) and entries (m, n_s), the
+        metric factored once (1, n_x, n_x), the general kernel's tolerance and iterations,
+        the robots' warm starts (N, n_x) and the fallback start, the slacks' bounds."""
+        H, L_inv = self._slack_factors[qp]
+        return (qp._two_Q, qp._q[3:], qp._S_rows, L_inv[None], H[None], active_set.TOL,
+                4 * (3 + qp.n_s + self.rows.m + qp.n_s), self._slack_start[qp], qp.slack_bounds)
+
+    def _plain_on_device(self, sub: np.ndarray, u_ref, u, status, iterations) -> np.ndarray:
+        """The plain QP for at most :data:`CHUNK` robots on the torch device (:meth:`_plain`)."""
+        rows = self.rows
+        Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, self.template.qp._two_Q, 0)
         u[sub[inside]] = u_ref[sub[inside]]
         status[sub[inside]] = REFERENCE_FEASIBLE
         self._start[sub[inside]] = -1
         sub = sub[~inside]
         if not sub.size:
             return sub
-        if stl_off:
-            lo[:, rows.stl] = -NO_BOUND
-        result = self._solve_on_device(qp.certifier._H, f, Az, lo, hi, self._start[sub])
+        result = self._solve_on_device(self.template.qp.certifier._H, f, Az, lo, hi, self._start[sub])
         self._start[sub] = next_start(result)
         failed = np.empty(len(sub), dtype=bool)
         _accept(result.x, result.solved, result.status, result.iterations, sub, self.robot.u_max, rows.A, rows.lower,
-                rows.upper, checked_from, np.zeros(len(sub)), self.params.feasibility_tol, u, status, iterations, failed)
+                rows.upper, 0, np.zeros(len(sub)), self.params.feasibility_tol, u, status, iterations, failed)
         return sub[failed]
 
     def _solve_on_device(self, H, f, A, lo, hi, start) -> active_set.ActiveSetResult:
@@ -431,17 +433,20 @@ def _gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_sca
 
 
 @numba.njit(cache=True, nogil=True)
-def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
-                stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, start, u, status, iterations, failed):
+def _plain_rung(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u, status, iterations, failed):
     """A plain rung for robots ``sub`` (k,) on the CPU: :data:`BLOCK` robots at a time,
-    their tightened rows formed (:func:`_gather_qp_rows`, robots whose reference
-    satisfies them taking ``u_ref`` with status ``REFERENCE_FEASIBLE``; with ``stl_off``
-    row ``stl`` unbounded), solved by the closed-form kernel (H (1, 3, 3), L_inv its
-    inverse Cholesky factor, ``diagonal``; tol, max_iter) from ``start[r]`` and checked
-    (:func:`_accept`), so that a block's rows are read back from cache rather than from
-    memory. Writes u, status, iterations (N, ...), ``failed`` (k,) bool and ``start``
-    (N, 3) int64: robot r's active set where it was solved (its next warm start), none
-    (-1) where not or where it took ``u_ref``."""
+    their tightened rows formed (``rows``: :meth:`BatchShield._rows_args`;
+    :func:`_gather_qp_rows`, robots whose reference u_ref (N, 3) satisfies them from
+    ``checked_from`` on taking it with status ``REFERENCE_FEASIBLE``; with ``stl_off``
+    row ``stl`` unbounded), solved by the closed-form kernel (``qp``:
+    :meth:`BatchShield._plain_args`: two_Q, H (1, 3, 3), L_inv its inverse Cholesky
+    factor, ``diagonal``, tol, max_iter) from ``start[r]`` and checked (:func:`_accept`),
+    so that a block's rows are read back from cache rather than from memory. Writes u,
+    status, iterations (N, ...), ``failed`` (k,) bool and ``start`` (N, 3) int64: robot
+    r's active set where it was solved (its next warm start), none (-1) where not or
+    where it took ``u_ref``."""
+    A, lower, upper, scaled, u_max, A_fixed, tight, row_scale, stl = rows
+    two_Q, L_inv, diagonal, H, tol, max_iter, start = qp
     m = A.shape[1]
     Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
     x, obj, y = np.empty((BLOCK, 3)), np.empty(BLOCK), np.empty((BLOCK, m))
@@ -493,20 +498,21 @@ def _plain_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from, stl_off,
-                stl, q_slack, S_rows, L_inv, H, tol, max_iter, start, slack_bounds, feasibility_tol, u, status,
-                iterations, failed):
+def _slack_rung(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u, status, iterations, failed):
     """A slack rung for robots ``sub`` (k,): :data:`BLOCK` robots at a time, their
-    tightened rows in z formed (:func:`_gather_qp_rows`; with ``stl_off`` row ``stl``
-    unbounded), extended by the slacks (:func:`_with_slacks`: S_rows (m, n_s), their
-    linear costs ``q_slack`` (n_s,)), solved by the general active-set kernel (H, L_inv
-    (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter; from
-    ``start[r]`` (N, n_x) ints, robot r's active set of its last solve of this QP, -1 for
-    none, else from the slacks' bounds ``slack_bounds`` (n_s,) active,
-    ``SlackQP.slack_bounds``) and checked against the rows and the rung's own slack rows
-    (:func:`_slack_row_violation`, :func:`_accept`). Writes u, status, iterations (N, ...),
-    ``failed`` (k,) bool and ``start``: robot r's active set where it was solved, none
-    (-1) where not."""
+    tightened rows in z formed (``rows``: :meth:`BatchShield._rows_args`;
+    :func:`_gather_qp_rows`; with ``stl_off`` row ``stl`` unbounded), extended by the
+    slacks (``qp``: :meth:`BatchShield._slack_args`; :func:`_with_slacks`: S_rows (m,
+    n_s), their linear costs ``q_slack`` (n_s,)), solved by the general active-set kernel
+    (H, L_inv (1, n_x, n_x): the metric and its inverse Cholesky factor; tol, max_iter;
+    from ``start[r]`` (N, n_x) ints, robot r's active set of its last solve of this QP,
+    -1 for none, else from the slacks' bounds ``slack_bounds`` (n_s,) active,
+    ``SlackQP.slack_bounds``) and checked from ``checked_from`` on against the rows and
+    the rung's own slack rows (:func:`_slack_row_violation`, :func:`_accept`). Writes u,
+    status, iterations (N, ...), ``failed`` (k,) bool and ``start``: robot r's active set
+    where it was solved, none (-1) where not."""
+    A, lower, upper, scaled, u_max, A_fixed, tight, row_scale, stl = rows
+    two_Q, q_slack, S_rows, L_inv, H, tol, max_iter, start, slack_bounds = qp
     m, n_s = A.shape[1], S_rows.shape[1]
     n_x, m_x = 3 + n_s, m + n_s
     Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
@@ -546,6 +552,43 @@ def _slack_rung(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, 
         start_of(active[:k], block_start[:k])  # all -1 where not solved: its active is 0
         for i in range(k):
             start[block[i]] = block_start[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _slack_ladder(left, b, escaping, rows, u_ref, relaxed, plain, emergency, hard, wheels, feasibility_tol, u, status,
+                  iterations, ladder):
+    """Rungs 2 and 3 and the brake for the robots ``left`` (k,) that the plain rungs
+    failed, in one pass (their few robots a step would otherwise spend most of their time
+    between the rungs): rung 2 for those with an STL row (b (N,) finite): the STL-relaxed
+    QP (``relaxed``: :meth:`BatchShield._slack_args`), or for those ``escaping`` (N,) a
+    stall the plain QP with the STL row off (``plain``), the rows from ``hard`` on kept;
+    rung 3 for the rest, the emergency QP (``emergency``; rows from ``wheels`` on, the STL
+    row off); the brake (u = 0, status ``BRAKE``) where that fails too. ``rows`` as
+    :func:`_plain_rung`'s; writes u, status, iterations and ``ladder`` (N,)."""
+    n = u.shape[0]
+    relax = left[np.isfinite(b[left])]
+    if relax.size:
+        ladder[relax] = 2
+        out = escaping[relax]  # the escape: the STL row off, the hard rows kept
+        relaxed_robots, escaping_robots = relax[~out], relax[out]
+        failed_relaxed = np.zeros(relaxed_robots.shape[0], dtype=np.bool_)
+        failed_escaping = np.zeros(escaping_robots.shape[0], dtype=np.bool_)
+        if relaxed_robots.size:
+            _slack_rung(rows, relaxed_robots, u_ref, hard, False, relaxed, feasibility_tol, u, status, iterations,
+                        failed_relaxed)
+        if escaping_robots.size:
+            _plain_rung(rows, escaping_robots, u_ref, hard, True, plain, feasibility_tol, u, status, iterations,
+                        failed_escaping)
+        left = _still_left(n, left, relax, np.concatenate((relaxed_robots[failed_relaxed],
+                                                           escaping_robots[failed_escaping])))
+    if left.size:
+        ladder[left] = 3
+        failed = np.zeros(left.shape[0], dtype=np.bool_)
+        _slack_rung(rows, left, u_ref, wheels, True, emergency, feasibility_tol, u, status, iterations, failed)
+        for i in range(left.shape[0]):
+            if failed[i]:
+                u[left[i], 0], u[left[i], 1], u[left[i], 2] = 0.0, 0.0, 0.0
+                status[left[i]] = BRAKE
 
 
 @numba.njit(cache=True, nogil=True)
