@@ -108,9 +108,9 @@ def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
     actions = ACTION_SCALE * np.random.default_rng(0).uniform(-1.0, 1.0, (steps, n, 3))
     compiled = core_shield._plain_rung
 
-    def array_code(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, u_ref, two_Q, checked_from,
-                   stl_off, stl, L_inv, diagonal, H, tol, max_iter, feasibility_tol, start, u, status, iterations,
-                   failed):
+    def array_code(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u, status, iterations, failed):
+        A, lower, upper, scaled, u_max, A_fixed, tight, row_scale, stl = rows
+        two_Q, L_inv, diagonal, H, tol, max_iter, start = qp
         k, m = len(sub), A.shape[1]
         Az, lo, hi, f, inside = np.empty((k, m, 3)), np.empty((k, m)), np.empty((k, m)), np.empty((k, 3)), np.zeros(k, bool)
         formed = core_shield._gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, True,

@@ -1,0 +1,39 @@
+"""``benchmarks/bench_vector.py``'s measurements run on the code as it is (a few robots,
+one block): a figure is only a figure if its script still drives the shield it measures
+(its array-code twin of the plain rung takes the compiled rung's arguments)."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stlcbf_gym.core import shield as core_shield
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_vector.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_vector", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_array_code_twin_replaces_the_compiled_plain_rung_and_is_put_back(bench):
+    compiled = core_shield._plain_rung
+    ratio = bench.compiled_over_array_code(16, 3, 1)
+    assert np.isfinite(ratio) and ratio > 0.0
+    assert core_shield._plain_rung is compiled
+
+
+def test_the_fallback_figure_puts_one_robot_in_a_hundred_on_the_last_rung(bench):
+    result = bench.fallback_cost(300, 1)
+    assert result["rungs_1pct"][3] == 3 and sum(result["rungs_1pct"]) == 300
+    assert result["ms_none"] > 0.0 and result["ratio"] > 0.0
+
+
+def test_the_rates_are_positive(bench):
+    rates = bench.batch_rates(4, {"numpy": ("adaptive", None), "unshielded": (None, None)}, 3, 1)
+    assert set(rates) == {"numpy", "unshielded"} and min(rates.values()) > 0.0
+    assert bench.single_rate("exact", 3, 1) > 0.0
