@@ -733,24 +733,24 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
         )
 
 
-def fastest_person(sc: "Scenario") -> tuple[float, str]:
-    """The highest speed (m/s) a moving obstacle of ``sc`` can reach, and the field it
-    comes from. On the rose ``p = c + a cos(ks) e^{is}``, ``s = w t + phase``, the speed is
-    ``|a w| sqrt(cos^2 ks + k^2 sin^2 ks)``, whose maximum is ``|a w| max(1, k)``; a random
-    placement's, that of its largest amplitude, angular speed and petals. (0.0, "") without
-    movers."""
+def fastest_person(sc: "Scenario") -> tuple[float, str, float]:
+    """The highest speed (m/s) a moving obstacle of ``sc`` can reach, the field it comes
+    from and its radius (m; a random placement's smallest). On the rose ``p = c + a
+    cos(ks) e^{is}``, ``s = w t + phase``, the speed is ``|a w| sqrt(cos^2 ks + k^2 sin^2
+    ks)``, whose maximum is ``|a w| max(1, k)``; a random placement's, that of its largest
+    amplitude, angular speed and petals. (0.0, "", 0.0) without movers."""
     obs = sc.obstacles
     if obs.placement == "random" and obs.random is not None:
         r = obs.random
         if not r.n_moving:
-            return 0.0, ""
+            return 0.0, "", 0.0
         w = max(abs(r.angular_speed.low), abs(r.angular_speed.high))
-        return r.amplitude.high * w * max(1.0, max(r.petals)), "obstacles.random"
+        return r.amplitude.high * w * max(1.0, max(r.petals)), "obstacles.random", r.radius.low
     speeds = [m.amplitude * abs(m.angular_speed) * max(1.0, m.petals) for m in obs.moving]
     if not speeds:
-        return 0.0, ""
+        return 0.0, "", 0.0
     i = int(np.argmax(speeds))
-    return speeds[i], f"obstacles.moving[{i}]"
+    return speeds[i], f"obstacles.moving[{i}]", obs.moving[i].radius
 
 
 def _warn_if_people_outrun_the_robot(sc: "Scenario") -> None:
@@ -758,13 +758,17 @@ def _warn_if_people_outrun_the_robot(sc: "Scenario") -> None:
     move away near people: then a person closing in head-on makes the obstacle row
     infeasible together with the speed rows, the ladder relaxes them (rung 3) and the
     robot can be hit, so the no-collision guarantee does not hold. Near people the limit
-    is the crowd's (the lowest of it and the default: where none is set, the default's;
-    a slower region a person walks through is not looked at), and the robot's speed in
-    any direction reaches the speed polygon's inscribed radius, ``limit cos(pi / sides)``.
-    A warning, not an error: such scenarios are valid stress tests of the fallbacks."""
-    speed, field = fastest_person(sc)
+    is the crowd's (the lower of it and the default) where the crowd reaches the robot
+    touching the person (``crowd.radius >= L + r + filter.obstacle_margin``), else the
+    default's (a region a person walks through is not looked at), and the robot's speed
+    in any direction reaches the speed polygon's inscribed radius, ``limit cos(pi /
+    sides)``. A warning, not an error: such scenarios are valid stress tests of the
+    fallbacks."""
+    speed, field, radius = fastest_person(sc)
     zones, sides = sc.zones, sc.filter.polygon_sides
-    limit = min(zones.default_limit, zones.crowd.limit) if zones.crowd is not None else zones.default_limit
+    touching = sc.robot.body_radius + radius + sc.filter.obstacle_margin
+    crowd = zones.crowd is not None and zones.crowd.radius >= touching
+    limit = min(zones.default_limit, zones.crowd.limit) if crowd else zones.default_limit
     escape = limit * math.cos(math.pi / sides)
     if speed > escape:
         warnings.warn(

@@ -2,6 +2,7 @@
 import copy
 import warnings
 
+import numpy as np
 import pytest
 import yaml
 from helpers import BASE, broken
@@ -159,7 +160,7 @@ def test_a_roses_top_speed_is_its_velocitys_largest_norm():
     for a, k, w in [(1.2, 2.0, 0.25), (1.0, 3.0, -0.2), (0.8, 0.5, 0.3), (1.5, 1.0, 0.8)]:
         d = copy.deepcopy(BASE)
         d["obstacles"]["moving"] = [dict(d["obstacles"]["moving"][0], amplitude=a, petals=k, angular_speed=w)]
-        speed, field = sg.scenario.fastest_person(sg.Scenario.from_dict(d))
+        speed, field, _ = sg.scenario.fastest_person(sg.Scenario.from_dict(d))
         t, h = np.linspace(0.0, 4.0 * np.pi / abs(w), 400_001), 1e-5
         ahead, behind = (rose(0j, a, a * w, k, w, 0.0, t + s)[0] for s in (h, -h))
         assert field == "obstacles.moving[0]"
@@ -182,13 +183,32 @@ def test_a_person_faster_than_the_robot_near_people_is_warned_of():
         sg.Scenario.from_dict(d)
 
 
+def test_a_crowd_too_small_to_reach_a_robot_touching_the_person_does_not_count():
+    """A 0.1 m crowd at 0.6 m/s does not reach a robot touching a person (0.2 + 0.3 +
+    0.05 = 0.55 m from its centre), where the limit is the default's 1.5 m/s: a 0.9 m/s
+    person is slower than 1.5 cos(pi / 32) = 1.4928 m/s; a 0.6 m crowd reaches it."""
+    d = copy.deepcopy(BASE)
+    d["obstacles"]["moving"][1]["angular_speed"] = 0.3
+    d["zones"]["crowd"] = {"radius": 0.1, "limit": 0.6}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", sg.ScenarioWarning)
+        scenario = sg.Scenario.from_dict(copy.deepcopy(d))
+    from stlcbf_gym.core.world import BatchWorld
+    world = BatchWorld(scenario, 1)
+    centre = world.obstacles(np.zeros(1))[0][0, 4]  # mover 1 (the three static obstacles first)
+    assert world.speed_limit((centre + [0.55, 0.0])[None], np.zeros(1))[0] == 1.5
+    d["zones"]["crowd"] = {"radius": 0.6, "limit": 0.6}
+    with pytest.warns(sg.ScenarioWarning, match="0.597 m/s"):
+        sg.Scenario.from_dict(d)
+
+
 def test_a_random_placements_fastest_person_is_its_bounds():
     """amplitude.high * max |angular_speed| * max(1, max petals): 1.2 * 0.25 * 3 = 0.9 m/s
     on the randomised station; raising the angular speed's bound to 0.3 gives 1.08 m/s,
     above 1.0449."""
     d = yaml.safe_load((sg.CONFIG_DIR / "train_station_random.yaml").read_text())
     assert sg.scenario.fastest_person(sg.Scenario.from_dict(copy.deepcopy(d))) == (pytest.approx(0.9),
-                                                                                 "obstacles.random")
+                                                                                 "obstacles.random", 0.3)
     d["obstacles"]["random"]["angular_speed"] = [0.15, 0.3]
     d["dt"] = 0.01  # the faster people's acceleration needs a shorter step for the margins
     with pytest.warns(sg.ScenarioWarning, match="obstacles.random"):

@@ -136,6 +136,46 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     assert rungs[2] > 0.3 * n * steps and rungs[1] > 0.02 * n * steps, rungs  # the slack rungs and rung 1 were exercised
 
 
+def test_float32_poses_are_filtered_as_their_float64_values():
+    """The shield's compiled passes read the poses as given; float32 ones are taken as
+    their float64 values (rung 1 re-forms the STL row from theta, and single-precision
+    cos and sin would move it by 3e-8 relative). Two twins of the dense station of the
+    test above, one shield handed the poses in float32, the other the same values in
+    float64, take the same rungs and inputs at every step."""
+    n = 6
+    config = exact_scenario("train_station_random.yaml", 0.05)
+    config["obstacles"]["random"].update(region={"x": [1.0, 33.0], "y": [1.0, 17.0]}, n_static=45, n_moving=15,
+                                         radius=[0.2, 0.4], amplitude=[0.5, 1.5], angular_speed=[0.3, 0.8],
+                                         clearance=0.1)
+    config["formula"] = ("F[0,6](dist(home_pose) <= 0.2) & F[6,16](dist(platform_1) <= 0.2) & "
+                         "F[16,22](dist(corridor) <= 0.2) & F[22,28](dist(charge_pose) <= 0.2)")
+
+    class Rounded:
+        """The shield, handed the poses rounded to float32 (kept as ``dtype``)."""
+
+        def __init__(self, shield, dtype):
+            self.shield, self.dtype = shield, dtype
+
+        def __call__(self, state, *args):
+            return self.shield(state.astype(np.float32).astype(self.dtype), *args)
+
+        def __getattr__(self, name):
+            return getattr(self.shield, name)
+
+    twins = [StationVectorEnv(n, config, shield="adaptive") for _ in range(2)]
+    for venv, dtype in zip(twins, (np.float32, np.float64)):
+        venv.reset(seed=7)
+        venv.filter = Rounded(venv.filter, dtype)
+    rng, rungs = np.random.default_rng(7), np.zeros(4, dtype=int)
+    for _ in range(150):
+        actions = rng.uniform(-1.0, 1.0, (n, 3))
+        (*_, info32), (*_, info64) = (venv.step(actions) for venv in twins)
+        np.testing.assert_array_equal(info32["safety_filter"]["u_safe"], info64["safety_filter"]["u_safe"])
+        np.testing.assert_array_equal(twins[0].state, twins[1].state)
+        rungs += np.bincount(info64["safety_filter"]["ladder"], minlength=4)
+    assert rungs[1] > 0 and rungs[2] > 0, rungs
+
+
 def test_make_vec_builds_it_for_every_registered_id():
     for env_id in stlcbf_gym.ENV_IDS:
         for shield in ("adaptive", "fixed", None):

@@ -148,6 +148,9 @@ class BatchShield:
             (rad/s), ``intervened``, ``u_ref``, ``u_safe``, ``stalled`` and ``escaping``
             (:mod:`~stlcbf_gym.core.stall`, as the single filter).
         """
+        # float64 throughout (the compiled passes read them as given: float32 poses would
+        # form rows in single precision)
+        state, t = np.asarray(state, dtype=float), np.asarray(t, dtype=float)
         n, p, theta = self.n, state[:, :2], state[:, 2]
         world = self.world
         v_max = world.speed_limit(p, t, reach=world.highest_limit * self.dt,
