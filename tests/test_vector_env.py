@@ -91,6 +91,18 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
         assert episodes >= n  # autoreset was exercised
 
 
+def dense_station() -> dict:
+    """The randomised station with 60 obstacles (15 of them people, up to 4.8 m/s: faster
+    than the robot near them) drawn afresh per episode and deadlines that press."""
+    config = exact_scenario("train_station_random.yaml", 0.05)
+    config["obstacles"]["random"].update(region={"x": [1.0, 33.0], "y": [1.0, 17.0]}, n_static=45, n_moving=15,
+                                         radius=[0.2, 0.4], amplitude=[0.5, 1.5], angular_speed=[0.3, 0.8],
+                                         clearance=0.1)
+    config["formula"] = ("F[0,6](dist(home_pose) <= 0.2) & F[6,16](dist(platform_1) <= 0.2) & "
+                         "F[16,22](dist(corridor) <= 0.2) & F[22,28](dist(charge_pose) <= 0.2)")
+    return config
+
+
 def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     """60 obstacles (15 of them people) drawn afresh per episode and deadlines that press,
     so most steps go to rung 2 (the slack QPs, which the batch starts from each robot's
@@ -100,12 +112,7 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     do too), so each step starts the batch from the single envs' poses: then every
     step's input, rung and pose agree."""
     n, seed, steps = 6, 7, 250
-    config = exact_scenario("train_station_random.yaml", 0.05)
-    config["obstacles"]["random"].update(region={"x": [1.0, 33.0], "y": [1.0, 17.0]}, n_static=45, n_moving=15,
-                                         radius=[0.2, 0.4], amplitude=[0.5, 1.5], angular_speed=[0.3, 0.8],
-                                         clearance=0.1)
-    config["formula"] = ("F[0,6](dist(home_pose) <= 0.2) & F[6,16](dist(platform_1) <= 0.2) & "
-                         "F[16,22](dist(corridor) <= 0.2) & F[22,28](dist(charge_pose) <= 0.2)")
+    config = dense_station()
     config["horizon"] = 30.0
     venv = StationVectorEnv(n, config, shield="adaptive")
     envs = singles(config, n, "adaptive", None)
@@ -143,12 +150,7 @@ def test_float32_poses_are_filtered_as_their_float64_values():
     test above, one shield handed the poses in float32, the other the same values in
     float64, take the same rungs and inputs at every step."""
     n = 6
-    config = exact_scenario("train_station_random.yaml", 0.05)
-    config["obstacles"]["random"].update(region={"x": [1.0, 33.0], "y": [1.0, 17.0]}, n_static=45, n_moving=15,
-                                         radius=[0.2, 0.4], amplitude=[0.5, 1.5], angular_speed=[0.3, 0.8],
-                                         clearance=0.1)
-    config["formula"] = ("F[0,6](dist(home_pose) <= 0.2) & F[6,16](dist(platform_1) <= 0.2) & "
-                         "F[16,22](dist(corridor) <= 0.2) & F[22,28](dist(charge_pose) <= 0.2)")
+    config = dense_station()
 
     class Rounded:
         """The shield, handed the poses rounded to float32 (kept as ``dtype``)."""
