@@ -202,21 +202,17 @@ class BatchShield:
         return u, report
 
     def _assemble(self, state, t, v_max, omega_ref, pos, vel) -> np.ndarray:
-        """Barriers and rows of every robot (views, the rows in place). Returns b (N,) m."""
-        b, db_dp, db_dt, margin = self._stl_terms(slice(None), state, t, v_max, omega_ref)
-        self.rows.update(slice(None), state[:, :2], state[:, 2], b, db_dp, db_dt, v_max, pos, vel, self._keep_out2,
-                         margin, *self._user_state(slice(None)))
-        return b
-
-    def _stl_terms(self, rows_of, state, t, v_max, omega_ref):
-        """The barrier of robots ``rows_of`` (a slice of all, or k indices) and its row's
-        margin: b (k,) m, db/dp (k, 2), db/dt (k,) m/s, margin (k,) m/s (the linearisation
-        loss and the held input's arc over the step, per second; 0 where b = +inf)."""
-        step = v_max[rows_of] * self.dt
-        b, db_dp, db_dt, _, loss = self.barrier._evaluate(rows_of, t[rows_of], state[rows_of, :2], step)
+        """Barriers and rows of every robot (the rows in place): b (N,) m, db/dp, db/dt and
+        the STL row's margin (the linearisation loss and the held input's arc over the
+        step, per second: :func:`_stl_margin`). Returns b."""
+        step = v_max * self.dt
+        b, db_dp, db_dt, _, loss = self.barrier._evaluate(slice(None), t, state[:, :2], step)
         margin = np.empty(len(b))
-        _stl_margin(b, loss, step, omega_ref[rows_of], self.dt, margin)
-        return b, db_dp, db_dt, margin
+        _stl_margin(b, loss, step, omega_ref, self.dt, margin)
+        user = self.world.user
+        self.rows.update(slice(None), state[:, :2], state[:, 2], b, db_dp, db_dt, v_max, pos, vel, self._keep_out2,
+                         margin, *((None, None) if user is None else (user.position, user.velocity)))
+        return b
 
     def _qp_rows(self, sub: np.ndarray, u_ref: np.ndarray, two_Q: np.ndarray, checked_from: int):
         """The tightened rows in z = u / u_max of the robots ``sub`` (k,) whose reference
@@ -231,13 +227,6 @@ class BatchShield:
                                  self._Az_wheels, self.params.tightening, self._row_scale, True, u_ref, two_Q,
                                  checked_from, Az, lo, hi, f, inside)
         return Az[:formed], lo[:formed], hi[:formed], f[:formed], inside
-
-    def _user_state(self, rows_of) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """The users' positions and velocities (k, 2) of robots ``rows_of`` (None, None without a user)."""
-        user = self.world.user
-        if user is None:
-            return None, None
-        return user.position[rows_of], user.velocity[rows_of]
 
     def _plain(self, sub: np.ndarray, u_ref, u, status, iterations) -> np.ndarray:
         """The plain QP (rungs 0 and 1) for robots ``sub`` (k,); write accepted inputs into
