@@ -216,6 +216,16 @@ def _rebuild(rows, sel, t, p, v_max, lit, members, multi, eta, adaptive, is_F, a
 
 
 @numba.njit(cache=True, nogil=True)
+def tasks_of(active, rows):
+    """``active[:, rows]``: the mask (T, k) of the tasks (T, N) of robots ``rows`` (k,)."""
+    tasks = np.empty((active.shape[0], rows.shape[0]), dtype=np.bool_)
+    for i in range(rows.shape[0]):
+        for l in range(active.shape[0]):
+            tasks[l, i] = active[l, rows[i]]
+    return tasks
+
+
+@numba.njit(cache=True, nogil=True)
 def _retry(rows, t, p, v_max, active, P_c_max, lit, members, multi, eta, adaptive, is_F, a, b, gamma_inf, b0, P_i,
            P_r, gamma, at_risk, P_c):
     """The ladder's rung 1 for robots ``rows`` (k,) at t (k,) s, p (k, 2) m, v_max (k,) m/s:
@@ -223,10 +233,7 @@ def _retry(rows, t, p, v_max, active, P_c_max, lit, members, multi, eta, adaptiv
     their ``F`` tasks :func:`_rebuild` (:meth:`BatchBarrier.increment_counter` then
     :meth:`BatchBarrier.rebuild_adaptive`); the arguments after P_c_max are
     :meth:`BatchBarrier._constants`."""
-    tasks = np.empty((active.shape[0], rows.shape[0]), dtype=np.bool_)
-    for i in range(rows.shape[0]):
-        for l in range(active.shape[0]):
-            tasks[l, i] = active[l, rows[i]]
+    tasks = tasks_of(active, rows)
     _increment(rows, tasks, is_F, P_c_max, P_c)
     if adaptive:
         for i in range(rows.shape[0]):

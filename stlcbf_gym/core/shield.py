@@ -50,7 +50,7 @@ from ..shield.active_set3_numba import kernel, start_of
 from ..shield.active_set_numba import kernel as general_kernel
 from ..shield.backend import SlackQP
 from ..shield.constraints import NO_BOUND
-from .barrier import BatchBarrier, _barrier, _retry
+from .barrier import BatchBarrier, _barrier, _retry, tasks_of
 from .mission import BatchMission
 from .robot import wheel_speeds_batch
 from .rows import BatchRows, _fill_stl_rows, robot_satisfies, robot_violation
@@ -365,10 +365,7 @@ def _retry_rows(retry, t, p, theta, v_max, omega_ref, dt, active, P_c_max, const
     t_k, p_k, v_k = t[retry], p[retry], v_max[retry]
     _retry(retry, t_k, p_k, v_k, active, P_c_max, *constants)
     lit, members, multi, eta, gamma = constants[0], constants[1], constants[2], constants[3], constants[12]
-    tasks = np.empty((active.shape[0], k), dtype=np.bool_)
-    for i in range(k):
-        for l in range(active.shape[0]):
-            tasks[l, i] = active[l, retry[i]]
+    tasks = tasks_of(active, retry)  # after _retry: it only rebuilds, the active tasks are the same
     step = v_k * dt
     b_k, db_dp, db_dt, b_l, loss = np.empty(k), np.empty((k, 2)), np.empty(k), np.empty((k, active.shape[0])), np.empty(k)
     _barrier(lit, members, multi, eta, p_k, step, True, tasks, t_k, retry, gamma, b_k, db_dp, db_dt, b_l, loss)
