@@ -14,6 +14,8 @@ Units: metres, seconds, radians; speeds m/s; wheel speeds rad/s.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import warnings
 from pathlib import Path
 from typing import Annotated, Literal
@@ -763,7 +765,10 @@ def _warn_if_people_outrun_the_robot(sc: "Scenario") -> None:
     default's (a region a person walks through is not looked at), and the robot's speed
     in any direction reaches the speed polygon's inscribed radius, ``limit cos(pi /
     sides)``. A warning, not an error: such scenarios are valid stress tests of the
-    fallbacks."""
+    fallbacks. The guided user is not looked at: they walk to a point ``comfort_distance``
+    from the robot, not at it, and whether their reaction lag carries them into the
+    personal space depends on ``gain`` and ``reaction_time``, not on ``speed_max`` alone
+    (the shipped guided stations' 1.3 m/s user is faster than the 1.04 m/s near people)."""
     speed, field, radius = fastest_person(sc)
     zones, sides = sc.zones, sc.filter.polygon_sides
     touching = sc.robot.body_radius + radius + sc.filter.obstacle_margin
@@ -776,7 +781,20 @@ def _warn_if_people_outrun_the_robot(sc: "Scenario") -> None:
             f"max(1, petals)), faster than the robot can move away near people, {escape:.3g} m/s (the speed "
             f"limit there, {limit:g} m/s, times cos(pi / filter.polygon_sides)): a person closing in head-on "
             f"can then hit the robot (the filter's no-collision guarantee assumes people slower than that)",
-            ScenarioWarning, stacklevel=2)
+            ScenarioWarning, stacklevel=_outside_stacklevel())
+
+
+def _outside_stacklevel() -> int:
+    """``warnings.warn``'s stacklevel from :func:`_warn_if_people_outrun_the_robot` to the
+    first caller outside this package, pydantic and gymnasium: the user's code that built
+    the scenario (the validator runs under pydantic's ``model_validate``, reached from
+    ``from_dict``, ``load_scenario``, an env or ``gym.make``)."""
+    libraries = [sys.modules[name] for name in (__package__, "pydantic", "gymnasium") if name in sys.modules]
+    dirs = tuple(str(Path(module.__file__).parent) + os.sep for module in libraries)
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename.startswith(dirs):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def _down(value: float) -> str:

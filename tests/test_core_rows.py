@@ -30,12 +30,10 @@ def reference_rows(p, theta, b, db_dp, db_dt, v_max, pos, vel, radius, margin):
     for o in range(M):
         d = p - pos[o]
         dist = np.linalg.norm(d)
-        if dist < 1e-12:
-            d, dist = np.array([1e-12, 0.0]), 1e-12
-        n = d / dist
         h = dist ** 2 - (L + radius[o] + obstacle_margin) ** 2
-        normals.append(n)
-        lower.append(n @ vel[o] - k_obstacle * h / (2 * dist))
+        scale = 2.0 * max(dist, 1e-3)  # the CBF row 2 d'(v - v_o) >= -k h, divided by 2 max(|d|, 1 mm)
+        normals.append(2.0 * d / scale)
+        lower.append(2.0 * d @ vel[o] / scale - k_obstacle * h / scale)
         upper.append(NO_BOUND)
     for n, gap in (([1, 0], p[0] - x0), ([-1, 0], x1 - p[0]), ([0, 1], p[1] - y0), ([0, -1], y1 - p[1])):
         normals.append(n)
@@ -57,6 +55,7 @@ def test_rows_of_every_robot_follow_the_table(order):
     v_max, margin = rng.uniform(0.5, 3.0, n), rng.uniform(0, 0.1, n)
     pos = rng.uniform(0, 20, (n, M, 2))
     pos[3, 2] = p[3]  # a robot at an obstacle's centre
+    pos[5, 1] = p[5] + [3e-4, -2e-4]  # and one within 1 mm of it
     vel, radius = rng.normal(size=(n, M, 2)), rng.uniform(0.2, 0.5, (n, M))
     keep_out2 = (ARGS[0].body_radius + radius + ARGS[7]) ** 2
     robots = {"indices": np.arange(n), "all": slice(None), "shuffled": rng.permutation(n)}[order]
@@ -68,8 +67,7 @@ def test_rows_of_every_robot_follow_the_table(order):
         np.testing.assert_allclose(rows.A[i], A, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(rows.lower[i], lower, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(rows.upper[i], upper)
-        dist = np.linalg.norm(np.where(np.linalg.norm(p[i] - pos[i], axis=1)[:, None] < 1e-12, [1e-12, 0.0],
-                                       p[i] - pos[i]), axis=1)
+        dist = np.linalg.norm(p[i] - pos[i], axis=1)
         np.testing.assert_allclose(rows.h_obstacles[i], dist ** 2 - keep_out2[i], rtol=1e-12, atol=1e-12)
         # the single robot's rows are the batch's with N = 1, bit for bit
         single.update(p[i], theta[i], b[i], db_dp[i], db_dt[i], v_max[i], pos[i], vel[i], radius[i], stl_margin=margin[i])

@@ -183,6 +183,22 @@ def test_a_person_faster_than_the_robot_near_people_is_warned_of():
         sg.Scenario.from_dict(d)
 
 
+def test_the_warning_names_the_users_line_however_the_scenario_is_built(tmp_path):
+    """The warning points at the code that built the scenario (from a dict, a file, an env,
+    gym.make), not into this package, pydantic or gymnasium."""
+    import gymnasium as gym
+    d = copy.deepcopy(BASE)
+    d["obstacles"]["moving"][1]["angular_speed"] = 0.5
+    (tmp_path / "fast.yaml").write_text(yaml.safe_dump(d))
+    builders = [lambda: sg.Scenario.from_dict(copy.deepcopy(d)), lambda: sg.load_scenario(tmp_path / "fast.yaml"),
+                lambda: sg.StationEnv(copy.deepcopy(d)),
+                lambda: gym.make("stlcbf_gym/TrainStation-v0", config=copy.deepcopy(d))]
+    for build in builders:
+        with pytest.warns(sg.ScenarioWarning) as record:
+            build()
+        assert [w.filename for w in record] == [__file__] * len(record)
+
+
 def test_a_crowd_too_small_to_reach_a_robot_touching_the_person_does_not_count():
     """A 0.1 m crowd at 0.6 m/s does not reach a robot touching a person (0.2 + 0.3 +
     0.05 = 0.55 m from its centre), where the limit is the default's 1.5 m/s: a 0.9 m/s

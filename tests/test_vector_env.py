@@ -261,3 +261,40 @@ def test_render_draws_the_chosen_sub_env():
     frame = venv.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
     venv.close()
+
+
+def test_at_and_near_obstacle_centres_the_batch_takes_the_single_envs_rungs():
+    """Robots put, every 10 steps, on or within 1 cm of one of their obstacles' centres
+    (the obstacle row's degenerate point: the row divided by 2 max(d, 1 mm)), with random
+    references: the batch and the single envs take the same rungs and inputs (earlier,
+    rounding of a ~1e11 m/s bound decided there, and the two paths split)."""
+    n, steps = 4, 120
+    config = exact_scenario("train_station_random.yaml", 0.05)
+    venv = StationVectorEnv(n, config, shield="adaptive")
+    envs = singles(config, n, "adaptive", None)
+    venv.reset(seed=3)
+    for i, env in enumerate(envs):
+        env.reset(seed=3 + i)
+    rng, rungs = np.random.default_rng(0), np.zeros(4, dtype=int)
+    for step in range(steps):
+        for i, env in enumerate(envs):
+            base = env.unwrapped
+            if step % 10 == 0:
+                centres = base.world.static_centers
+                angle, offset = rng.uniform(0.0, 2.0 * np.pi), rng.choice([0.0, 1e-9, 1e-6, 5e-4, 2e-3, 1e-2])
+                base.state[:2] = centres[rng.integers(len(centres))] + offset * np.array([np.cos(angle), np.sin(angle)])
+            venv.state[i] = base.state
+        actions = rng.uniform(-1.0, 1.0, (n, 3))
+        _, _, term_v, trunc_v, info_v = venv.step(actions)
+        for i, env in enumerate(envs):
+            _, _, term, trunc, info = env.step(actions[i])
+            sf = info["safety_filter"]
+            assert (term_v[i], trunc_v[i]) == (term, trunc)
+            assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
+            assert "braking" not in sf["solver_status"]  # the emergency rung solves, also at the centre
+            np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
+                                       atol=1e-9 * env.unwrapped.robot.u_max)
+            rungs[sf["ladder"]] += 1
+            if term or trunc:
+                env.reset()
+    assert rungs[3] >= n * steps // 10, rungs  # every placement went to the emergency rung

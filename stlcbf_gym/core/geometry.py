@@ -14,6 +14,12 @@ import math
 import numba
 import numpy as np
 
+#: m: a disc's barrier row (an obstacle's, the guided user's band and personal space),
+#: ``d|p - c|^2/dt >= -k h``, is divided by ``2 max(|p - c|, CENTRE_RADIUS)`` to be in m/s:
+#: the same half-space, with bounds that stay moderate at the centre, where the row's
+#: normal shrinks to 0 (:mod:`~stlcbf_gym.core.rows`)
+CENTRE_RADIUS = 1e-3
+
 
 @numba.njit(cache=True, nogil=True)
 def _polygon_queries(edges, p, inside, distance):

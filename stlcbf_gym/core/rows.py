@@ -10,7 +10,7 @@ rows           N row                                  bounds (on ``N_row . v``)
 =============  =====================================  =========================================
 STL (1)        ``db/dp``                              ``>= -k_alpha b - db/dt + mu``
 speed (n)      ``[cos 2pi k/n, sin 2pi k/n]``         ``<= v_max cos(pi/n)`` (inscribed polygon)
-obstacle (M)   ``(p - p_o) / |p - p_o|``              ``>= n . v_o - k_o h_o / (2 |p - p_o|)``
+obstacle (M)   ``(p - p_o) / d``                      ``>= n . v_o - k_o h_o / (2 d)``
 wall (4)       ``+-e_x, +-e_y``                       ``>= -k_wall * (distance to wall - L - margin)``
 user (5 or 0)  (view, band, personal space: rows in u) :mod:`stlcbf_gym.core.user`'s table
 wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
@@ -18,9 +18,13 @@ wheel (3)      (rows of the identity on ``u``)        ``-u_max <= u_i <= u_max``
 
 ``mu`` is the STL row's discrete-time margin (see :class:`~stlcbf_gym.shield.SafetyFilter`).
 The obstacle row is ``dh_o/dx g u + dh_o/dt >= -k_o h_o`` with
-``h_o = |p - p_o|^2 - (L + r_o + margin)^2`` divided by ``2 |p - p_o|`` so that it is in
-m/s like the others (the same half-space); at an obstacle's centre, where the normal is
-undefined, it is ``e_x`` (the row is then infeasible, and the ladder reports it). The walls
+``h_o = |p - p_o|^2 - (L + r_o + margin)^2`` divided by ``2 d``, ``d = max(|p - p_o|,
+CENTRE_RADIUS)``, so that it is in m/s like the others (the same half-space). Within
+``CENTRE_RADIUS`` (1 mm) of an obstacle's centre, deep inside it, the normal shrinks to
+``|p - p_o| / CENTRE_RADIUS`` and vanishes at the centre, where no direction of motion
+changes ``h_o`` to first order: the row is then ``0 >= k_o (L + r_o + margin)^2 / 2 mm``,
+infeasible (the ladder reports it), and its bounds stay moderate (dividing by ``2 |p - p_o|``
+would put ~1e11 m/s into the slack rungs' QPs, where rounding then decided). The walls
 keep the same ``margin`` as the obstacles (``filter.obstacle_margin``; METHOD.md names
 no wall rows, this is the package's choice): with the input held over a step the robot
 moves along an arc, which bends up to ``v w dt^2 / 2`` past the straight prediction the
@@ -37,6 +41,7 @@ import numpy as np
 
 from ..robot import OmniRobot
 from ..shield.active_set import NO_BOUND
+from .geometry import CENTRE_RADIUS
 from .user import N_ROWS as N_USER_ROWS, UserRows, user_rows
 
 
@@ -187,9 +192,7 @@ def _fill_rows(robots, p, theta, b, db_dp, db_dt, v_max, obs_pos, obs_vel, keep_
             # positions are metres), h from the square itself
             dx, dy = p[i, 0] - obs_pos[i, o, 0], p[i, 1] - obs_pos[i, o, 1]
             square = dx * dx + dy * dy
-            if square < 1e-24:  # at an obstacle's centre any unit normal will do (the row is infeasible)
-                dx, dy, square = 1e-12, 0.0, 1e-24
-            inv_dist = 1.0 / math.sqrt(square)
+            inv_dist = 1.0 / max(math.sqrt(square), CENTRE_RADIUS)
             n0, n1 = dx * inv_dist, dy * inv_dist
             h = square - keep_out2[i, o]
             h_obstacles[r, o] = h

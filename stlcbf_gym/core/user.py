@@ -44,6 +44,8 @@ personal space  ``|q - p|^2 - (L + personal_space + m)^2``     ``dh/dt >= -k_obs
 ``dh_i/dt = a_i . rdot`` with ``rdot = -omega S r + R^T (qdot - v)``, ``S = [[0, -1], [1, 0]]``,
 ``a_1 = (sin a, -cos a)``, ``a_2 = (sin a, cos a)``; the band's ``dd^2/dt = 2 (q - p) . (qdot - v)``.
 Without ``view_and_band_rows`` the first four rows are off (zero rows, bound ``-no_bound``).
+The ``d`` the last three rows are divided by is ``max(|q - p|, CENTRE_RADIUS)`` (1 mm,
+:mod:`~stlcbf_gym.core.geometry`): the same half-spaces, moderate bounds at ``q = p``.
 
 Discrete time. ``h_far`` is concave in the robot's position: over a held step it falls
 below its linear prediction by ``|D|^2``, with ``D`` the relative displacement,
@@ -60,6 +62,7 @@ import math
 import numpy as np
 
 from ..scenario import UserSpec
+from .geometry import CENTRE_RADIUS
 
 #: The user's rows, in order: view left, view right, far, near, personal space.
 ROWS = ("view_left", "view_right", "far", "near", "personal_space")
@@ -221,8 +224,8 @@ def user_rows(rows: UserRows, p: np.ndarray, theta: np.ndarray, q: np.ndarray, q
         coeff[:, i] = np.column_stack([-wx, -wy, -a_S_r])
         lower[:, i] = -rows.k_fov * h[:, i] - (wx * qdot[:, 0] + wy * qdot[:, 1])
     d2 = rel[:, 0] ** 2 + rel[:, 1] ** 2
-    d = np.maximum(np.sqrt(d2), 1e-12)
-    n = rel / d[:, None]                       # unit vector robot -> user
+    d = np.maximum(np.sqrt(d2), CENTRE_RADIUS)
+    n = rel / d[:, None]                       # unit vector robot -> user (shorter within CENTRE_RADIUS)
     closing = n[:, 0] * qdot[:, 0] + n[:, 1] * qdot[:, 1]
     h[:, 2], h[:, 3], h[:, 4] = rows.d_max2 - d2, d2 - rows.d_min2, d2 - rows.keep_out2
     coeff[:, 2, :2] = n                        # far:  n . v >= n . qdot - k h / (2 d)

@@ -10,13 +10,11 @@ from stlcbf_gym.core.shield import BRAKE
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.shield.backend import QPResult
 
-CENTRE = [5.0, 8.0]  # the obstacle's centre: every rung's QP fails there (the batch's kernels)
+CENTRE = [5.0, 8.0]
 
 
 def test_a_braking_single_filter_reports_the_shortfall_of_zero(make_scenario, monkeypatch):
-    """Every solve fails (a solver fault, injected: which rung's QP a BLAS's rounding leaves
-    unsolved at a degenerate point such as an obstacle's centre depends on the CPU), so
-    the filter brakes."""
+    """Every solve fails (a solver fault, injected), so the filter brakes."""
     sc = make_scenario(obstacles={"static": [{"center": CENTRE, "radius": 0.3}]})
     filt = sg.SafetyFilter.from_scenario(sc)
     fault = lambda *args: QPResult(None, "injected solver fault", 0, 0.0)  # noqa: E731
@@ -31,13 +29,16 @@ def test_a_braking_single_filter_reports_the_shortfall_of_zero(make_scenario, mo
     assert info["stl_slack"] == lower
 
 
-def test_a_braking_robot_of_the_batch_reports_the_shortfall_of_zero():
+def test_a_braking_robot_of_the_batch_reports_the_shortfall_of_zero(monkeypatch):
+    """Every answer is rejected (an acceptance tolerance below zero, injected: the batch's
+    rungs run compiled, so no solver can be swapped out), so every robot brakes."""
     venv = StationVectorEnv(4, sg.CONFIG_DIR / "train_station.yaml", shield="adaptive")
     venv.reset(seed=0)
     venv.step(np.zeros((4, 3)))
-    state = venv.state.copy()
-    state[1, :2] = venv.world.obstacles(venv.time)[0][1, 0]  # robot 1 at its first obstacle's centre
-    u, report = venv.filter(state, venv.time, np.zeros((4, 3)), np.zeros_like(venv._activated))
-    assert report["solver_status"][1] == BRAKE and not u[1].any()
-    lower = venv.filter.rows.lower[1, venv.filter.rows.stl]
-    assert lower > 0.0 and report["stl_slack"][1] == lower
+    monkeypatch.setattr(venv.filter, "params", venv.filter.params.model_copy(update={"feasibility_tol": -1.0}))
+    u, report = venv.filter(venv.state, venv.time, np.ones((4, 3)), np.zeros_like(venv._activated))
+    assert (report["solver_status"] == BRAKE).all() and not u.any()
+    assert (report["ladder"] == 3).all()
+    lower = venv.filter.rows.lower[:, venv.filter.rows.stl]
+    assert (lower > 0.0).all()  # the shortfall of u = 0 is positive
+    np.testing.assert_array_equal(report["stl_slack"], lower)
