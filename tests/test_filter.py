@@ -220,7 +220,8 @@ def test_fast_mover_about_to_hit_is_emergency():
         "obstacles": {"moving": [{"center": [10.0, 5.0], "amplitude": 3.0, "petals": 1.0, "angular_speed": 2.0,
                                   "phase": 0.0, "radius": 0.3}]},
     }
-    sc = sg.Scenario.from_dict(data)
+    with pytest.warns(sg.ScenarioWarning, match="6 m/s"):  # the person outruns the robot
+        sc = sg.Scenario.from_dict(data)
     filt = sg.SafetyFilter.from_scenario(sc)
     world = filt.world
     pos, vel, _ = world.obstacles(0.0)
