@@ -225,16 +225,19 @@ class RandomPlacement(_Model):
     their intervals, petals uniform among ``petals``, phases uniform in [0, 2 pi).
     A draw is rejected (and redrawn) when the obstacle's whole sweep, plus ``clearance``
     and the body radius, would reach a goal or any start in the start's perturbation
-    box, or, plus the crowd radius and ``clearance``, an obstacle-free region.
+    box, or, plus the crowd radius and ``clearance``, an obstacle-free region. The
+    people's defaults are the randomised station's (``configs/train_station_random.yaml``):
+    at most ``1.2 * 0.25 * 3`` = 0.9 m/s, slower than the robot can move away near people
+    at the station's limits (:class:`ScenarioWarning`).
     """
 
     region: MapSpec
     n_static: Annotated[int, Field(ge=0)] = 3
     n_moving: Annotated[int, Field(ge=0)] = 3
     radius: Interval = Interval(low=0.25, high=0.35)
-    amplitude: Interval = Interval(low=0.8, high=1.5)
-    petals: Annotated[list[PositiveFloat], Field(min_length=1)] = [2.0, 3.0, 4.0]
-    angular_speed: Interval = Interval(low=0.1, high=0.3)
+    amplitude: Interval = Interval(low=0.8, high=1.2)
+    petals: Annotated[list[PositiveFloat], Field(min_length=1)] = [2.0, 3.0]
+    angular_speed: Interval = Interval(low=0.15, high=0.25)
     clearance: NonNegativeFloat = 0.5
 
 

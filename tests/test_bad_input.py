@@ -175,7 +175,8 @@ def test_random_placement_uses_its_bounds():
     data["obstacles"] = {"placement": "random", "random": {"region": {"x": [2, 32], "y": [2, 16]},
                                                            "amplitude": [0.8, 1.5], "angular_speed": [0.1, 0.3],
                                                            "petals": [2, 3, 4]}}
-    sc = sg.Scenario.from_dict(data)
+    with pytest.warns(sg.ScenarioWarning, match="1.8 m/s"):  # 1.5 * 0.3 * 4: faster than the robot near people
+        sc = sg.Scenario.from_dict(data)
     assert discrete_time_bounds(sc)["obstacle_accel"] == pytest.approx(1.5 * 0.3**2 * 17)
 
 
