@@ -624,21 +624,34 @@ def _predicates(formula: Formula) -> list[Predicate]:
 
 
 def discrete_time_bounds(sc: "Scenario", margin: float | None = None) -> dict:
-    """The quantities behind :func:`_check_dt_against_margins` (SI units).
+    """:func:`step_bounds` of a scenario (its robot turns at up to ``twist_scale[2]``)."""
+    return step_bounds(*_step_args(sc), margin)
+
+
+def _step_args(sc: "Scenario") -> tuple:
+    """:func:`step_bounds`' arguments for a scenario, up to ``margin``."""
+    m = sc.map
+    return (sc.dt, sc.filter, sc.zones, sc.obstacles, sc.robot.body_radius, sc.robot.twist_scale[2],
+            (m.x.low, m.x.high, m.y.low, m.y.high))
+
+
+def step_bounds(dt: float, params: "FilterSpec", zones: "ZonesSpec", obs: "ObstaclesSpec", L: float, turn: float,
+                map_bounds: tuple[float, float, float, float], margin: float | None = None) -> dict:
+    """The quantities behind :func:`check_step` (SI units), for a step ``dt`` (s), the
+    filter's ``params``, the zones and obstacles, the robot's body radius ``L`` (m) and
+    largest turn rate ``turn`` (rad/s) in a map ``(x_low, x_high, y_low, y_high)`` (m).
 
     Returns ``gains`` (name -> 1/s), ``obstacle_accel`` (largest |p''| of a person,
     ``a w^2 (1 + k^2)``, m/s^2; 0 where a wall's drift is the larger), ``robot_speed``
     (largest speed near an obstacle, or near a wall where a wall's drift is the larger, m/s),
-    ``robot_turn`` (largest turn rate, ``twist_scale[2]``, rad/s), ``step_error`` (the
-    second-order drift per step at ``sc.dt``, m: the larger of an obstacle's and a wall's)
+    ``robot_turn`` (``turn``, rad/s), ``step_error`` (the second-order drift per step at
+    ``dt``, m: the larger of an obstacle's and a wall's)
     ``dt_max`` (the largest dt that passes, s: 0 where none does) and ``drift_source``
     (``"people"`` or ``"wall"``, whose drift ``step_error`` is); for
-    ``filter.obstacle_margin`` = ``margin`` where given (m).
+    ``params.obstacle_margin`` = ``margin`` where given (m).
     """
-    f, zones, L = sc.filter, sc.zones, sc.robot.body_radius
-    margin = f.obstacle_margin if margin is None else margin
-    gains = {"filter.k_alpha": f.k_alpha, "filter.k_obstacle": f.k_obstacle, "filter.k_wall": f.k_wall}
-    obs = sc.obstacles
+    margin = params.obstacle_margin if margin is None else margin
+    gains = {"k_alpha": params.k_alpha, "k_obstacle": params.k_obstacle, "k_wall": params.k_wall}
     if obs.placement == "random" and obs.random is not None:
         r = obs.random
         w = max(abs(r.angular_speed.low), abs(r.angular_speed.high))
@@ -651,16 +664,15 @@ def discrete_time_bounds(sc: "Scenario", margin: float | None = None) -> dict:
     highest = max([zones.default_limit] + [reg.limit for reg in zones.regions])
     near = L + r_max + margin
     speed = zones.crowd.limit if zones.crowd is not None and zones.crowd.radius >= near else highest
-    turn = sc.robot.twist_scale[2]
     person = (accel + speed * turn) / 2.0 if any_obstacle else 0.0  # m / s^2
     # At a wall, the robot's own arc at the highest limit it can have near one: the default
     # zone's, or a region's once it comes within reach of a wall (its vertex nearest the
     # wall lines within L, two margins - the band where a wall row can be crossed - and
     # one step at the highest limit): a region counts from the step ``counts_from`` on.
-    m = sc.map
+    x_low, x_high, y_low, y_high = map_bounds
     counts_from: dict[float, float] = {}  # a region's limit -> the step (s) from which it counts
     for reg in zones.regions:
-        gap = min(min(x - m.x.low, m.x.high - x, y - m.y.low, m.y.high - y) for x, y in reg.polygon)
+        gap = min(min(x - x_low, x_high - x, y - y_low, y_high - y) for x, y in reg.polygon)
         start = max(0.0, (gap - L - 2.0 * margin) / highest)
         counts_from[reg.limit] = min(counts_from.get(reg.limit, math.inf), start)
 
@@ -669,7 +681,7 @@ def discrete_time_bounds(sc: "Scenario", margin: float | None = None) -> dict:
         wall = max([zones.default_limit] + [v for v, t in counts_from.items() if dt >= t])
         return (person, accel, speed) if person >= wall * turn / 2.0 else (wall * turn / 2.0, 0.0, wall)
 
-    drift, accel, speed = terms(sc.dt)
+    drift, accel, speed = terms(dt)
     source = "people" if drift == person and any_obstacle else "wall"
     # the largest dt that passes: the drift is a step function of dt, constant between the
     # steps where another region starts to count, and the step error drift dt^2 grows with dt
@@ -685,11 +697,19 @@ def discrete_time_bounds(sc: "Scenario", margin: float | None = None) -> dict:
             break
     dt_max = min(dt_max, passes)
     return {"gains": gains, "obstacle_accel": accel, "robot_speed": speed, "robot_turn": turn,
-            "step_error": drift * sc.dt**2, "dt_max": dt_max, "drift_source": source}
+            "step_error": drift * dt**2, "dt_max": dt_max, "drift_source": source}
 
 
 def _check_dt_against_margins(sc: "Scenario") -> None:
-    """Reject a ``dt`` too large for the CBF margins.
+    """:func:`check_step` of a scenario."""
+    check_step(*_step_args(sc))
+
+
+def check_step(dt: float, params: "FilterSpec", zones: "ZonesSpec", obs: "ObstaclesSpec", L: float, turn: float,
+               map_bounds: tuple[float, float, float, float], prefix: str = "filter.") -> None:
+    """Reject (``ValueError``) a step ``dt`` too large for the CBF margins; arguments as
+    :func:`step_bounds`', ``prefix`` the parameters' field names' (``filter.`` in a
+    scenario).
 
     The filter enforces each CBF condition ``dh/dt >= -k h`` at the start of a step and
     the env holds the input for ``dt``. Two things are needed for the held input to keep
@@ -702,27 +722,28 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
     * the second-order drift of one step, ``(a_o + v w) dt^2 / 2`` - a person's
       acceleration ``a_o = a w_o^2 (1 + k^2)`` (the filter assumes a constant velocity)
       plus the bend of the robot's arc at speed ``v`` (the crowd limit near people) and
-      turn rate ``w`` (``twist_scale[2]``) - must fit in ``filter.obstacle_margin``; so
+      turn rate ``w`` (``turn``) - must fit in ``filter.obstacle_margin``; so
       must the arc's bend at a wall, ``v w dt^2 / 2`` at the highest limit a robot can
       have near one (the walls keep the same margin).
 
     The STL barrier has no such threshold (its discrete-time error is O(dt) at every
     dt; see ``benchmarks/dt_study.py``), so it is not part of this rule.
     """
-    bounds = discrete_time_bounds(sc)
+    args = (dt, params, zones, obs, L, turn, map_bounds)
+    bounds = step_bounds(*args)
     for name, k in bounds["gains"].items():
-        if k * sc.dt > 1.0:
+        if k * dt > 1.0:
             raise ValueError(
-                f"field 'dt' = {sc.dt} s is too large for field '{name}' = {k} 1/s: the discrete-time CBF "
-                f"step needs {name.split('.')[1]} * dt <= 1; use dt <= {_down(1.0 / k)} s or lower the gain"
+                f"field 'dt' = {dt} s is too large for field '{prefix}{name}' = {k} 1/s: the discrete-time CBF "
+                f"step needs {name} * dt <= 1; use dt <= {_down(1.0 / k)} s or lower the gain"
             )
-    margin = sc.filter.obstacle_margin
+    margin = params.obstacle_margin
     if bounds["step_error"] > margin:
         # the margin that passes: a larger margin brings more of the fast zones within reach
         # of a wall, so its drift grows with it (a step function: a few rounds)
         need = bounds["step_error"]
-        while discrete_time_bounds(sc, need)["step_error"] > need:
-            need = discrete_time_bounds(sc, need)["step_error"]
+        while step_bounds(*args, need)["step_error"] > need:
+            need = step_bounds(*args, need)["step_error"]
         if bounds["drift_source"] == "people":
             terms = (f"(person accel {bounds['obstacle_accel']:.3g} m/s^2 + robot speed {bounds['robot_speed']:.3g} "
                      f"m/s * turn rate {bounds['robot_turn']:.3g} rad/s) * dt^2 / 2")
@@ -732,9 +753,9 @@ def _check_dt_against_margins(sc: "Scenario") -> None:
         fix = (f"use dt <= {_down(bounds['dt_max'])} s or raise" if bounds["dt_max"] > 0.0 else
                "no dt passes with this margin (the held step's arc always bends): raise")
         raise ValueError(
-            f"field 'dt' = {sc.dt} s is too large for field 'filter.obstacle_margin' = {margin} m: one step can "
+            f"field 'dt' = {dt} s is too large for field '{prefix}obstacle_margin' = {margin} m: one step can "
             f"drift {bounds['step_error']:.4g} m past an obstacle's or a wall's CBF ({terms}); {fix} "
-            f"'filter.obstacle_margin' to >= {_up(need)} m"
+            f"'{prefix}obstacle_margin' to >= {_up(need)} m"
         )
 
 

@@ -203,6 +203,12 @@ ARGS = dict(robot=OmniRobot(), formula="F[0,10](dist(goal) <= 0.2)", places={"go
     ({"params": {"k_alpha": 1.0}}, TypeError, r"params must be a FilterSpec, got dict"),
     ({"places": None}, TypeError, r"places must be a dict name -> \(x, y\) in m, got NoneType"),
     ({"formula": "F[0,10](dist(goal) <= 0)"}, ValueError, r"tolerance eps .* must be > 0 m"),
+    # a step the scenario loader refuses: 2 1/s * 0.6 s > 1; a 0.3 s arc at 1.5 m/s and
+    # 1 rad/s bends 1.5 * 0.3^2 / 2 = 0.0675 m, past the 0.05 m margin (and 2 rad/s twice that)
+    ({"dt": 0.6}, ValueError, r"'dt' = 0\.6 s is too large for field 'params\.k_obstacle' = 2\.0 1/s.*dt <= 0\.4999 s"),
+    ({"dt": 0.3}, ValueError, r"drift 0\.0675 m .* raise 'params\.obstacle_margin' to >= 0\.06751 m"),
+    ({"dt": 0.2, "turn_rate": 2.0}, ValueError, r"drift 0\.06 m .*turn rate 2 rad/s"),
+    ({"turn_rate": 0.0}, ValueError, r"turn_rate must be > 0 rad/s, got 0\.0"),
 ])
 def test_filter_constructor_arguments(change, error, message):
     with pytest.raises(error, match=message):

@@ -83,7 +83,7 @@ from ..core.stall import StallMonitor, reach_goals
 from ..interrupts import interruptible, raise_if_interrupted
 from ..mission import Mission
 from ..robot import OmniRobot
-from ..scenario import FilterSpec, Scenario, check_reach_tolerances
+from ..scenario import FilterSpec, Scenario, check_reach_tolerances, check_step
 from ..stl import Formula, parse
 from ..world import World
 from ..core.user import ROWS as USER_ROWS, UserRows
@@ -115,18 +115,24 @@ class SafetyFilter:
         places: name -> (x, y), m.
         world: obstacles and speed zones (its state at time t is read every call).
         map_bounds: ``(x_low, x_high, y_low, y_high)`` of the walls, m.
-        dt: control step, s (for the zone look-ahead).
+        dt: control step, s (the zone look-ahead; the input is held for it). Checked as a
+            scenario's ``dt`` is (``scenario.check_step``: ``k dt <= 1`` for each gain, one
+            step's drift within ``params.obstacle_margin``): a larger step can carry the
+            robot through a wall or an obstacle between the filter's calls.
         params: filter parameters (defaults as in the paper).
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018: t* = b, no rebuilds).
         Q: cost weight, (3, 3) symmetric positive definite; identity by default.
         timing: report wall-clock times in ``info`` (``solve_time_s``,
             ``osqp_solve_time_s``); off by default (0.0), so that the info is bit-for-bit
             reproducible (Gymnasium's determinism check compares it).
+        turn_rate: the references' largest turn rate, rad/s, for the ``dt`` check (the
+            arc a turning robot bends off its straight prediction): a scenario's
+            ``robot.twist_scale[2]``, 1 rad/s by default as there.
     """
 
     def __init__(self, robot: OmniRobot, formula: Formula | str, places: dict, world: World,
                  map_bounds: tuple[float, float, float, float], dt: float, params: FilterSpec | None = None,
-                 mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = False):
+                 mode: str = "adaptive", Q: np.ndarray | None = None, timing: bool = False, turn_rate: float = 1.0):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         dt = finite_float(dt, "dt", "> 0 s", positive=True)
@@ -151,6 +157,9 @@ class SafetyFilter:
             raise ValueError(f"map_bounds must be (x_low, x_high, y_low, y_high) in m with low < high, "
                              f"got {map_bounds!r}")
         check_reach_tolerances(formula, float(np.max(np.abs(bounds))), world.highest_limit, dt)
+        turn_rate = finite_float(turn_rate, "turn_rate", "> 0 rad/s", positive=True)
+        check_step(dt, params, world.zones, world.obstacle_spec, robot.body_radius, turn_rate, tuple(bounds),
+                   prefix="params.")
         self.mission = Mission(formula, self.places, params.eta)
         self.barrier = STLBarrier(self.mission, mode, params.eta, params.b0, params.P_i, params.P_r,
                                   params.P_c_floor)
@@ -174,7 +183,8 @@ class SafetyFilter:
         m = scenario.map
         return cls(OmniRobot(r.wheel_radius, r.body_radius, r.u_max), scenario.stl, scenario.places,
                    world if world is not None else World.from_scenario(scenario),
-                   (m.x.low, m.x.high, m.y.low, m.y.high), scenario.dt, scenario.filter, mode, timing=timing)
+                   (m.x.low, m.x.high, m.y.low, m.y.high), scenario.dt, scenario.filter, mode, timing=timing,
+                   turn_rate=r.twist_scale[2])
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
