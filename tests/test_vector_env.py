@@ -178,6 +178,51 @@ def test_float32_poses_are_filtered_as_their_float64_values():
     assert rungs[1] > 0 and rungs[2] > 0, rungs
 
 
+def test_a_reset_mask_restarts_the_masked_sub_envs_and_leaves_the_others_running():
+    """``reset(options={"reset_mask": mask})``: the masked sub-envs start the single env's
+    episode of their seed, the others go on as if nothing happened (SyncVectorEnv's option)."""
+    n, seed = 3, 11
+    config = exact_scenario("train_station_random.yaml", 0.05)
+    venv = StationVectorEnv(n, config, shield="adaptive")
+    envs = singles(config, n, "adaptive", None)
+    venv.reset(seed=seed)
+    for i, env in enumerate(envs):
+        env.reset(seed=seed + i)
+    rng = np.random.default_rng(0)
+    for k in range(60):
+        if k == 30:
+            mask = np.array([True, False, True])
+            obs_v, _ = venv.reset(seed=[100, 200, 300], options={"reset_mask": mask})
+            for i in np.flatnonzero(mask):
+                obs, _ = envs[i].reset(seed=(100, 200, 300)[i])
+                np.testing.assert_array_equal(obs_v[i], obs)
+            assert venv.time.tolist() == [0.0, 30 * venv.dt, 0.0]
+        actions = rng.uniform(-1.0, 1.0, (n, 3))
+        obs_v, _, _, _, info_v = venv.step(actions)
+        for i, env in enumerate(envs):
+            obs, *_, info = env.step(actions[i])
+            np.testing.assert_allclose(obs_v[i], obs, rtol=0, atol=1e-5)
+            assert_same_pose(venv.state[i], env.unwrapped.state, 1e-9)
+            assert info_v["safety_filter"]["ladder"][i] == info["safety_filter"]["ladder"]
+
+
+def test_the_final_info_is_masked_as_gymnasiums():
+    """Gymnasium's SAME_STEP keys: ``final_obs`` / ``_final_obs`` and ``final_info`` /
+    ``_final_info``, the masks the sub-envs whose episode ended."""
+    venv = gym.make_vec("stlcbf_gym/TrainStationRandom-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                        shield=None)
+    venv.reset(seed=0)
+    for _ in range(10_000):
+        _, _, term, trunc, info = venv.step(np.zeros((2, 3)))
+        if (term | trunc).any():
+            break
+    done = term | trunc
+    np.testing.assert_array_equal(info["_final_info"], done)
+    np.testing.assert_array_equal(info["_final_obs"], done)
+    for i in np.flatnonzero(done):
+        assert info["final_info"]["time"][i] == info["time"][i] > 0.0  # the last step's, as the top level's
+
+
 def test_make_vec_builds_it_for_every_registered_id():
     for env_id in stlcbf_gym.ENV_IDS:
         for shield in ("adaptive", "fixed", None):

@@ -65,3 +65,22 @@ def test_bad_actions_are_named(venv, actions, words):
     assert words in str(err.value)
     if "finite" in words:
         assert "sub-env 1" in str(err.value)
+
+
+@pytest.mark.parametrize("options, words", [
+    ({"bogus": 1}, "options must be None or a dict with at most the key 'reset_mask'"),
+    ("reset_mask", "options must be None or a dict"),
+    ({"reset_mask": [True, False]}, "options['reset_mask'] must be a numpy bool array of shape (2,)"),
+    ({"reset_mask": np.array([1, 0])}, "options['reset_mask'] must be a numpy bool array"),
+    ({"reset_mask": np.array([True])}, "of shape (2,)"),
+    ({"reset_mask": np.array([False, False])}, "with at least one True"),
+])
+def test_bad_reset_options_are_named(venv, options, words):
+    with pytest.raises(ValueError) as err:
+        venv.reset(seed=0, options=options)
+    assert words in str(err.value)
+
+
+def test_a_first_reset_must_reset_every_sub_env():
+    with pytest.raises(ValueError, match="the first reset\\(\\) must reset all"):
+        StationVectorEnv(2, CONFIG, shield=None).reset(seed=0, options={"reset_mask": np.array([True, False])})

@@ -10,9 +10,15 @@ or ``None`` (the bare robot).
 Autoreset: ``SAME_STEP`` (``metadata["autoreset_mode"]``). A sub-env that terminates or
 truncates is reset within the same ``step``; the returned observation is the new
 episode's first, and ``info["final_obs"]`` / ``info["final_info"]`` (masked by
-``info["_final_obs"]``) hold the last one's, as Gymnasium's ``SyncVectorEnv`` does in
-that mode. Its generator is not reseeded: its next episode draws on, like
-``StationEnv.reset(seed=None)``.
+``info["_final_obs"]`` / ``info["_final_info"]``) hold the last one's, as Gymnasium's
+``SyncVectorEnv`` does in that mode. Its generator is not reseeded: its next episode
+draws on, like ``StationEnv.reset(seed=None)``. Unlike ``SyncVectorEnv``, whose ended
+sub-envs' top-level entries are those of their reset (``{"time": 0.0}``, the rest masked
+off), every top-level entry here is the step's, for every sub-env (the recorders read
+them so); ``final_info`` holds the same step's entries (of all N; valid where
+``_final_info``). ``reset(options={"reset_mask": mask})`` resets the sub-envs where the
+(N,) bool ``mask`` is True and leaves the others' episodes running (``SyncVectorEnv``'s
+option); other options are refused.
 
 Info: a dict of arrays with a leading N (Gymnasium's convention): the single env's keys
 (``time``, ``cost``, ``collision``, ``speed_violation``, ``speed``, ``v_max_here``,
@@ -135,12 +141,14 @@ class StationVectorEnv(gym.vector.VectorEnv):
     # ------------------------------------------------------------------ gym API
     @interruptible
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        """Reset every sub-env; ``seed`` int gives sub-env i ``seed + i``, a list one each.
+        """Reset every sub-env (or those of ``options["reset_mask"]``, (N,) bool); ``seed``
+        int gives sub-env i ``seed + i``, a list one each (only the masked ones' are used).
 
         An int also seeds the vector env's own ``np_random`` with it (Gymnasium's
         ``VectorEnv.reset``); a list or None leaves it as it is (as ``SyncVectorEnv``, whose
         seeds go to the sub-envs only)."""
         n = self.num_envs
+        mask = self._reset_mask(options)
         if isinstance(seed, np.ndarray) and seed.ndim == 0:  # a numpy scalar as an array
             seed = seed.item()
         if seed is None:
@@ -154,14 +162,33 @@ class StationVectorEnv(gym.vector.VectorEnv):
                 raise ValueError(f"seed must be an integer >= 0, None or a list of {n} such seeds (or None each), "
                                  f"got {seed!r:.80}")
             seeds = [None if s is None else int(s) for s in seeds]
-        fresh = [i for i, s in enumerate(seeds) if s is not None or not self._started]
+        index = np.flatnonzero(mask)
+        fresh = [int(i) for i in index if seeds[i] is not None or not self._started]
         self._generators.seed(fresh, [seeds[i] for i in fresh])
         self._started = True
-        self._reset(np.arange(n))
+        self._reset(index)
         obs = self._observe()
         if self.reward_terms is not None:
-            self.reward_terms.reset(np.arange(n), self.state[:, :2], goal_distance(obs))
+            self.reward_terms.reset(index, self.state[index, :2], goal_distance(obs[index]))
         return obs, {}
+
+    def _reset_mask(self, options) -> np.ndarray:
+        """The (N,) bool sub-envs :meth:`reset` resets: all, or ``options["reset_mask"]``."""
+        n = self.num_envs
+        if options is None:
+            options = {}
+        if not isinstance(options, dict) or set(options) - {"reset_mask"}:
+            raise ValueError(f"options must be None or a dict with at most the key 'reset_mask' (an ({n},) bool "
+                             f"array of the sub-envs to reset), got {options!r:.80}")
+        if "reset_mask" not in options:
+            return np.ones(n, dtype=bool)
+        mask = options["reset_mask"]
+        if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (n,) or not mask.any():
+            raise ValueError(f"options['reset_mask'] must be a numpy bool array of shape ({n},) with at least one "
+                             f"True, got {mask!r:.80}")
+        if not self._started and not mask.all():
+            raise ValueError("options['reset_mask'] resets some sub-envs only: the first reset() must reset all")
+        return mask.copy()
 
     @interruptible
     def step(self, actions):
@@ -255,7 +282,7 @@ class StationVectorEnv(gym.vector.VectorEnv):
             if self.reward_terms is not None:
                 self.reward_terms.reset(ended, self.state[ended, :2], goal_distance(obs[ended]))
             info["final_obs"], info["_final_obs"] = final_obs, done.copy()
-            info["final_info"] = final_info
+            info["final_info"], info["_final_info"] = final_info, done.copy()
         return obs, reward, terminated, truncated, info
 
     # --------------------------------------------------------------- internals
