@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import finite_float
+from .checks import finite_float, finite_vector
 from .core.robot import step_batch, twist_batch, wheel_speeds_batch
 
 _PI_3 = np.pi / 3.0
@@ -96,8 +96,13 @@ class OmniRobot:
             dt: step, s.
         Returns:
             The next state, shape (3,), theta wrapped to [-pi, pi).
+        Raises:
+            ValueError: a state or u that is not 3 finite numbers, or dt not > 0.
         """
-        return step_batch(self, np.asarray(state, dtype=float)[None], np.asarray(u, dtype=float)[None], dt)[0]
+        state = finite_vector(state, "state", 3, "[p_x m, p_y m, theta rad]")
+        u = finite_vector(u, "u", 3, "wheel speeds in rad/s")
+        dt = finite_float(dt, "dt", "a step > 0 s", positive=True)
+        return step_batch(self, state[None], u[None], dt)[0]
 
 
 def _heading(theta) -> np.ndarray:

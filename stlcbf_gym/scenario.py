@@ -434,14 +434,8 @@ class Scenario(_Model):
                 f"field 'robot.start_place' = {self.robot.start_place!r} is not in 'places' ({sorted(self.places)})"
             )
         L = self.robot.body_radius
-        for name, p in self.places.items():
-            keep = L + self.filter.obstacle_margin  # the walls keep the obstacles' margin
-            if not self.map.contains(p, margin=keep):
-                raise ValueError(
-                    f"field 'places.{name}' = {list(p)} lies outside the map x in [{self.map.x.low + keep:.4g}, "
-                    f"{self.map.x.high - keep:.4g}], y in [{self.map.y.low + keep:.4g}, {self.map.y.high - keep:.4g}] "
-                    f"(map less body radius and filter.obstacle_margin: the robot keeps that far from the walls)"
-                )
+        m = self.map
+        check_places_in_map(self.places, (m.x.low, m.x.high, m.y.low, m.y.high), L, self.filter.obstacle_margin)
         start, half = self.places[self.robot.start_place], self.robot.start_perturbation
         room = min(start[0] - self.map.x.low, self.map.x.high - start[0],
                    start[1] - self.map.y.low, self.map.y.high - start[1]) - L
@@ -562,6 +556,28 @@ def _check_user_start(sc: "Scenario") -> None:
         if gap <= 0.0:
             raise ValueError(f"field 'user.start' = {list(u.start)} m can put the user on '{name}' "
                              f"(centre {list(c)}, reach {reach:.3g} m): worst-case gap {gap:.3g} m, must be > 0")
+
+
+def check_places_in_map(places: dict, map_bounds: tuple[float, float, float, float], L: float, margin: float,
+                        prefix: str = "filter.") -> None:
+    """ValueError unless every place (name -> (x, y) m) lies within the map ``(x_low,
+    x_high, y_low, y_high)`` less ``L + margin`` (m; the robot keeps that far from the
+    walls), or where no point does; ``prefix`` the fields' names' (``filter.`` in a scenario)."""
+    x_low, x_high, y_low, y_high = map_bounds
+    keep = L + margin  # the walls keep the obstacles' margin
+    if 2.0 * keep >= min(x_high - x_low, y_high - y_low):
+        raise ValueError(
+            f"field '{prefix}obstacle_margin' = {margin} m leaves no room in the map ({x_high - x_low:g} m x "
+            f"{y_high - y_low:g} m): the robot keeps body radius {L} m + obstacle_margin from each wall, so the "
+            f"margin must be < {min(x_high - x_low, y_high - y_low) / 2.0 - L:.4g} m"
+        )
+    for name, p in places.items():
+        if not (x_low + keep <= p[0] <= x_high - keep and y_low + keep <= p[1] <= y_high - keep):
+            raise ValueError(
+                f"field 'places.{name}' = {[float(v) for v in p]} lies outside the map x in [{x_low + keep:.4g}, "
+                f"{x_high - keep:.4g}], y in [{y_low + keep:.4g}, {y_high - keep:.4g}] "
+                f"(map less body radius and {prefix}obstacle_margin: the robot keeps that far from the walls)"
+            )
 
 
 def _check_places_clear_of_obstacles(sc: "Scenario") -> None:

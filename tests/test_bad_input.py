@@ -312,3 +312,12 @@ def test_a_zero_margin_admits_no_dt():
     msg = broken(lambda d: d["filter"].__setitem__("obstacle_margin", 0.0))
     assert "no dt passes with this margin" in msg and "dt <= 0 s" not in msg
     assert "'filter.obstacle_margin' to >= " in msg
+
+
+def test_a_margin_wider_than_the_map_is_named_as_such():
+    """With the walls' keep-out (L + margin) past half the map, the places' interval came
+    out inverted ('x in [100.2, -66.2]'): the margin is named instead. The station's map is
+    34 m x 18 m, so the margin must be < 18 / 2 - 0.2 = 8.8 m."""
+    msg = broken(lambda d: d["filter"].__setitem__("obstacle_margin", 100.0))
+    assert "'filter.obstacle_margin' = 100.0 m leaves no room in the map (34 m x 18 m)" in msg
+    assert "must be < 8.8 m" in msg and "lies outside" not in msg

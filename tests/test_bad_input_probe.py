@@ -209,6 +209,11 @@ ARGS = dict(robot=OmniRobot(), formula="F[0,10](dist(goal) <= 0.2)", places={"go
     ({"dt": 0.3}, ValueError, r"drift 0\.0675 m .* raise 'params\.obstacle_margin' to >= 0\.06751 m"),
     ({"dt": 0.2, "turn_rate": 2.0}, ValueError, r"drift 0\.06 m .*turn rate 2 rad/s"),
     ({"turn_rate": 0.0}, ValueError, r"turn_rate must be > 0 rad/s, got 0\.0"),
+    # the scenario loader's place rule: within the map less L + obstacle_margin = 0.25 m
+    ({"places": {"goal": (80.0, 5.0)}}, ValueError, r"'places\.goal' = \[80\.0, 5\.0\] lies outside the map x in "
+                                                    r"\[0\.25, 9\.75\]"),
+    ({"params": FilterSpec(obstacle_margin=6.0)}, ValueError, r"'params\.obstacle_margin' = 6\.0 m leaves no room "
+                                                            r"in the map \(10 m x 10 m\).*must be < 4\.8 m"),
 ])
 def test_filter_constructor_arguments(change, error, message):
     with pytest.raises(error, match=message):
@@ -219,6 +224,16 @@ def test_filter_constructor_arguments(change, error, message):
 def test_robot_parameters(field, value):
     with pytest.raises(ValueError, match=f"{field} must be a finite number > 0"):
         OmniRobot(**{field: value})
+
+
+@pytest.mark.parametrize("state, u, dt, message", [
+    ([0.0, 0.0, 0.0], [math.nan, 0.0, 0.0], 0.01, r"u must be a finite array of shape \(3,\)"),
+    ([0.0, 0.0], [0.0, 0.0, 0.0], 0.01, r"state must be a finite array of shape \(3,\)"),
+    ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], -0.01, r"dt must be a step > 0 s, got -0\.01"),  # it integrated backwards
+])
+def test_robot_step_arguments(state, u, dt, message):
+    with pytest.raises(ValueError, match=message):
+        OmniRobot().step(np.array(state), np.array(u), dt)
 
 
 def test_filter_refuses_a_reference_beyond_its_limit_and_takes_one_within():

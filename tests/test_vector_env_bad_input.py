@@ -84,3 +84,11 @@ def test_bad_reset_options_are_named(venv, options, words):
 def test_a_first_reset_must_reset_every_sub_env():
     with pytest.raises(ValueError, match="the first reset\\(\\) must reset all"):
         StationVectorEnv(2, CONFIG, shield=None).reset(seed=0, options={"reset_mask": np.array([True, False])})
+
+
+def test_more_robots_than_the_memory_holds_are_refused_before_allocating():
+    """10^9 robots at ~4 kB each (46 rows of 87 B) would take ~4 TB: a MemoryError naming
+    the estimate, rather than the OOM killer's silent end of the process."""
+    with pytest.raises(MemoryError, match=r"num_envs = 1000000000 needs about 4e\+03 GB \(about 4 kB a robot for "
+                                          r"this scenario's 46 QP rows\), more than this machine's"):
+        StationVectorEnv(10**9, CONFIG)

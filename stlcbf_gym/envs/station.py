@@ -71,7 +71,7 @@ from ..core.observation import (GOAL_OFFSET, HEAD, HEADING, POSITION, SLOT, SLOT
                                 SLOT_VELOCITY, SPEED_LIMIT, TASK_ACTIVE, TIME, TIME_TO_END, TIME_TO_START, USER_OFFSET,
                                 USER_VELOCITY)
 from ..core.geometry import inside_walls
-from ..core.robot import action_to_wheels_batch
+from ..core.robot import action_to_wheels_batch, step_batch
 from ..core.user import user_report
 from ..interrupts import interruptible
 from ..metrics import disc_gaps
@@ -268,7 +268,7 @@ class StationEnv(gym.Env):
                                "call reset(seed=...) to start a new episode")
         self.last_wheels = u
         current = self.mission.current
-        self.state = self.robot.step(self.state, u, self.dt)
+        self.state = step_batch(self.robot, self.state[None], u[None], self.dt)[0]  # u is checked already
         self.step_index += 1
         t, p = self.time, self.state[:2]
         self._trail.append(p.copy())

@@ -34,6 +34,7 @@ single env's. ``info["tasks"]`` (an object array, masked by
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -61,6 +62,25 @@ SHIELDS = (*MODES, None)
 def _is_seed(value) -> bool:
     """An integer seed >= 0 (Python's or numpy's, not a bool)."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0
+
+
+#: bytes a robot takes per row of its QP: ``benchmarks/bench_vector.py`` measures 3,978 B
+#: a robot on the randomised station (46 rows), shield included
+BYTES_PER_ROW = 87
+
+
+def _check_memory(num_envs: int, rows: int) -> None:
+    """MemoryError, before anything is allocated, where N robots of ``rows`` QP rows
+    would take more than this machine's memory (which would get the process killed)."""
+    need = num_envs * rows * BYTES_PER_ROW
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
+        return
+    if need > have:
+        raise MemoryError(f"num_envs = {num_envs} needs about {need / 1e9:.3g} GB (about {rows * BYTES_PER_ROW / 1e3:.2g} "
+                          f"kB a robot for this scenario's {rows} QP rows), more than this machine's "
+                          f"{have / 1e9:.3g} GB of memory; use fewer than {have // (rows * BYTES_PER_ROW)}")
 
 
 class StationVectorEnv(gym.vector.VectorEnv):
@@ -100,6 +120,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"episode_seeds must be None or a callable (i, k) -> seed, got {episode_seeds!r:.80}")
         self.template = StationEnv(config, render_mode=render_mode)
         sc = self.scenario = self.template.scenario
+        _check_memory(int(num_envs), 1 + sc.filter.polygon_sides + self.template.world.n_obstacles + 4 + 3
+                      + (5 if sc.user is not None else 0))
         self.metadata = {**self.metadata, "render_fps": self.template.metadata["render_fps"]}
         self.num_envs, self.shield, self.render_mode, self.render_index = int(num_envs), shield, render_mode, render_index
         n = self.num_envs

@@ -83,7 +83,7 @@ from ..core.stall import StallMonitor, reach_goals
 from ..interrupts import interruptible, raise_if_interrupted
 from ..mission import Mission
 from ..robot import OmniRobot
-from ..scenario import FilterSpec, Scenario, check_reach_tolerances, check_step
+from ..scenario import FilterSpec, Scenario, check_places_in_map, check_reach_tolerances, check_step
 from ..stl import Formula, parse
 from ..world import World
 from ..core.user import ROWS as USER_ROWS, UserRows
@@ -156,6 +156,7 @@ class SafetyFilter:
         if bounds.shape != (4,) or not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
             raise ValueError(f"map_bounds must be (x_low, x_high, y_low, y_high) in m with low < high, "
                              f"got {map_bounds!r}")
+        check_places_in_map(self.places, tuple(bounds), robot.body_radius, params.obstacle_margin, prefix="params.")
         check_reach_tolerances(formula, float(np.max(np.abs(bounds))), world.highest_limit, dt)
         turn_rate = finite_float(turn_rate, "turn_rate", "> 0 rad/s", positive=True)
         check_step(dt, params, world.zones, world.obstacle_spec, robot.body_radius, turn_rate, tuple(bounds),
