@@ -443,6 +443,7 @@ class Scenario(_Model):
             raise ValueError(f"field 'robot.start_perturbation' = {half} m can start the robot outside the map: "
                              f"the start {list(start)} leaves room for at most {max(room, 0.0):.4g} m")
         _check_places_clear_of_obstacles(self)
+        _check_obstacles_reach_the_map(self)
         obs = self.obstacles
         if obs.placement == "random" and obs.random is None:
             raise ValueError("field 'obstacles.random' is required when 'obstacles.placement' is 'random'")
@@ -578,6 +579,24 @@ def check_places_in_map(places: dict, map_bounds: tuple[float, float, float, flo
                 f"{x_high - keep:.4g}], y in [{y_low + keep:.4g}, {y_high - keep:.4g}] "
                 f"(map less body radius and {prefix}obstacle_margin: the robot keeps that far from the walls)"
             )
+
+
+def _check_obstacles_reach_the_map(sc: "Scenario") -> None:
+    """Reject a listed obstacle whose disc, grown by its path's reach (``amplitude``),
+    lies wholly outside the map: it could never meet the robot (a typo, such as
+    ``[100, 10]`` for ``[10, 10]``, would silently remove it)."""
+    m = sc.map
+    for kind, obstacles in (("static", sc.obstacles.static), ("moving", sc.obstacles.moving)):
+        for i, ob in enumerate(obstacles):
+            reach = ob.radius + getattr(ob, "amplitude", 0.0)
+            x, y = ob.center
+            gap = math.hypot(max(m.x.low - x, 0.0, x - m.x.high), max(m.y.low - y, 0.0, y - m.y.high))
+            if gap >= reach:
+                raise ValueError(
+                    f"field 'obstacles.{kind}[{i}]' (centre {list(ob.center)}, radius {ob.radius} m, path reach "
+                    f"{reach - ob.radius:.3g} m) lies wholly outside the map x in [{m.x.low:g}, {m.x.high:g}], "
+                    f"y in [{m.y.low:g}, {m.y.high:g}] ({gap:.3g} m from it): it can never meet the robot"
+                )
 
 
 def _check_places_clear_of_obstacles(sc: "Scenario") -> None:

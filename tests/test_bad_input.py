@@ -321,3 +321,14 @@ def test_a_margin_wider_than_the_map_is_named_as_such():
     msg = broken(lambda d: d["filter"].__setitem__("obstacle_margin", 100.0))
     assert "'filter.obstacle_margin' = 100.0 m leaves no room in the map (34 m x 18 m)" in msg
     assert "must be < 8.8 m" in msg and "lies outside" not in msg
+
+
+def test_an_obstacle_wholly_outside_the_map_is_refused():
+    """The station's map is [0, 34] x [0, 18]: a pillar at (100, 10) (a typo for (10, 10))
+    could never meet the robot; one whose disc reaches into the map is kept."""
+    msg = broken(lambda d: d["obstacles"]["static"][0].update(center=[100.0, 10.0]))
+    assert "field 'obstacles.static[0]'" in msg and "lies wholly outside the map x in [0, 34]" in msg
+    assert "(66 m from it)" in msg
+    data = copy.deepcopy(BASE)
+    data["obstacles"]["static"][0].update(center=[34.2, 10.0])  # radius >= 0.25 m: it reaches 0.2 m in
+    sg.Scenario.from_dict(data)
