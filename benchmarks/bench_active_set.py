@@ -21,6 +21,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import quadprog
+from _arguments import at_least
 
 from stlcbf_gym.robot import OmniRobot
 from stlcbf_gym.shield.active_set import SOLVED, solve_batch
@@ -89,10 +90,14 @@ def median_time(fn, repeats: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
-    parser.add_argument("--per-call", type=int, default=1000, help="problems timed one by one (quadprog, OSQP)")
+    parser.add_argument("--repeats", type=int, default=7,
+                        help="timed solves of each batch, after one warm-up; medians are printed (>= 1; default 7)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192], metavar="N",
+                        help="batch sizes to time, problems (>= 1 each; default 1 64 1024 8192)")
+    parser.add_argument("--per-call", type=int, default=1000,
+                        help="problems timed one by one (quadprog, OSQP) (>= 1; default 1000)")
     args = parser.parse_args()
+    at_least(parser, args, 1, "--repeats", "--sizes", "--per-call")
     H, f, A, lo, hi = filter_like_problems(max(max(args.sizes), args.per_call))
 
     print(f"filter-like QPs: n = 3, m = {A.shape[1]}; medians over {args.repeats} repeats")

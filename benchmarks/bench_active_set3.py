@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 import torch
+from _arguments import at_least
 from bench_active_set import filter_like_problems
 
 from stlcbf_gym.shield.active_set import SOLVED, solve_batch
@@ -45,13 +46,16 @@ def median_time(fn, repeats: int, sync=lambda: None) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192, 16384])
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads on the CPU")
+    parser.add_argument("--repeats", type=int, default=7,
+                        help="timed solves of each batch, after one warm-up; medians are printed (>= 1; default 7)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192, 16384], metavar="N",
+                        help="batch sizes to time, problems (>= 1 each; default 1 64 1024 8192 16384)")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads on the CPU (>= 1; default 1)")
     parser.add_argument("--generic", action="store_true", help="also time active_set.solve_batch (slow)")
     parser.add_argument("--backends", nargs="+", choices=["numpy", "numpy array code", "torch_cpu", "cuda"],
                         default=None, help="the solve_batch3 backends to time (default: all present)")
     args = parser.parse_args()
+    at_least(parser, args, 1, "--repeats", "--sizes", "--threads")
     torch.set_num_threads(args.threads)
     H, f, A, lo, hi = filter_like_problems(max(args.sizes))
 

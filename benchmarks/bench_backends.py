@@ -24,8 +24,11 @@ import argparse
 import statistics
 import time
 
+from _arguments import at_least, positive
+
 from stlcbf_gym import stress
 from stlcbf_gym.backends import make_backend
+from stlcbf_gym.scenario import ScenarioError
 
 COUNT_KEYS = ("episodes", "collisions", "steps", "ladder_counts", "per_policy")
 
@@ -44,17 +47,22 @@ def dispatch_us(backend, workers: int, tasks: int) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per run (>= 1)")
-    parser.add_argument("--workers", type=int, default=2, help="workers of both backends (>= 1)")
-    parser.add_argument("--repeats", type=int, default=3, help="repeats; medians are printed (>= 1)")
-    parser.add_argument("--dt", type=float, default=0.05, help="control step, s")
-    parser.add_argument("--horizon-scale", type=float, default=0.25, help="mission length, x the 60 s mission")
-    parser.add_argument("--tasks", type=int, default=500, help="no-op tasks for the dispatch cost (>= 1)")
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per run (>= 1; default 20)")
+    parser.add_argument("--workers", type=int, default=2, help="workers of both backends (>= 1; default 2)")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats; medians are printed (>= 1; default 3)")
+    parser.add_argument("--dt", type=float, default=0.05, help="control step, s (> 0; default 0.05)")
+    parser.add_argument("--horizon-scale", type=float, default=0.25,
+                        help="mission length, x the 60 s mission (> 0; default 0.25)")
+    parser.add_argument("--tasks", type=int, default=500, help="no-op tasks for the dispatch cost (>= 1; default 500)")
     parser.add_argument("--address", default=None, help="a Ray cluster to join (default: start Ray here)")
     args = parser.parse_args(argv)
-    for name in ("episodes", "workers", "repeats", "tasks"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    at_least(parser, args, 1, "--episodes", "--workers", "--repeats", "--tasks")
+    positive(parser, args, "--dt", unit=" s")
+    positive(parser, args, "--horizon-scale")
+    try:  # the station every run builds, checked before Ray starts
+        stress.randomised_station(args.dt, args.horizon_scale)
+    except ScenarioError as err:
+        parser.error(f"--dt {args.dt} / --horizon-scale {args.horizon_scale} give an invalid station: {err}")
     from stlcbf_gym.backends.ray import connect
 
     local, on_ray = make_backend("local"), make_backend("ray", args.address)

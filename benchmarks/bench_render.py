@@ -23,6 +23,7 @@ import json
 import time
 
 import numpy as np
+from _arguments import at_least
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
 
@@ -49,10 +50,11 @@ def render_times(env, frames: int, stride: int) -> tuple[float, np.ndarray, np.n
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=100, help="timed frames per block (default 100)")
-    parser.add_argument("--repeats", type=int, default=3, help="timed blocks (default 3)")
-    parser.add_argument("--stride", type=int, default=4, help="env steps between frames (default 4)")
+    parser.add_argument("--frames", type=int, default=100, help="timed frames per block (>= 1; default 100)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed blocks (>= 1; default 3)")
+    parser.add_argument("--stride", type=int, default=4, help="env steps between frames (>= 1; default 4)")
     args = parser.parse_args(argv)
+    at_least(parser, args, 1, "--frames", "--repeats", "--stride")
     env = ShieldWrapper(StationEnv(CONFIG_DIR / "train_station.yaml", render_mode="rgb_array"))
     first, medians, p90s, cpu_medians = None, [], [], []
     for _ in range(args.repeats):

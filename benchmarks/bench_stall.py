@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 import yaml
+from _arguments import at_least
 from tqdm import tqdm
 
 from stlcbf_gym import CONFIG_DIR, OmniRobot, SafetyFilter, StationEnv, World
@@ -85,13 +86,17 @@ def _seconds(t: float | None) -> str:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=200, help="episodes on the random station (default 200)")
-    ap.add_argument("--seed-start", type=int, default=HELD_OUT_SEEDS[0], help="first seed (default: the held-out range)")
-    ap.add_argument("--num-envs", type=int, default=200, help="sub-envs of the vector env (default 200)")
-    ap.add_argument("--workload", choices=("readme", "random", "both"), default="both")
+    ap.add_argument("--seeds", type=int, default=200, help="episodes on the random station (>= 1; default 200)")
+    ap.add_argument("--seed-start", type=int, default=HELD_OUT_SEEDS[0],
+                    help="first seed (>= 0; default: the held-out range's first, %(default)s)")
+    ap.add_argument("--num-envs", type=int, default=200, help="sub-envs of the vector env (>= 1; default 200)")
+    ap.add_argument("--workload", choices=("readme", "random", "both"), default="both",
+                    help="readme: the README's one-obstacle example; random: the randomised station; both "
+                         "(default %(default)s)")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.num_envs < 1:
         ap.error(f"--seeds and --num-envs must be >= 1, got {args.seeds} and {args.num_envs}")
+    at_least(ap, args, 0, "--seed-start")
     out: dict = {}
     if args.workload in ("readme", "both"):
         out["readme"] = [readme_case(escape) for escape in (False, True)]

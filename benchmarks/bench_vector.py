@@ -21,16 +21,19 @@ with uniformly random actions, or ``--workload nominal``, the paper's train stat
   batch without them (the two calls alternate);
 * ``bytes_per_robot``: what one more robot adds to the peak memory traced (``tracemalloc``, numpy's
   buffers included) over building, resetting and stepping a shielded vector env: the slope of
-  that peak between N = 8192 and N = 65,536 (the rungs form their rows 64 robots at a
-  time, so the per-robot peak at small N, which
+  that peak between N = 8192 and N = 65,536 (``--memory-sizes``, whatever ``--sizes`` says;
+  the rungs form their rows 64 robots at a time, so the per-robot peak at small N, which
   carries the fixed part, overstates a large batch);
-  ``bytes_at_1e6_robots``, the peak at N = 10^6 on that line, and ``robots_in_4GB`` follow;
+  ``bytes_at_1e6_robots``, the peak at N = 10^6 on that line, and ``robots_in_4GB`` follow, and
+  ``memory_sizes``, the two N. This part builds 8192 robots twice and 65,536 once (a few minutes on
+  a small machine); ``--memory-sizes none`` skips it, and then these keys are all null;
 * ``ppo_fps_vector`` and ``ppo_fps_subproc`` (``--ppo-steps`` > 0): SB3 PPO's env steps/s under the
   shield with the same rollout size, on the vector env and on today's SubprocVecEnv path.
 
 The last line is one JSON object with these keys.
 
     python benchmarks/bench_vector.py [--repeats 5] [--sizes 1 64 1024 8192] [--ppo-steps 20000]
+        [--workload random] [--memory-sizes 8192 65536 | none]
         [--backends numpy torch_cpu cuda]   (those present; e.g. numpy cuda at large N, where torch CPU is slow)
 """
 from __future__ import annotations
@@ -45,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from _arguments import at_least
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
 from stlcbf_gym.core import shield as core_shield
@@ -188,15 +192,36 @@ def peak_bytes(n: int) -> int:
     return peak
 
 
-def memory(small: int = 8192, large: int = 65_536) -> dict:
+MEMORY_SIZES = (8192, 65_536)  # the published bytes_per_robot's two sizes
+MEMORY_KEYS = ("bytes_per_robot", "bytes_at_1e6_robots", "robots_in_4GB", "peak_bytes", "memory_sizes")
+
+
+def memory(small: int = MEMORY_SIZES[0], large: int = MEMORY_SIZES[1]) -> dict:
     """Bytes per robot as the slope of the peak between two sizes, and its line's figures
-    (after a first, untimed build: imports and one-off caches are no robot's)."""
+    (after a first, untimed build: imports and one-off caches are no robot's); the keys of
+    :data:`MEMORY_KEYS` (``robots_in_4GB`` None where the slope is not positive)."""
+    if not 1 <= small < large:
+        raise ValueError(f"memory needs 1 <= small < large robots, got {small} and {large}")
     peak_bytes(small)
     low, high = peak_bytes(small), peak_bytes(large)
     slope = (high - low) / (large - small)
     base = low - slope * small
     return {"bytes_per_robot": slope, "bytes_at_1e6_robots": base + slope * 1e6,
-            "robots_in_4GB": int((4e9 - base) / slope), "peak_bytes": {small: low, large: high}}
+            "robots_in_4GB": int((4e9 - base) / slope) if slope > 0 else None, "peak_bytes": {small: low, large: high},
+            "memory_sizes": [small, large]}
+
+
+def memory_sizes(values: list[str]) -> tuple[int, int] | None:
+    """``--memory-sizes``: two robot counts SMALL < LARGE, or None for ``none`` / ``0`` (skip);
+    ValueError otherwise."""
+    if len(values) == 1 and values[0].strip().lower() in ("none", "0"):
+        return None
+    if len(values) != 2:
+        raise ValueError("two robot counts")
+    small, large = (int(v) for v in values)
+    if not 1 <= small < large:
+        raise ValueError("1 <= SMALL < LARGE")
+    return small, large
 
 
 def devices(wanted: list[str] | None = None) -> list[tuple[str, str | None]]:
@@ -215,14 +240,33 @@ def devices(wanted: list[str] | None = None) -> list[tuple[str, str | None]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192])
-    parser.add_argument("--ppo-steps", type=int, default=0, help="env steps per PPO measurement (0: skip)")
-    parser.add_argument("--workload", choices=sorted(WORKLOADS), default="random")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="timed blocks per figure, after one warm-up block; medians are reported "
+                             "(>= 1; default %(default)s)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 8192], metavar="N",
+                        help="vector-env sizes to time, robots (>= 1 each; default 1 64 1024 8192); the ratios, "
+                             "compiled_over_array_code and fallback_cost_1pct need 1024 among them")
+    parser.add_argument("--ppo-steps", type=int, default=0,
+                        help="env steps per PPO measurement (0: skip; default %(default)s)")
+    parser.add_argument("--workload", choices=sorted(WORKLOADS), default="random",
+                        help="random: the randomised station with random actions; nominal: the paper's station "
+                             "with the zero action (default %(default)s; `make bench-vector` runs both)")
+    parser.add_argument("--memory-sizes", nargs="+", default=[str(n) for n in MEMORY_SIZES], metavar="N",
+                        help=f"the two robot counts SMALL LARGE whose peak memory's slope is bytes_per_robot "
+                             f"(default {MEMORY_SIZES[0]} {MEMORY_SIZES[1]}, the published figure's; builds SMALL "
+                             f"twice and LARGE once, minutes on a small machine), or none (or 0) to skip it: its "
+                             f"JSON keys are then null")
     parser.add_argument("--backends", nargs="+", choices=["numpy", "torch_cpu", "cuda"], default=None,
                         help="the shielded vector env's backends to measure (default: all present; numpy is "
                              "always measured, the other figures are its)")
     args = parser.parse_args()
+    at_least(parser, args, 1, "--repeats", "--sizes")
+    at_least(parser, args, 0, "--ppo-steps")
+    try:
+        args.memory_sizes = memory_sizes(args.memory_sizes)
+    except ValueError:
+        parser.error(f"--memory-sizes must be two robot counts SMALL LARGE with 1 <= SMALL < LARGE, or none (or 0) "
+                     f"to skip, got {' '.join(args.memory_sizes)}")
     backends = devices(sorted({"numpy", *args.backends}) if args.backends else None)
     if args.backends and "cuda" in args.backends and "cuda" not in dict(backends):
         print("no CUDA device here: the cuda backend is left out", file=sys.stderr)
@@ -248,7 +292,7 @@ def main() -> None:
         result["shielded_over_unshielded"] = shielded / result["unshielded_batch_steps_per_s"][1024]
         result["compiled_over_array_code"] = compiled_over_array_code(1024, 20, args.repeats)
         result["fallback_cost_1pct"] = fallback_cost(1024, args.repeats)
-    result.update(memory())
+    result.update(memory(*args.memory_sizes) if args.memory_sizes else dict.fromkeys(MEMORY_KEYS))
     if args.ppo_steps:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from ppo_fps import measure
@@ -265,8 +309,10 @@ def main() -> None:
     for key in ("shielded_batch_over_single_osqp", "shielded_over_unshielded", "compiled_over_array_code",
                 "fallback_cost_1pct", "bytes_per_robot", "bytes_at_1e6_robots", "robots_in_4GB", "peak_bytes",
                 "ppo_fps_vector", "ppo_fps_subproc"):
-        if key in result:
+        if key in result and result[key] is not None:
             print(f"{key}: {result[key]}")
+    if args.memory_sizes is None:
+        print("bytes_per_robot: not measured (--memory-sizes none)")
     print(json.dumps(result))
 
 

@@ -23,7 +23,10 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from _arguments import at_least, positive
+
 from stlcbf_gym.policies import ADVERSARIAL, POLICIES
+from stlcbf_gym.scenario import ScenarioError
 from stlcbf_gym.stress import DEFAULT_SEED_START, aggregate, randomised_station, run_episode
 
 DTS = (0.005, 0.01, 0.02, 0.05, 0.1)
@@ -46,13 +49,22 @@ def _cell(args) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--dts", default=",".join(map(str, DTS)), help="comma-separated control steps, s")
-    parser.add_argument("--policies", default=",".join(ADVERSARIAL), help="comma-separated policy names")
-    parser.add_argument("--seeds", type=int, default=3, help="episodes per cell (>= 1)")
-    parser.add_argument("--seed-start", type=int, default=DEFAULT_SEED_START)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--horizon-scale", type=float, default=1.0)
+    parser.add_argument("--dts", default=",".join(map(str, DTS)),
+                        help="comma-separated control steps, s (each > 0; default %(default)s)")
+    parser.add_argument("--policies", default=",".join(ADVERSARIAL),
+                        help="comma-separated policy names (default %(default)s)")
+    parser.add_argument("--seeds", type=int, default=3, help="episodes per cell (>= 1; default %(default)s)")
+    parser.add_argument("--seed-start", type=int, default=DEFAULT_SEED_START,
+                        help="seed of each cell's first episode; every dt gets the same seeds (>= 0; default "
+                             "%(default)s, disjoint from the tests' seeds)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="processes running the cells (>= 1; 1: in this process; default %(default)s)")
+    parser.add_argument("--horizon-scale", type=float, default=1.0,
+                        help="mission length, x the 60 s mission (> 0; default %(default)s)")
     args = parser.parse_args(argv)
+    at_least(parser, args, 0, "--seed-start")
+    at_least(parser, args, 1, "--workers")
+    positive(parser, args, "--horizon-scale")
     try:
         dts = [float(v) for v in args.dts.split(",")]
     except ValueError:
@@ -65,6 +77,11 @@ def main(argv=None) -> int:
         parser.error(f"--policies: unknown {unknown}; allowed: {sorted(POLICIES)}")
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    for dt in dts:  # the stations the workers build, checked once here
+        try:
+            randomised_station(dt, args.horizon_scale)
+        except ScenarioError as err:
+            parser.error(f"--dts {dt} / --horizon-scale {args.horizon_scale} give an invalid station: {err}")
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
     jobs = [(p, dt, seeds, args.horizon_scale) for p in policies for dt in dts]
     tic = time.perf_counter()

@@ -17,10 +17,12 @@ import time
 
 import numpy as np
 import yaml
+from _arguments import at_least
 
 from stlcbf_gym import CONFIG_DIR
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.evaluation import HELD_OUT_SEEDS, EpisodeRecorder, run_batched, zero_policy
+from stlcbf_gym.scenario import Scenario, ScenarioError
 from stlcbf_gym.user_evaluation import failure_reason, summarize_user, user_metrics
 
 
@@ -39,10 +41,15 @@ class GuidedRecorder(EpisodeRecorder):
                 "reason": failure_reason(satisfied, collision, user, record.tasks)}
 
 
-def measure(rate: float, episodes: int, envs: int) -> dict:
+def station(rate: float) -> dict:
+    """``configs/train_station_guided_random.yaml`` with the user's hesitation ``rate`` (stops/s)."""
     data = yaml.safe_load((CONFIG_DIR / "train_station_guided_random.yaml").read_text())
     data["user"]["hesitation"]["rate"] = rate
-    venv = StationVectorEnv(envs, data, shield="adaptive")
+    return data
+
+
+def measure(rate: float, episodes: int, envs: int) -> dict:
+    venv = StationVectorEnv(envs, station(rate), shield="adaptive")
     seeds = range(HELD_OUT_SEEDS[0], HELD_OUT_SEEDS[0] + episodes)
     tic = time.perf_counter()
     results = sorted((r for _, r in run_batched(venv, zero_policy(envs), seeds, GuidedRecorder(venv))),
@@ -58,10 +65,19 @@ def measure(rate: float, episodes: int, envs: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--envs", type=int, default=50)
-    parser.add_argument("--hesitation-rate", type=float, default=0.05, help="stops per s of the hesitating user")
+    parser.add_argument("--episodes", type=int, default=200,
+                        help="episodes per setting, on the seeds from %d on (>= 1; default %%(default)s)"
+                             % HELD_OUT_SEEDS[0])
+    parser.add_argument("--envs", type=int, default=50,
+                        help="sub-envs of the vector env, episodes stepped at once (>= 1; default %(default)s)")
+    parser.add_argument("--hesitation-rate", type=float, default=0.05,
+                        help="stops per s of the hesitating user (the scenario allows 0 to 10; default %(default)s)")
     args = parser.parse_args()
+    at_least(parser, args, 1, "--episodes", "--envs")
+    try:  # the scenario the second setting builds, checked before the first one runs
+        Scenario.from_dict(station(args.hesitation_rate))
+    except ScenarioError as err:
+        parser.error(f"--hesitation-rate {args.hesitation_rate} gives an invalid scenario: {err}")
     for rate in (0.0, args.hesitation_rate):
         report = measure(rate, args.episodes, args.envs)
         print(json.dumps(report, indent=1))

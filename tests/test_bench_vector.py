@@ -2,6 +2,7 @@
 one block): a figure is only a figure if its script still drives the shield it measures
 (its array-code twin of the plain rung takes the compiled rung's arguments)."""
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,11 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_vector.py"
 def bench():
     spec = importlib.util.spec_from_file_location("bench_vector", SCRIPT)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    sys.path.insert(0, str(SCRIPT.parent))  # its shared benchmarks/_arguments.py, as when run as a script
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(SCRIPT.parent))
     return module
 
 
@@ -37,3 +42,21 @@ def test_the_rates_are_positive(bench):
     rates = bench.batch_rates(4, {"numpy": ("adaptive", None), "unshielded": (None, None)}, 3, 1)
     assert set(rates) == {"numpy", "unshielded"} and min(rates.values()) > 0.0
     assert bench.single_rate("exact", 3, 1) > 0.0
+
+
+def test_the_memory_figure_is_the_peak_slope_between_the_two_sizes(bench):
+    assert bench.MEMORY_SIZES == (8192, 65_536)  # the published bytes_per_robot's sizes, by default
+    result = bench.memory(4, 16)
+    assert set(result) == set(bench.MEMORY_KEYS) and result["memory_sizes"] == [4, 16]
+    low, high = result["peak_bytes"][4], result["peak_bytes"][16]
+    assert low > 0 and result["bytes_per_robot"] == pytest.approx((high - low) / 12)
+    with pytest.raises(ValueError, match="small < large"):
+        bench.memory(16, 4)
+
+
+def test_the_memory_sizes_flag_takes_two_counts_or_none(bench):
+    assert bench.memory_sizes(["none"]) is None and bench.memory_sizes(["0"]) is None
+    assert bench.memory_sizes(["8", "64"]) == (8, 64)
+    for bad in (["64", "8"], ["0", "8"], ["8"], ["8", "64", "128"], ["eight", "64"]):
+        with pytest.raises(ValueError):
+            bench.memory_sizes(bad)
