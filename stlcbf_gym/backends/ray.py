@@ -35,7 +35,7 @@ import uuid
 from itertools import islice
 from typing import Any, Callable, Iterable, Iterator
 
-from . import WorkerLost
+from . import WorkerLost, check_address
 
 IN_FLIGHT_PER_WORKER = 2  # tasks submitted per worker: each stays busy without queuing them all
 MAX_RETRIES = 3  # reruns of a task whose worker died
@@ -73,12 +73,16 @@ def _run_job(token: str, setup: list, job):
 
 def connect(address: str | None, workers: int):
     """Ray, started (``address`` None: on this machine with ``workers`` CPUs) or joined
-    (``address``) unless this process already did; returns the ``ray`` module."""
+    (``address``) unless this process already did; returns the ``ray`` module. An
+    ``address`` where nothing answers within ``ADDRESS_TIMEOUT_S`` s raises ValueError
+    naming it (:func:`stlcbf_gym.backends.check_address`; ``ray.init`` alone would retry
+    for minutes)."""
     ray = _ray()
     if not ray.is_initialized():
         if address is None:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         else:
+            check_address(address)
             ray.init(address=address, log_to_driver=False)
     return ray
 

@@ -12,7 +12,9 @@ the cost of a fresh OSQP set-up per step against the in-place update the filter 
 
     stlcbf-bench [--config configs/train_station.yaml] [--mode adaptive] [--repeats 5]
 
-``--config`` defaults to the shipped ``train_station.yaml`` (in ``stlcbf_gym.CONFIG_DIR``).
+``--config`` defaults to the shipped ``train_station.yaml`` (in ``stlcbf_gym.CONFIG_DIR``);
+a ``NAME.yaml`` or ``configs/NAME.yaml`` that does not exist here is the shipped file of
+that name (:func:`stlcbf_gym.cli.resolve_config`).
 The vector env's throughput has its own script, ``benchmarks/bench_vector.py``
 (``make bench-vector``), which needs a checkout.
 """
@@ -29,20 +31,24 @@ import osqp
 from .. import CONFIG_DIR, ScenarioError, ShieldWrapper, StationEnv, load_scenario
 from ..barrier import MODES
 from ..shield.backend import OSQP_SETTINGS
+from . import ConfigNotFound, resolve_config
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark command line; returns the exit status (0, or 2 for bad input)."""
     parser = argparse.ArgumentParser(description="Benchmark the shield on the train station (prints figures).")
     parser.add_argument("--config", type=Path, default=CONFIG_DIR / "train_station.yaml",
-                        help="scenario YAML file (default: the shipped train_station.yaml)")
+                        help="scenario YAML file (default: the shipped train_station.yaml; NAME.yaml or "
+                             "configs/NAME.yaml that is not here: the shipped file of that name)")
     parser.add_argument("--mode", default=MODES[0], choices=MODES)
     parser.add_argument("--repeats", type=int, default=5, help="timed episodes (>= 1), after one warm-up episode")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
     try:
-        scenario = load_scenario(args.config)
+        scenario = load_scenario(resolve_config(args.config))
+    except ConfigNotFound as err:
+        parser.error(str(err))
     except ScenarioError as err:
         parser.error(f"--config: {err}")
     env = ShieldWrapper(StationEnv(scenario), mode=args.mode, timing=True)

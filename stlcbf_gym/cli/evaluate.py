@@ -5,8 +5,9 @@ Example (the paper's train-station result on the nominal controller):
 
     stlcbf-evaluate --config configs/train_station.yaml --controller nominal
 
-``--config`` is a path; outside a checkout the shipped scenarios are in
-``stlcbf_gym.CONFIG_DIR``. Controllers (the policies of :mod:`stlcbf_gym.policies`, plus
+``--config`` is a path; one that does not exist as ``NAME.yaml`` or ``configs/NAME.yaml``
+is the shipped scenario of that name (``stlcbf_gym.CONFIG_DIR``: outside a checkout too;
+:func:`stlcbf_gym.cli.resolve_config`). Controllers (the policies of :mod:`stlcbf_gym.policies`, plus
 ``nominal``):
 
 * ``nominal``: the paper's minimum-norm controller, the safety filter applied to a zero
@@ -98,6 +99,7 @@ from ..interrupts import raise_if_interrupted
 from ..plotting import plot_barrier, plot_speed, plot_trajectory
 from ..policies import POLICIES, PPOPolicy, make_policy
 from ..video import check_video_path, record_video
+from . import ConfigNotFound, resolve_config
 
 #: ``nominal`` (the zero reference through the filter), ``ppo`` (a model) and every policy of the registry.
 CONTROLLERS = ("nominal", "ppo", *POLICIES)
@@ -115,7 +117,8 @@ MAX_SUMMARY_BYTES = 64 * 2**20  # the largest summary --compare reads (about 30,
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Evaluate a controller on a scenario: Table I, summary.json and "
                                      "the paper's Figs. 3-5.")
-    parser.add_argument("--config", help="scenario YAML file (e.g. configs/train_station.yaml)")
+    parser.add_argument("--config", help="scenario YAML file (e.g. configs/train_station.yaml; NAME.yaml or "
+                                         "configs/NAME.yaml that is not here: the shipped file of that name)")
     parser.add_argument("--compare", nargs="+", type=Path, metavar="SUMMARY",
                         help="print a comparison table of these summary.json files and exit")
     parser.add_argument("--controller", choices=CONTROLLERS, default="nominal",
@@ -144,7 +147,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--shield-device", choices=SHIELD_DEVICES, default="numpy",
                         help="where the vector env's shield solves its plain QPs (--num-envs > 1): numpy (the "
                              "compiled CPU kernel, default), or torch on cpu or cuda")
-    parser.add_argument("--out", type=Path, default=None, help="output folder")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default results/<scenario>_<controller>_<mode>, <mode> being "
+                             "adaptive, fixed or noshield; <scenario> is the scenario's name)")
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run's results in --out")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--video", type=Path, default=None, metavar="PATH.mp4",
@@ -596,8 +601,9 @@ def main(argv=None) -> int:
     if args.compare is not None:
         return compare(args.compare)
     try:
+        args.config = str(resolve_config(args.config))  # as given, or the shipped file of that name
         scenario = load_scenario(args.config)
-    except ScenarioError as err:
+    except (ConfigNotFound, ScenarioError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     problem = check_model(args)

@@ -5,8 +5,10 @@ under the CBF-STL shield or without it.
     stlcbf-train --config configs/ppo_vector.yaml     # the batched vector env, 64 envs
     stlcbf-train --config configs/ppo.yaml --num-envs 256   # vector env, 256 envs x n_steps
 
-``--config`` is a path; outside a checkout the shipped configs are in
-``stlcbf_gym.CONFIG_DIR`` (``python -c "import stlcbf_gym; print(stlcbf_gym.CONFIG_DIR)"``).
+``--config`` is a path; one that does not exist as ``NAME.yaml`` or ``configs/NAME.yaml`` is
+the shipped config of that name in ``stlcbf_gym.CONFIG_DIR`` (``python -c "import
+stlcbf_gym; print(stlcbf_gym.CONFIG_DIR)"``), so the commands above work outside a checkout
+(:func:`stlcbf_gym.cli.resolve_config`).
 
 Everything goes to ``runs/<name>/`` (``--runs-dir``; ``<name>`` from the config or
 ``--name``):
@@ -22,9 +24,15 @@ Everything goes to ``runs/<name>/`` (``--runs-dir``; ``<name>`` from the config 
 * ``training_curves.png`` (intervention fraction, satisfaction, mission time, cost per
   rollout, from the tensorboard data) and ``train_stats.json`` (steps, wall time, fps).
 
-``--no-shield`` without ``--name`` names the run ``<name>_noshield``. ``--resume``
+``--no-shield`` without ``--name`` names the run ``<name>_noshield``. A config value that a
+flag makes invalid (``--n-envs 1`` against ``ppo.batch_size``) is refused naming the flag.
+Training runs whole rollouts of ``ppo.n_steps * n_envs`` steps, so it ends at the first
+multiple of that at or above ``total_timesteps``; the first line printed says where, and
+why when that is more. ``--resume``
 continues from ``checkpoints/latest.json`` with the run's saved config (the step count
-goes on; ``--total-timesteps`` may raise the target). ``--seed`` fixes PPO's, torch's and
+goes on; ``--total-timesteps`` may raise the target); a ``--config`` given with it must be
+the config the run was started from (compared field by field, with the flags the run
+was started with, recorded in ``source.json``), else it is refused. ``--seed`` fixes PPO's, torch's and
 the envs' seeds: the same command repeats a run on the same machine (``vec_env: dummy``,
 ``subproc`` and ``vector`` alike: the envs are stepped in lock-step, each from its own seeds;
 tested with ``dummy``). A resumed run is not
@@ -51,22 +59,32 @@ from pathlib import Path
 import yaml
 
 from ..atomic import atomic_write, write_json
+from ..config_files import read_yaml_mapping
 from ..names import is_safe_name
 from ..rl import (MAX_VECTOR_ENVS, RUN_NAME_RULE, AtomicCheckpointCallback, CheckpointError, ConfigError,
                            MissionStatsCallback, latest_checkpoint, load_checkpoint, load_train_config, make_vec,
                            new_model, plot_training_curves, save_model, save_vecnormalize, vecnormalize_path)
+from . import ConfigNotFound, resolve_config
 
 RUN_FILES = ("config.yaml", "final_model.zip", "checkpoints")
+#: the config's top-level fields that a flag may set (--name, --seed, --total-timesteps, --n-envs,
+#: --num-envs, --shield/--no-shield)
+FLAG_FIELDS = ("name", "seed", "total_timesteps", "n_envs", "vec_env", "shield")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Train PPO (stable-baselines3) on the station, under the "
                                      "CBF-STL shield or without it.")
-    parser.add_argument("--config", type=Path, help="training config YAML (e.g. configs/ppo.yaml)")
+    parser.add_argument("--config", type=Path,
+                        help="training config YAML (e.g. configs/ppo.yaml; NAME.yaml or configs/NAME.yaml that "
+                             "is not here: the shipped file of that name); with --resume it must match the run's "
+                             "saved config")
     parser.add_argument("--name", help="run name (default: the config's 'name')")
     parser.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent folder of the run (default runs/)")
     parser.add_argument("--seed", type=int, help="seed (>= 0); overrides the config's")
-    parser.add_argument("--total-timesteps", type=int, help="env steps in all (>= 1); overrides the config's")
+    parser.add_argument("--total-timesteps", type=int,
+                        help="env steps in all (>= 1); overrides the config's. Training runs whole rollouts "
+                             "(ppo.n_steps * n_envs steps each), so it ends at the first multiple at or above this")
     envs = parser.add_mutually_exclusive_group()
     envs.add_argument("--n-envs", type=int, help="parallel envs (>= 1); overrides the config's")
     envs.add_argument("--num-envs", type=int, metavar="N",
@@ -111,6 +129,11 @@ def _fail(message: str) -> int:
 def main(argv=None) -> int:
     """Run the training command line; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
     args = parse_args(argv)
+    if args.config is not None:
+        try:
+            args.config = resolve_config(args.config)  # as given, or the shipped file of that name
+        except ConfigNotFound as err:
+            return _fail(str(err))
     overrides = {"seed": args.seed, "total_timesteps": args.total_timesteps, "n_envs": args.n_envs,
                  "shield": args.shield, "name": args.name}
     if args.num_envs is not None:
@@ -127,6 +150,10 @@ def main(argv=None) -> int:
             if not (run / "config.yaml").is_file():
                 return _fail(f"--resume: {run} holds no config.yaml (no run to resume)")
             config, scenario_path = load_train_config(run / "config.yaml", total_timesteps=args.total_timesteps)
+            if args.config is not None:
+                differs = _differs_from_saved(args.config, run)
+                if differs:
+                    return _fail(differs)
             checkpoint = latest_checkpoint(run / "checkpoints", root=run)
             existing = ()  # a resumed run deletes nothing
             if checkpoint is None:
@@ -134,7 +161,7 @@ def main(argv=None) -> int:
         else:
             if args.shield is False and args.name is None:  # keep the baseline apart from the shielded run
                 overrides["name"] = load_train_config(args.config)[0].name + "_noshield"
-            config, scenario_path = load_train_config(args.config, **overrides)
+            config, scenario_path = _load_with_flags(args, overrides)
             run = args.runs_dir / config.name
             existing = [f for f in RUN_FILES if (run / f).exists()]
             if existing and not args.overwrite:
@@ -160,7 +187,9 @@ def main(argv=None) -> int:
         saved["scenario"] = "scenario.yaml"  # relative to the run folder
         text = f"# the exact config of this run (from {args.config}; scenario copied to scenario.yaml)\n"
         text += yaml.safe_dump(saved, sort_keys=False)
-        write_json({"config": str(args.config), "scenario": str(scenario_path)}, run / "source.json")
+        write_json({"config": str(Path(args.config).resolve()), "scenario": str(scenario_path),
+                    "overrides": {k: v for k, v in overrides.items() if v is not None}},  # for --resume --config
+                   run / "source.json")
         atomic_write(run / "config.yaml", lambda tmp: Path(tmp).write_text(text))
 
     # --------------------------------------------------------------- env and model
@@ -179,8 +208,9 @@ def main(argv=None) -> int:
                                         name_prefix="ckpt")
         progress = not args.no_progress and sys.stderr.isatty()
         shield = f"shield {config.mode}" if config.shield else "no shield"
+        end_steps, rounding = _end_steps(config, start_steps)
         print(f"training {config.name}: {shield}, {config.n_envs} envs ({config.vec_env}), seed {config.seed}, "
-              f"{start_steps} -> {config.total_timesteps} steps; output {run}", flush=True)
+              f"{start_steps} -> {end_steps} steps{rounding}; output {run}", flush=True)
         tic = time.perf_counter()
         interrupted = False
         try:
@@ -222,6 +252,108 @@ def main(argv=None) -> int:
     print(f"{done} steps in {wall:.1f} s ({done / wall:.0f} fps); "
           + ("checkpoint saved" if interrupted else f"wrote {run / 'final_model.zip'}"), flush=True)
     return 130 if interrupted else 0
+
+
+def _end_steps(config, start_steps: int) -> tuple[int, str]:
+    """The step count training ends at, and a note if that is past ``total_timesteps``.
+
+    PPO collects whole rollouts of ``ppo.n_steps`` steps in each of the ``n_envs`` envs and
+    stops after the first one that reaches ``total_timesteps``, so it trains
+    ``ceil((total - start) / rollout)`` rollouts."""
+    rollout = config.ppo.n_steps * config.n_envs
+    end = start_steps + -(-(config.total_timesteps - start_steps) // rollout) * rollout
+    if end == config.total_timesteps:
+        return end, ""
+    return end, (f" (total_timesteps {config.total_timesteps} rounded up to whole rollouts of ppo.n_steps * n_envs "
+                 f"= {config.ppo.n_steps} * {config.n_envs} = {rollout} steps)")
+
+
+def _flags(args) -> list[tuple[str, tuple[str, ...]]]:
+    """The flags given that override config fields: ``(flag as typed, the fields it sets)``."""
+    given = [(f"--seed {args.seed}", ("seed",)) if args.seed is not None else None,
+             (f"--total-timesteps {args.total_timesteps}", ("total_timesteps",))
+             if args.total_timesteps is not None else None,
+             (f"--n-envs {args.n_envs}", ("n_envs",)) if args.n_envs is not None else None,
+             (f"--num-envs {args.num_envs}", ("vec_env", "n_envs")) if args.num_envs is not None else None,
+             ("--shield" if args.shield else "--no-shield", ("shield",)) if args.shield is not None else None,
+             (f"--name {args.name}", ("name",)) if args.name is not None else None]
+    return [g for g in given if g is not None]
+
+
+def _load_with_flags(args, overrides: dict):
+    """:func:`load_train_config` of ``--config`` with the flags' ``overrides``. A config that
+    is valid by itself but not with the flags is refused naming the flags (the value came
+    from the command line, not from the file) and what the file has instead."""
+    try:
+        return load_train_config(args.config, **overrides)
+    except ConfigError as err:
+        flags = _flags(args)
+        if not flags:
+            raise
+        try:
+            plain, _ = load_train_config(args.config)
+        except ConfigError:
+            raise err from None  # the file's own fault (its message as validated with the flags)
+        fields = list(dict.fromkeys(f for _, fs in flags for f in fs))
+        prefix = f"training config {str(args.config)!r}"
+        blame = (f"{prefix} with the command line's {', '.join(flag for flag, _ in flags)} (replacing its "
+                 + ", ".join(f"{f}: {getattr(plain, f)}" for f in fields) + ")")
+        text = str(err)
+        raise ConfigError(blame + text[len(prefix):] if text.startswith(prefix) else f"{blame}: {text}") from None
+
+
+def _flatten(data: dict, prefix: str = "") -> dict:
+    """``{"ppo": {"n_steps": 1}}`` as ``{"ppo.n_steps": 1}``."""
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _differs_from_saved(path: Path, run: Path) -> str | None:
+    """Why ``--resume --config PATH`` cannot go on (an error message), or None.
+
+    A resumed run always continues its saved ``config.yaml``; a ``--config`` given with
+    ``--resume`` must be the config the run was started from. It is compared field by field
+    after validation (not by path: the run may have been started from another folder, and
+    a file edited in place keeps its path), with the flags the run was started with applied
+    (``source.json``; a run from before they were recorded: the fields a flag sets are not
+    compared), ``name`` (the run is found already) and ``total_timesteps`` (``--total-timesteps``
+    may raise it) excepted; the scenario file it names is compared with the run's copy by
+    its YAML content (comments and layout aside)."""
+    saved, _ = load_train_config(run / "config.yaml")
+    try:
+        started = json.loads((run / "source.json").read_text()).get("overrides")
+    except (OSError, ValueError, AttributeError):
+        started = None
+    if not isinstance(started, dict):
+        started = {f: getattr(saved, f) for f in FLAG_FIELDS}
+    skip = {"name", "total_timesteps", "scenario"}  # the run was found by name; --total-timesteps may change
+    try:
+        given, scenario = load_train_config(path, **started)
+    except ConfigError as err:  # valid alone but not with the run's flags: it differs beyond them
+        given, scenario = load_train_config(path)  # (an invalid file: its own error)
+        skip.update(FLAG_FIELDS)
+        invalid = err
+    else:
+        invalid = None
+    mine = _flatten(given.model_dump(mode="json", exclude=skip))
+    theirs = _flatten(saved.model_dump(mode="json", exclude=skip))
+    diffs = [f"{k} ({mine.get(k)} there, {theirs.get(k)} saved)" for k in dict.fromkeys([*theirs, *mine])
+             if mine.get(k) != theirs.get(k)]
+    if read_yaml_mapping(scenario, "scenario file", ConfigError) != \
+            read_yaml_mapping(run / "scenario.yaml", "the run's scenario copy", ConfigError):
+        diffs.append(f"scenario ({scenario} differs from the run's copy scenario.yaml)")
+    if not diffs:
+        return None if invalid is None else str(invalid)
+    shown = ", ".join(diffs[:5]) + (f" and {len(diffs) - 5} more" if len(diffs) > 5 else "")
+    return (f"--resume continues the run's saved config {run / 'config.yaml'}, and --config {path} is not that "
+            f"config (compared field by field with the run's own flags applied): it differs in {shown}. Resume "
+            f"without --config (--resume --name {run.name}) to go on as saved, or train {path} as a new run "
+            f"(another --name, or --overwrite to replace this one)")
 
 
 def _cpus() -> int:

@@ -26,9 +26,10 @@ class ConfigError(ValueError):
 
 
 class StrictModel(BaseModel):
-    """A frozen pydantic model that refuses unknown fields (a typo in a config is an error)."""
+    """A frozen pydantic model that refuses unknown fields (a typo in a config is an error)
+    and NaN or infinite numbers ("Input should be a finite number"), as the scenario does."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 NonNegative = Annotated[float, Field(ge=0)]
