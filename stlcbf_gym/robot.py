@@ -101,7 +101,7 @@ class OmniRobot:
         """
         state = finite_vector(state, "state", 3, "[p_x m, p_y m, theta rad]")
         u = finite_vector(u, "u", 3, "wheel speeds in rad/s")
-        dt = finite_float(dt, "dt", "a step > 0 s", positive=True)
+        dt = finite_float(dt, "dt", "a finite step > 0 s", positive=True)
         return step_batch(self, state[None], u[None], dt)[0]
 
 

@@ -443,7 +443,6 @@ class Scenario(_Model):
             raise ValueError(f"field 'robot.start_perturbation' = {half} m can start the robot outside the map: "
                              f"the start {list(start)} leaves room for at most {max(room, 0.0):.4g} m")
         _check_places_clear_of_obstacles(self)
-        _check_obstacles_reach_the_map(self)
         obs = self.obstacles
         if obs.placement == "random" and obs.random is None:
             raise ValueError("field 'obstacles.random' is required when 'obstacles.placement' is 'random'")
@@ -453,6 +452,7 @@ class Scenario(_Model):
         if obs.placement == "random" and (obs.static or obs.moving):
             raise ValueError("fields 'obstacles.static' and 'obstacles.moving' are for 'obstacles.placement: fixed';"
                              " with 'random' the obstacles are drawn from 'obstacles.random' (they would be ignored)")
+        _check_obstacles_reach_the_map(self)
         if obs.placement == "random":
             region, m = obs.random.region, self.map
             if not (m.x.low <= region.x.low and region.x.high <= m.x.high
@@ -566,11 +566,14 @@ def check_places_in_map(places: dict, map_bounds: tuple[float, float, float, flo
     walls), or where no point does; ``prefix`` the fields' names' (``filter.`` in a scenario)."""
     x_low, x_high, y_low, y_high = map_bounds
     keep = L + margin  # the walls keep the obstacles' margin
-    if 2.0 * keep >= min(x_high - x_low, y_high - y_low):
+    half = min(x_high - x_low, y_high - y_low) / 2.0
+    if keep >= half:  # the body radius alone, or with the margin
+        field, value, bound = (("robot.body_radius", L, half) if L >= half else
+                               (f"{prefix}obstacle_margin", margin, half - L))
         raise ValueError(
-            f"field '{prefix}obstacle_margin' = {margin} m leaves no room in the map ({x_high - x_low:g} m x "
-            f"{y_high - y_low:g} m): the robot keeps body radius {L} m + obstacle_margin from each wall, so the "
-            f"margin must be < {min(x_high - x_low, y_high - y_low) / 2.0 - L:.4g} m"
+            f"field '{field}' = {value} m leaves no room in the map ({x_high - x_low:g} m x {y_high - y_low:g} m): "
+            f"the robot keeps body radius {L} m + obstacle_margin {margin} m from each wall, so it must be "
+            f"< {bound:.4g} m"
         )
     for name, p in places.items():
         if not (x_low + keep <= p[0] <= x_high - keep and y_low + keep <= p[1] <= y_high - keep):

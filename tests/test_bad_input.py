@@ -321,6 +321,8 @@ def test_a_margin_wider_than_the_map_is_named_as_such():
     msg = broken(lambda d: d["filter"].__setitem__("obstacle_margin", 100.0))
     assert "'filter.obstacle_margin' = 100.0 m leaves no room in the map (34 m x 18 m)" in msg
     assert "must be < 8.8 m" in msg and "lies outside" not in msg
+    msg = broken(lambda d: d["robot"].__setitem__("body_radius", 9.5))  # the body alone is too wide
+    assert "field 'robot.body_radius' = 9.5 m leaves no room in the map (34 m x 18 m)" in msg and "< 9 m" in msg
 
 
 def test_an_obstacle_wholly_outside_the_map_is_refused():

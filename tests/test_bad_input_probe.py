@@ -229,7 +229,7 @@ def test_robot_parameters(field, value):
 @pytest.mark.parametrize("state, u, dt, message", [
     ([0.0, 0.0, 0.0], [math.nan, 0.0, 0.0], 0.01, r"u must be a finite array of shape \(3,\)"),
     ([0.0, 0.0], [0.0, 0.0, 0.0], 0.01, r"state must be a finite array of shape \(3,\)"),
-    ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], -0.01, r"dt must be a step > 0 s, got -0\.01"),  # it integrated backwards
+    ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], -0.01, r"dt must be a finite step > 0 s, got -0\.01"),  # it integrated backwards
 ])
 def test_robot_step_arguments(state, u, dt, message):
     with pytest.raises(ValueError, match=message):

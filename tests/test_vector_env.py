@@ -92,8 +92,9 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
 
 
 def dense_station() -> dict:
-    """The randomised station with 60 obstacles (15 of them people, up to 4.8 m/s: faster
-    than the robot near them) drawn afresh per episode and deadlines that press."""
+    """The randomised station with 60 obstacles (15 of them people, up to 1.5 * 0.8 * 3 =
+    3.6 m/s: faster than the robot near them, a ScenarioWarning the tests that use it
+    expect) drawn afresh per episode and deadlines that press."""
     config = exact_scenario("train_station_random.yaml", 0.05)
     config["obstacles"]["random"].update(region={"x": [1.0, 33.0], "y": [1.0, 17.0]}, n_static=45, n_moving=15,
                                          radius=[0.2, 0.4], amplitude=[0.5, 1.5], angular_speed=[0.3, 0.8],
@@ -103,6 +104,7 @@ def dense_station() -> dict:
     return config
 
 
+@pytest.mark.filterwarnings("ignore::stlcbf_gym.ScenarioWarning")  # dense_station's people
 def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     """60 obstacles (15 of them people) drawn afresh per episode and deadlines that press,
     so most steps go to rung 2 (the slack QPs, which the batch starts from each robot's
@@ -143,6 +145,7 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     assert rungs[2] > 0.3 * n * steps and rungs[1] > 0.02 * n * steps, rungs  # the slack rungs and rung 1 were exercised
 
 
+@pytest.mark.filterwarnings("ignore::stlcbf_gym.ScenarioWarning")  # dense_station's people
 def test_float32_poses_are_filtered_as_their_float64_values():
     """The shield's compiled passes read the poses as given; float32 ones are taken as
     their float64 values (rung 1 re-forms the STL row from theta, and single-precision
@@ -217,6 +220,7 @@ def test_the_final_info_is_masked_as_gymnasiums():
         if (term | trunc).any():
             break
     done = term | trunc
+    assert done.any()
     np.testing.assert_array_equal(info["_final_info"], done)
     np.testing.assert_array_equal(info["_final_obs"], done)
     for i in np.flatnonzero(done):
@@ -310,7 +314,8 @@ def test_render_draws_the_chosen_sub_env():
 
 def test_at_and_near_obstacle_centres_the_batch_takes_the_single_envs_rungs():
     """Robots put, every 10 steps, on or within 1 cm of one of their obstacles' centres
-    (the obstacle row's degenerate point: the row divided by 2 max(d, 1 mm)), with random
+    (static or moving, at the step's start: the obstacle row's degenerate point, the row
+    divided by 2 max(d, 1 mm)), with random
     references: the batch and the single envs take the same rungs and inputs (earlier,
     rounding of a ~1e11 m/s bound decided there, and the two paths split)."""
     n, steps = 4, 120
@@ -325,7 +330,7 @@ def test_at_and_near_obstacle_centres_the_batch_takes_the_single_envs_rungs():
         for i, env in enumerate(envs):
             base = env.unwrapped
             if step % 10 == 0:
-                centres = base.world.static_centers
+                centres = base.world.obstacles(base.time)[0].copy()
                 angle, offset = rng.uniform(0.0, 2.0 * np.pi), rng.choice([0.0, 1e-9, 1e-6, 5e-4, 2e-3, 1e-2])
                 base.state[:2] = centres[rng.integers(len(centres))] + offset * np.array([np.cos(angle), np.sin(angle)])
             venv.state[i] = base.state

@@ -87,8 +87,9 @@ def test_a_first_reset_must_reset_every_sub_env():
 
 
 def test_more_robots_than_the_memory_holds_are_refused_before_allocating():
-    """10^9 robots at ~4 kB each (46 rows of 87 B) would take ~4 TB: a MemoryError naming
-    the estimate, rather than the OOM killer's silent end of the process."""
-    with pytest.raises(MemoryError, match=r"num_envs = 1000000000 needs about 4e\+03 GB \(about 4 kB a robot for "
-                                          r"this scenario's 46 QP rows\), more than this machine's"):
+    """10^9 robots at ~4 kB each (the 3,970 B measured on this station) would take ~4 TB:
+    a MemoryError naming the estimate, rather than the OOM killer's silent end of the
+    process."""
+    with pytest.raises(MemoryError, match=r"num_envs = 1000000000 needs about 3\.97e\+03 GB \(about 4 kB a robot "
+                                          r"for this scenario\), more than the .* GB of memory here; use fewer than"):
         StationVectorEnv(10**9, CONFIG)

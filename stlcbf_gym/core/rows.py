@@ -23,8 +23,12 @@ CENTRE_RADIUS)``, so that it is in m/s like the others (the same half-space). Wi
 ``CENTRE_RADIUS`` (1 mm) of an obstacle's centre, deep inside it, the normal shrinks to
 ``|p - p_o| / CENTRE_RADIUS`` and vanishes at the centre, where no direction of motion
 changes ``h_o`` to first order: the row is then ``0 >= k_o (L + r_o + margin)^2 / 2 mm``,
-infeasible (the ladder reports it), and its bounds stay moderate (dividing by ``2 |p - p_o|``
-would put ~1e11 m/s into the slack rungs' QPs, where rounding then decided). The walls
+infeasible (the ladder reports it), and its bounds stay moderate (~300 m/s on the
+station; dividing by ``2 |p - p_o|`` would put ~1e11 m/s into the slack rungs' QPs, where
+rounding then decided). The emergency rung's slack QP is not invariant to a row's
+scale, so within 1 mm of a centre its push out weakens with the normal (on the station,
+from 4.6 to 1.5 m/s at 1e-6 m) and at the centre itself, where no direction leaves
+faster, it keeps ``u_ref``. The walls
 keep the same ``margin`` as the obstacles (``filter.obstacle_margin``; METHOD.md names
 no wall rows, this is the package's choice): with the input held over a step the robot
 moves along an arc, which bends up to ``v w dt^2 / 2`` past the straight prediction the

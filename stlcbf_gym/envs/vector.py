@@ -18,7 +18,8 @@ off), every top-level entry here is the step's, for every sub-env (the recorders
 them so); ``final_info`` holds the same step's entries (of all N; valid where
 ``_final_info``). ``reset(options={"reset_mask": mask})`` resets the sub-envs where the
 (N,) bool ``mask`` is True and leaves the others' episodes running (``SyncVectorEnv``'s
-option); other options are refused.
+option; the info returned is ``{}``, as for a full reset, where ``SyncVectorEnv`` gives
+the masked sub-envs' reset infos); other options are refused.
 
 Info: a dict of arrays with a leading N (Gymnasium's convention): the single env's keys
 (``time``, ``cost``, ``collision``, ``speed_violation``, ``speed``, ``v_max_here``,
@@ -64,23 +65,39 @@ def _is_seed(value) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0
 
 
-#: bytes a robot takes per row of its QP: ``benchmarks/bench_vector.py`` measures 3,978 B
-#: a robot on the randomised station (46 rows), shield included
-BYTES_PER_ROW = 87
+def robot_bytes(polygon_sides: int, n_obstacles: int, user: bool) -> int:
+    """Bytes one robot adds to a shielded vector env: the slope of the traced peak
+    (``benchmarks/bench_vector.py``'s ``memory()``), fitted over the randomised station
+    with 6 to 24 obstacles, 32 to 128 speed-polygon sides and the guided user (3,970 B on
+    the station itself; within 1 % of each fitted case)."""
+    return 1580 + 40 * polygon_sides + 185 * n_obstacles + (445 if user else 0)
 
 
-def _check_memory(num_envs: int, rows: int) -> None:
-    """MemoryError, before anything is allocated, where N robots of ``rows`` QP rows
-    would take more than this machine's memory (which would get the process killed)."""
-    need = num_envs * rows * BYTES_PER_ROW
+def _memory_limit() -> int | None:
+    """This process's memory, bytes: the machine's, or its cgroup's limit where lower
+    (None where neither can be read)."""
     try:
-        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):  # not a POSIX system: no check
-        return
-    if need > have:
-        raise MemoryError(f"num_envs = {num_envs} needs about {need / 1e9:.3g} GB (about {rows * BYTES_PER_ROW / 1e3:.2g} "
-                          f"kB a robot for this scenario's {rows} QP rows), more than this machine's "
-                          f"{have / 1e9:.3g} GB of memory; use fewer than {have // (rows * BYTES_PER_ROW)}")
+        limits = [os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")]
+    except (AttributeError, ValueError, OSError):  # not a POSIX system
+        limits = []
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            limits.append(int(Path(path).read_text().strip()))
+        except (OSError, ValueError):  # absent, or "max" (no limit)
+            pass
+    return min(limits, default=None)
+
+
+def _check_memory(num_envs: int, per_robot: int) -> None:
+    """MemoryError, before anything is allocated, where ``num_envs`` robots of
+    ``per_robot`` bytes (:func:`robot_bytes`) would not fit in this process's memory (the
+    OOM killer would end it without a word)."""
+    have = _memory_limit()
+    need = num_envs * per_robot
+    if have is not None and need > have:
+        raise MemoryError(f"num_envs = {num_envs} needs about {need / 1e9:.3g} GB (about {per_robot / 1e3:.2g} kB a "
+                          f"robot for this scenario), more than the {have / 1e9:.3g} GB of memory here; use fewer "
+                          f"than {have // per_robot}")
 
 
 class StationVectorEnv(gym.vector.VectorEnv):
@@ -120,8 +137,8 @@ class StationVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"episode_seeds must be None or a callable (i, k) -> seed, got {episode_seeds!r:.80}")
         self.template = StationEnv(config, render_mode=render_mode)
         sc = self.scenario = self.template.scenario
-        _check_memory(int(num_envs), 1 + sc.filter.polygon_sides + self.template.world.n_obstacles + 4 + 3
-                      + (5 if sc.user is not None else 0))
+        _check_memory(int(num_envs), robot_bytes(sc.filter.polygon_sides, self.template.world.n_obstacles,
+                                                 sc.user is not None))
         self.metadata = {**self.metadata, "render_fps": self.template.metadata["render_fps"]}
         self.num_envs, self.shield, self.render_mode, self.render_index = int(num_envs), shield, render_mode, render_index
         n = self.num_envs

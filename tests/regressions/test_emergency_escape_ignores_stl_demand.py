@@ -19,6 +19,9 @@ import pytest
 import stlcbf_gym as sg
 from stlcbf_gym.robot import OmniRobot
 
+#: the 6 m/s person outruns the robot by design (its ScenarioWarning is expected)
+pytestmark = pytest.mark.filterwarnings("ignore::stlcbf_gym.ScenarioWarning")
+
 V_ESCAPE = (1.5 * np.cos(np.pi / 32) + (6.0 - 2.0 * (0.49 - 0.55**2) / 1.4)) / 2.0
 
 

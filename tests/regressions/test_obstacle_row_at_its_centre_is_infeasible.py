@@ -5,7 +5,8 @@ feasible: OSQP's failure on the badly scaled row hid it, until the exact solver 
 normal e_x there, put ~1e11 m/s into the row's bound, where the slack rungs' rounding
 then decided (the batch and the single filter took different rungs at the centre). The
 row is the CBF row ``2 (p - p_o)' (G u - v_o) >= -k_o h_o`` divided by ``2 max(|p - p_o|,
-1 mm)``: the same half-space everywhere, bounds of a few hundred m/s at most."""
+1 mm)``: the same half-space everywhere, with a bound of ``k_o keep^2 / 2 mm`` at most
+(~300 m/s here)."""
 import numpy as np
 import pytest
 
