@@ -34,6 +34,23 @@ def singles(config, n, shield, reward, train_seeds=None):
     return envs
 
 
+def step_both(venv, envs, actions):
+    """Step the batch and each single env with ``actions``; assert the same ends, rung
+    and input (1e-9 u_max) per sub-env. Returns the batch's info and the singles' steps
+    ``(obs, terminated, truncated, info)``."""
+    _, _, term_v, trunc_v, info_v = venv.step(actions)
+    stepped = []
+    for i, env in enumerate(envs):
+        o, _, term, trunc, info = env.step(actions[i])
+        sf = info["safety_filter"]
+        assert (term_v[i], trunc_v[i]) == (term, trunc)
+        assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
+        np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
+                                   atol=1e-9 * env.unwrapped.robot.u_max)  # rad/s; 4e-9 m/s of rim speed
+        stepped.append((o, term, trunc, info))
+    return info_v, stepped
+
+
 CASES = [
     ("train_station_random.yaml", 0.05, "adaptive", "random"),
     ("train_station_random.yaml", 0.05, "fixed", "chase_person"),
@@ -126,17 +143,12 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
         for i, env in enumerate(envs):
             venv.state[i] = env.unwrapped.state
         actions = np.array([p(o) for p, o in zip(policies, obs_s)], dtype=float)
-        _, _, term_v, trunc_v, info_v = venv.step(actions)
-        for i, env in enumerate(envs):
-            o, _, term, trunc, info = env.step(actions[i])
+        info_v, stepped = step_both(venv, envs, actions)
+        for i, (env, (o, term, trunc, info)) in enumerate(zip(envs, stepped)):
             sf = info["safety_filter"]
-            assert (term_v[i], trunc_v[i]) == (term, trunc)
-            assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
             assert info_v["safety_filter"]["P_c"][i] == sf["P_c"]  # rung 1's P_c rule
             assert info_v["safety_filter"]["b"][i] == pytest.approx(sf["b"], rel=1e-9, abs=1e-12)
             rungs[sf["ladder"]] += 1
-            np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
-                                       atol=1e-9 * env.unwrapped.robot.u_max)
             if term or trunc:
                 o, _ = env.reset()
             else:
@@ -334,17 +346,10 @@ def test_at_and_near_obstacle_centres_the_batch_takes_the_single_envs_rungs():
                 angle, offset = rng.uniform(0.0, 2.0 * np.pi), rng.choice([0.0, 1e-9, 1e-6, 5e-4, 2e-3, 1e-2])
                 base.state[:2] = centres[rng.integers(len(centres))] + offset * np.array([np.cos(angle), np.sin(angle)])
             venv.state[i] = base.state
-        actions = rng.uniform(-1.0, 1.0, (n, 3))
-        _, _, term_v, trunc_v, info_v = venv.step(actions)
-        for i, env in enumerate(envs):
-            _, _, term, trunc, info = env.step(actions[i])
-            sf = info["safety_filter"]
-            assert (term_v[i], trunc_v[i]) == (term, trunc)
-            assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
-            assert "braking" not in sf["solver_status"]  # the emergency rung solves, also at the centre
-            np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
-                                       atol=1e-9 * env.unwrapped.robot.u_max)
-            rungs[sf["ladder"]] += 1
+        _, stepped = step_both(venv, envs, rng.uniform(-1.0, 1.0, (n, 3)))
+        for env, (_, term, trunc, info) in zip(envs, stepped):
+            assert "braking" not in info["safety_filter"]["solver_status"]  # the emergency rung solves, at the centre too
+            rungs[info["safety_filter"]["ladder"]] += 1
             if term or trunc:
                 env.reset()
     assert rungs[3] >= n * steps // 10, rungs  # every placement went to the emergency rung
