@@ -75,7 +75,8 @@ def test_ctrl_c_during_a_solve_raises_keyboard_interrupt_after_it():
 # OSQP, with a second thread that does not block SIGINT. It prints "ready", then solves
 # until interrupted (exit 130), or exits 3 at the first solve that is not solved. Modes:
 # "default"; "thread", the solves in a thread that blocks SIGINT (the main thread waits);
-# "ignore", SIGINT ignored: 400 solves, then how many signals OSQP's handler took.
+# "ignore", SIGINT ignored: solves until OSQP's handler took 3 signals (at most 60 s), then
+# how many it took.
 _SOLVING_CHILD = """
 import os, signal, sys, threading, time
 import numpy as np, scipy.sparse as sp
@@ -108,9 +109,11 @@ def solve_on(count):
             sys.exit(3)
 print("ready", flush=True)
 try:
-    if mode == "ignore":
+    if mode == "ignore":  # solve on until OSQP's handler has taken 3 signals (or 60 s went by)
         threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
-        solve_on(400)
+        deadline = time.monotonic() + 60.0
+        while caught[0] < 3 and time.monotonic() < deadline:
+            solve_on(20)
         print("caught", caught[0], flush=True)
     elif mode == "thread":
         worker = threading.Thread(target=solve_on, args=(10 ** 9,), daemon=True)
@@ -150,13 +153,15 @@ def test_ctrl_c_taken_by_another_thread_during_a_solve_raises_keyboard_interrupt
 
 
 def test_a_solve_cut_short_by_an_ignored_sigint_is_solved_again():
+    """Ctrl-Cs every 20 ms until the child has had 3 of them land inside a solve (five at
+    fixed times all landed between solves, under load, once: the test proved nothing)."""
     proc = _solving_child("ignore")
-    for _ in range(5):
-        time.sleep(0.05)
+    while proc.poll() is None:
         proc.send_signal(signal.SIGINT)
+        time.sleep(0.02)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, out + err  # 400 solves, every one solved
-    assert int(out.split()[-1]) >= 1, out  # and OSQP's handler took at least one of the signals
+    assert proc.returncode == 0, out + err  # every solve solved
+    assert int(out.split()[-1]) >= 3, out  # and OSQP's handler took 3 of the signals
 
 
 def _soak(journal, episodes):
