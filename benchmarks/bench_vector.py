@@ -178,11 +178,11 @@ def fallback_cost(n: int, repeats: int) -> dict:
             "rungs_1pct": rungs["1pct"]}
 
 
-def peak_bytes(n: int) -> int:
+def peak_bytes(n: int, config: dict | None = None) -> int:
     """Peak traced memory (bytes) over building, resetting and stepping (twice) a shielded
-    vector env of N robots."""
+    vector env of N robots (of ``config``, default the workload's)."""
     tracemalloc.start()
-    venv = StationVectorEnv(n, CONFIG, shield="adaptive")
+    venv = StationVectorEnv(n, CONFIG if config is None else config, shield="adaptive")
     venv.reset(seed=0)
     for _ in range(2):
         venv.step(np.zeros((n, 3)))

@@ -1,14 +1,18 @@
 """``benchmarks/bench_vector.py``'s measurements run on the code as it is (a few robots,
 one block): a figure is only a figure if its script still drives the shield it measures
 (its array-code twin of the plain rung takes the compiled rung's arguments)."""
+import copy
 import importlib.util
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
+from stlcbf_gym import CONFIG_DIR
 from stlcbf_gym.core import shield as core_shield
+from stlcbf_gym.envs.vector import robot_bytes
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_vector.py"
 
@@ -60,3 +64,17 @@ def test_the_memory_sizes_flag_takes_two_counts_or_none(bench):
     for bad in (["64", "8"], ["0", "8"], ["8"], ["8", "64", "128"], ["eight", "64"]):
         with pytest.raises(ValueError):
             bench.memory_sizes(bad)
+
+
+@pytest.mark.parametrize("change", [{}, {"filter": {"polygon_sides": 96}}])
+def test_the_vector_envs_memory_model_follows_the_traced_peak(bench, change):
+    """``envs.vector.robot_bytes``, the model behind the vector env's MemoryError, against
+    the bench's measure (the traced peak's slope, here between 512 and 2048 robots): within
+    10 % below and 15 % above it (above: a refusal errs on the safe side)."""
+    config = yaml.safe_load((CONFIG_DIR / "train_station_random.yaml").read_text())
+    for section, values in change.items():
+        config[section].update(values)
+    bench.peak_bytes(256, copy.deepcopy(config))  # imports and one-off caches are no robot's
+    slope = (bench.peak_bytes(2048, copy.deepcopy(config)) - bench.peak_bytes(512, copy.deepcopy(config))) / 1536
+    model = robot_bytes(config["filter"]["polygon_sides"], 6, False)  # 3 static + 3 moving
+    assert 0.9 * slope <= model <= 1.15 * slope, (model, slope)
