@@ -437,12 +437,13 @@ def _plain_rung(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u,
     A, lower, upper, scaled, u_max, A_fixed, tight, row_scale, stl = rows
     two_Q, L_inv, diagonal, H, tol, max_iter, start = qp
     m = A.shape[1]
-    Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
-    x, obj, y = np.empty((BLOCK, 3)), np.empty(BLOCK), np.empty((BLOCK, m))
-    block_status, block_iterations = np.empty(BLOCK, dtype=np.int8), np.empty(BLOCK, dtype=np.int64)
-    active, inside, fail = np.empty((BLOCK, m), dtype=np.int8), np.empty(BLOCK, dtype=np.bool_), np.empty(BLOCK, dtype=np.bool_)
-    formed_robots, own = np.empty(BLOCK, dtype=np.int64), np.zeros(BLOCK)
-    block_start = np.empty((BLOCK, 3), dtype=np.int64)
+    size = min(BLOCK, sub.shape[0])  # scratch for one block: no more than the robots
+    Az, lo, hi, f = np.empty((size, m, 3)), np.empty((size, m)), np.empty((size, m)), np.empty((size, 3))
+    x, obj, y = np.empty((size, 3)), np.empty(size), np.empty((size, m))
+    block_status, block_iterations = np.empty(size, dtype=np.int8), np.empty(size, dtype=np.int64)
+    active, inside, fail = np.empty((size, m), dtype=np.int8), np.empty(size, dtype=np.bool_), np.empty(size, dtype=np.bool_)
+    formed_robots, own = np.empty(size, dtype=np.int64), np.zeros(size)
+    block_start = np.empty((size, 3), dtype=np.int64)
     for first in range(0, sub.shape[0], BLOCK):
         block = sub[first:first + BLOCK]
         inside[:] = False
@@ -504,13 +505,14 @@ def _slack_rung(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u,
     two_Q, q_slack, S_rows, L_inv, H, tol, max_iter, start, slack_bounds = qp
     m, n_s = A.shape[1], S_rows.shape[1]
     n_x, m_x = 3 + n_s, m + n_s
-    Az, lo, hi, f = np.empty((BLOCK, m, 3)), np.empty((BLOCK, m)), np.empty((BLOCK, m)), np.empty((BLOCK, 3))
-    A_x, lo_x, hi_x, f_x = np.empty((BLOCK, m_x, n_x)), np.empty((BLOCK, m_x)), np.empty((BLOCK, m_x)), np.empty((BLOCK, n_x))
-    x, obj, y = np.empty((BLOCK, n_x)), np.empty(BLOCK), np.empty((BLOCK, m_x))
-    block_status, block_iterations = np.empty(BLOCK, dtype=np.int8), np.empty(BLOCK, dtype=np.int64)
-    active, inside = np.empty((BLOCK, m_x), dtype=np.int8), np.zeros(BLOCK, dtype=np.bool_)
-    x_checked, own = np.empty((BLOCK, n_x)), np.empty(BLOCK)
-    block_start = np.empty((BLOCK, n_x), dtype=np.int64)
+    size = min(BLOCK, sub.shape[0])  # scratch for one block: no more than the robots
+    Az, lo, hi, f = np.empty((size, m, 3)), np.empty((size, m)), np.empty((size, m)), np.empty((size, 3))
+    A_x, lo_x, hi_x, f_x = np.empty((size, m_x, n_x)), np.empty((size, m_x)), np.empty((size, m_x)), np.empty((size, n_x))
+    x, obj, y = np.empty((size, n_x)), np.empty(size), np.empty((size, m_x))
+    block_status, block_iterations = np.empty(size, dtype=np.int8), np.empty(size, dtype=np.int64)
+    active, inside = np.empty((size, m_x), dtype=np.int8), np.zeros(size, dtype=np.bool_)
+    x_checked, own = np.empty((size, n_x)), np.empty(size)
+    block_start = np.empty((size, n_x), dtype=np.int64)
     for first in range(0, sub.shape[0], BLOCK):
         block = sub[first:first + BLOCK]
         k = _gather_qp_rows(A, lower, upper, block, scaled, u_max, A_fixed, tight, row_scale, False, u_ref, two_Q,

@@ -105,12 +105,14 @@ def kernel(L_inv, H, f, A, lo, hi, tol, max_iter, start, fallback, out_x, out_st
     for i in range(N):
         M = L_inv[0] if shared else L_inv[i]
         Hi = H[0] if shared else H[i]
-        for j in range(m):
-            for c in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += A[i, j, k] * M[c, k]
-                A_t[j, c] = acc
+        for j in range(m):  # A_t = A M': the rows' zero entries skipped (most, in a slack rung's rows),
+            for c in range(n):  # which leaves every sum's terms, order and bits as they were
+                A_t[j, c] = 0.0
+            for k in range(n):
+                a = A[i, j, k]
+                if a != 0.0:
+                    for c in range(n):
+                        A_t[j, c] += a * M[c, k]
             nrm = 0.0
             for c in range(n):
                 nrm += A_t[j, c] * A_t[j, c]
