@@ -124,10 +124,12 @@ class StagedFolder:
     * a staging folder ``.<name>.staging-XXXXXXXX`` beside ``target`` is created, written
       into, and has ``need_bytes`` of free space.
 
-    Staging and old folders that a killed run left for this target are removed. Write the
-    outputs into :attr:`path`, then :meth:`commit`: the staging folder is flushed and
-    renamed to ``target`` (the old folder renamed aside first, then removed), so a kill at
-    any moment leaves the old outputs, none, or all the new ones. Use it as a context
+    Write the outputs into :attr:`path`, then :meth:`commit`: the staging folder is
+    flushed and renamed to ``target`` (the old folder renamed aside first, then removed),
+    so a kill at any moment leaves the old outputs or all the new ones: a kill between the
+    two renames leaves the old ones aside, in ``.<name>.old-XXXXXXXX``, and the next
+    opening of ``target`` (before its checks) renames them back. Other staging and old
+    folders that a killed run left for this target are removed. Use it as a context
     manager: leaving it releases the lock and removes an uncommitted staging folder.
 
     Args:
@@ -148,7 +150,8 @@ class StagedFolder:
         try:
             parent.mkdir(parents=True, exist_ok=True)
             self._take_lock(parent / f".{name}.lock")
-            self._check_target(set(outputs), overwrite)  # under the lock: no run can commit meanwhile
+            self._restore_old()  # under the lock: no run can commit meanwhile
+            self._check_target(set(outputs), overwrite)
             self._remove_leftovers()
             self.path = parent / f".{name}.staging-{secrets.token_hex(4)}"
             os.mkdir(self.path)
@@ -201,6 +204,17 @@ class StagedFolder:
         fh.write(f"{os.getpid()}\n".encode())
         fh.flush()
         self._lock = (fh, lock_path)
+
+    def _restore_old(self) -> None:
+        """Where ``target`` is absent, rename the newest old folder a killed commit left
+        back to it (its outputs were the target's when the commit began)."""
+        if os.path.lexists(self.target):
+            return
+        parent = self.target.parent
+        old = [parent / e for e in os.listdir(parent) if (m := self._leftover.fullmatch(e)) and m.group(1) == "old"]
+        if old:
+            os.rename(max(old, key=lambda folder: os.lstat(folder).st_mtime_ns), self.target)
+            _fsync_dir(parent)
 
     def _remove_leftovers(self) -> None:
         for entry in os.listdir(self.target.parent):

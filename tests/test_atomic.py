@@ -64,3 +64,37 @@ def test_a_linked_output_folder_is_replaced_not_followed(tmp_path):
         folder.commit()
     assert not (tmp_path / "run").is_symlink() and (tmp_path / "run" / "summary.json").read_text() == "new"
     assert (real / "summary.json").read_text() == "theirs"
+
+
+KILLED_BETWEEN_THE_RENAMES = """
+import os, sys
+from stlcbf_gym import atomic
+folder = atomic.StagedFolder(sys.argv[1], "--out", ["summary.json"], overwrite=True)
+(folder.path / "summary.json").write_text("new")
+rename = os.rename
+def rename_then_die(src, dst):
+    rename(src, dst)
+    os._exit(9)  # killed after the old folder went aside, before the new one came in
+atomic.os.rename = rename_then_die
+folder.commit()
+"""
+
+
+def test_a_kill_between_the_commits_renames_keeps_the_old_outputs(tmp_path):
+    import subprocess
+    import sys
+
+    target = tmp_path / "run"
+    target.mkdir()
+    (target / "summary.json").write_text("old")
+    child = subprocess.run([sys.executable, "-c", KILLED_BETWEEN_THE_RENAMES, str(target)])
+    assert child.returncode == 9 and not target.exists()  # the instant the fix is for: the old aside
+    assert [e.split("-")[0] for e in sorted(os.listdir(tmp_path))] == [".run.lock", ".run.old", ".run.staging"]
+    with pytest.raises(OutputError, match="already holds summary.json"):  # put back, so refused
+        _stage(target)
+    assert (target / "summary.json").read_text() == "old"
+    with _stage(target, overwrite=True) as folder:  # and a new run replaces it as usual
+        (folder.path / "summary.json").write_text("newer")
+        folder.commit()
+    assert (target / "summary.json").read_text() == "newer"
+    assert os.listdir(tmp_path) == ["run"]  # the killed run's staging folder gone too

@@ -161,7 +161,12 @@ class QPBackend:
         point is ADMM's, accurate to ``eps`` only: status ``"solved, unpolished"``).
 
         Non-finite data never reaches OSQP (it would corrupt the factorisation for
-        every later solve): such a call returns status ``"invalid data"`` instead.
+        every later solve): such a call returns status ``"invalid data"`` instead. Nor
+        does a row whose lower bound lies above its upper one: OSQP refuses that update
+        and would solve the previous problem again; the call returns ``"primal
+        infeasible"`` (the exact certifier, which allows ``l - u`` up to its tolerance,
+        decides in the filter). An update OSQP refuses all the same returns ``"invalid
+        data"``.
         A Ctrl-C during the solve raises ``KeyboardInterrupt`` when it returns
         (:func:`_sigint_deferred`), never an "interrupted" status; where SIGINT is
         ignored, a solve it cut short is solved again (from where it stopped).
@@ -169,9 +174,11 @@ class QPBackend:
         # A sum of squares is finite iff every entry is (absent bounds are +-1e30).
         if not math.isfinite(q @ q + Ax @ Ax + l @ l + u @ u):
             return QPResult(None, "invalid data (NaN or inf in q, A or the bounds)", 0, 0.0)
+        if np.any(l > u):
+            return QPResult(None, "primal infeasible (a row's lower bound above its upper)", 0, 0.0)
         solver = self._solver
-        solver.update_data_vec(q=q, l=l, u=u)
-        solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+        if solver.update_data_vec(q=q, l=l, u=u) or solver.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None):
+            return QPResult(None, "invalid data (OSQP refused the update)", 0, 0.0)
         while True:
             with _sigint_deferred():
                 tic = time.perf_counter()  # OSQP's own time, without the signal-mask calls
