@@ -259,12 +259,17 @@ class FilterSpec(_Model):
         b0: barrier margin at each (re)build, gamma_0 = h(x(t_k)) - b0, m.
         P_i: initial percentage, [0.5, 1). P_r: reduction percentage, (0, 0.2).
         P_c_floor: P_i - P_r * P_c never goes below this, (0, P_i].
-        polygon_sides: sides of the polygon inscribed in the speed circle, >= 4.
+        polygon_sides: sides of the polygon inscribed in the speed circle, [4, 1024] (at
+            1024 the polygon is within 5e-6 of the circle; more sides only add rows).
         k_obstacle: obstacle CBF gain, 1/s. obstacle_margin: extra clearance, m.
         k_wall: wall CBF gain, 1/s.
         tightening: every hard constraint is tightened by this much (in its own units,
-            m/s after row normalisation) so that an accepted solution holds with room.
-        feasibility_tol: a solution counts only if no hard constraint is violated by more.
+            m/s after row normalisation) so that an accepted solution holds with room;
+            below the slowest zone's speed polygon, and small enough that the opposite
+            walls' tightened rows can hold together (:func:`check_tightening`).
+        feasibility_tol: a solution counts only if no hard constraint is violated by more,
+            (0, 1e-3] (m/s, rad/s for the wheel rows): a larger one would accept inputs
+            that break a speed limit or a barrier by more than rounding.
         slack_weight: weight of the STL slack when the STL constraint is relaxed.
         solver: ``"osqp"`` (OSQP, with the exact active-set solver deciding whenever OSQP
             does not deliver an accepted solution) or ``"exact"`` (the active-set solver alone).
@@ -282,12 +287,12 @@ class FilterSpec(_Model):
     P_i: Annotated[float, Field(ge=0.5, lt=1.0)] = 0.9
     P_r: Annotated[float, Field(gt=0.0, lt=0.2)] = 0.025
     P_c_floor: PositiveFloat = 0.5
-    polygon_sides: Annotated[int, Field(ge=4)] = 32
+    polygon_sides: Annotated[int, Field(ge=4, le=1024)] = 32
     k_obstacle: PositiveFloat = 2.0
     obstacle_margin: NonNegativeFloat = 0.05
     k_wall: PositiveFloat = 2.0
     tightening: NonNegativeFloat = 1e-5
-    feasibility_tol: PositiveFloat = 1e-6
+    feasibility_tol: Annotated[float, Field(gt=0.0, le=1e-3)] = 1e-6
     slack_weight: PositiveFloat = 100.0
     solver: Literal["osqp", "exact"] = "osqp"
     stall_time: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
@@ -468,6 +473,7 @@ class Scenario(_Model):
                 f"direction: need u_max >= limit / wheel_radius"
             )
         _check_dt_against_margins(self)
+        check_tightening(self.filter, self.zones, self.robot.u_max, L, (m.x.low, m.x.high, m.y.low, m.y.high))
         _warn_if_people_outrun_the_robot(self)
         if self.user is not None:
             _check_user_start(self)
@@ -795,6 +801,37 @@ def check_step(dt: float, params: "FilterSpec", zones: "ZonesSpec", obs: "Obstac
             f"drift {bounds['step_error']:.4g} m past an obstacle's or a wall's CBF ({terms}); {fix} "
             f"'{prefix}obstacle_margin' to >= {_up(need)} m"
         )
+
+
+def check_tightening(params: "FilterSpec", zones: "ZonesSpec", u_max: float, L: float,
+                     map_bounds: tuple[float, float, float, float], prefix: str = "filter.") -> None:
+    """Reject (``ValueError``) a ``tightening`` (m/s; rad/s on the wheel rows) under which
+    the hard rows can hold nowhere, so that every step would fall to the emergency rung:
+
+    * the speed polygon tightened on every side is empty unless ``tightening`` is below its
+      inscribed radius, ``limit cos(pi / polygon_sides)``, at the slowest zone's limit (a
+      robot stands in every zone some time), and the wheel rows unless it is below ``u_max``;
+    * the two opposite walls' rows, ``+-v_x >= -k_wall (distance - L - margin) +
+      tightening``, add up to ``k_wall (width - 2 (L + margin)) >= 2 tightening``: with
+      less, no velocity holds both anywhere in the map (and likewise along y).
+    """
+    tight, sides = params.tightening, params.polygon_sides
+    limits = [zones.default_limit] + [reg.limit for reg in zones.regions]
+    limits += [zones.crowd.limit] if zones.crowd is not None else []
+    polygon = min(limits) * math.cos(math.pi / sides)
+    if tight >= polygon or tight >= u_max:
+        raise ValueError(
+            f"field '{prefix}tightening' = {tight} must be below the slowest zone's speed polygon, {polygon:.4g} m/s "
+            f"(its limit {min(limits):g} m/s times cos(pi / {prefix}polygon_sides)), and the wheel limit u_max = "
+            f"{u_max:g} rad/s: with more, no input holds the tightened rows")
+    x_low, x_high, y_low, y_high = map_bounds
+    span = min(x_high - x_low, y_high - y_low) - 2.0 * (L + params.obstacle_margin)
+    if params.k_wall * span <= 2.0 * tight:
+        raise ValueError(
+            f"field '{prefix}k_wall' = {params.k_wall} 1/s is too small for field '{prefix}tightening' = {tight}: "
+            f"the opposite walls' tightened rows hold together only where k_wall * {span:.4g} m (the map's "
+            f"narrower side less the body radius and margin at both walls) > 2 * tightening; use k_wall > "
+            f"{_up(2.0 * tight / span) if tight > 0 else 0} 1/s or a smaller tightening")
 
 
 def fastest_person(sc: "Scenario") -> tuple[float, str, float]:

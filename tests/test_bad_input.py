@@ -334,3 +334,52 @@ def test_an_obstacle_wholly_outside_the_map_is_refused():
     data = copy.deepcopy(BASE)
     data["obstacles"]["static"][0].update(center=[34.2, 10.0])  # radius >= 0.25 m: it reaches 0.2 m in
     sg.Scenario.from_dict(data)
+
+
+# ------------------------------------------------ rows that can hold nowhere
+
+# the station's slowest zone is the crowd's, 1.05 m/s; its 32-gon's inscribed radius:
+SLOWEST_POLYGON = 1.05 * np.cos(np.pi / 32)  # m/s
+NARROW_SPAN = 18.0 - 2 * (0.2 + 0.05)  # m: the map's y side less body radius and margin at both walls
+
+
+@pytest.mark.parametrize("tightening", [SLOWEST_POLYGON, 10.0, 250.0])
+def test_a_tightening_that_empties_the_slowest_speed_polygon_is_refused(tightening):
+    msg = broken(lambda d: set_path(d, ("filter", "tightening"), tightening))
+    assert f"field 'filter.tightening' = {tightening}" in msg and f"{SLOWEST_POLYGON:.4g} m/s" in msg
+
+
+def test_a_tightening_just_inside_the_slowest_speed_polygon_is_accepted():
+    data = copy.deepcopy(BASE)
+    data["filter"]["tightening"] = 0.999 * SLOWEST_POLYGON
+    sg.Scenario.from_dict(data)
+
+
+def test_a_wall_gain_too_small_for_the_tightening_is_refused_and_its_hint_passes():
+    tightening = 1e-3
+    limit = 2 * tightening / NARROW_SPAN  # 1/s: k_wall * span must exceed 2 * tightening (by hand)
+    msg = broken(lambda d: d["filter"].update(tightening=tightening, k_wall=0.999 * limit))
+    assert "field 'filter.k_wall'" in msg and "field 'filter.tightening' = 0.001" in msg
+    hint = float(msg.split("use k_wall > ")[1].split()[0])
+    assert limit <= hint <= 1.001 * limit
+    data = copy.deepcopy(BASE)
+    data["filter"].update(tightening=tightening, k_wall=1.001 * hint)
+    sg.Scenario.from_dict(data)
+
+
+@pytest.mark.parametrize("path,value,allowed", [
+    (("filter", "feasibility_tol"), 1e300, "less than or equal to 0.001"),
+    (("filter", "feasibility_tol"), 0.01, "less than or equal to 0.001"),
+    (("filter", "polygon_sides"), 10**7, "less than or equal to 1024"),
+])
+def test_tolerances_and_sides_beyond_their_range(path, value, allowed):
+    msg = broken(lambda d: set_path(d, path, value))
+    assert f"field '{'.'.join(path)}' = {value!r}" in msg and allowed in msg
+
+
+def test_standalone_filter_checks_its_tightening():
+    world = World(ZonesSpec(default_limit=1.5), ObstaclesSpec())
+    with pytest.raises(ValueError, match=r"field 'params\.tightening' = 2\.0 must be below the slowest zone's speed "
+                                         r"polygon, 1\.493 m/s"):
+        SafetyFilter(OmniRobot(), "F[0,10](dist(goal) <= 0.2)", {"goal": (8.0, 5.0)}, world, (0, 10, 0, 10), 0.01,
+                     sg.scenario.FilterSpec(tightening=2.0))

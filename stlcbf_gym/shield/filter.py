@@ -83,7 +83,8 @@ from ..core.stall import StallMonitor, reach_goals
 from ..interrupts import interruptible, raise_if_interrupted
 from ..mission import Mission
 from ..robot import OmniRobot
-from ..scenario import FilterSpec, Scenario, check_places_in_map, check_reach_tolerances, check_step
+from ..scenario import (FilterSpec, Scenario, check_places_in_map, check_reach_tolerances, check_step,
+                        check_tightening)
 from ..stl import Formula, parse
 from ..world import World
 from ..core.user import ROWS as USER_ROWS, UserRows
@@ -119,7 +120,8 @@ class SafetyFilter:
             scenario's ``dt`` is (``scenario.check_step``: ``k dt <= 1`` for each gain, one
             step's drift within ``params.obstacle_margin``): a larger step can carry the
             robot through a wall or an obstacle between the filter's calls.
-        params: filter parameters (defaults as in the paper).
+        params: filter parameters (defaults as in the paper); ``tightening`` and ``k_wall``
+            checked as a scenario's (``scenario.check_tightening``: rows that can hold).
         mode: ``"adaptive"`` (the paper) or ``"fixed"`` (Lindemann 2018: t* = b, no rebuilds).
         Q: cost weight, (3, 3) symmetric positive definite; identity by default.
         timing: report wall-clock times in ``info`` (``solve_time_s``,
@@ -161,6 +163,7 @@ class SafetyFilter:
         turn_rate = finite_float(turn_rate, "turn_rate", "> 0 rad/s", positive=True)
         check_step(dt, params, world.zones, world.obstacle_spec, robot.body_radius, turn_rate, tuple(bounds),
                    prefix="params.")
+        check_tightening(params, world.zones, robot.u_max, robot.body_radius, tuple(bounds), prefix="params.")
         self.mission = Mission(formula, self.places, params.eta)
         self.barrier = STLBarrier(self.mission, mode, params.eta, params.b0, params.P_i, params.P_r,
                                   params.P_c_floor)
