@@ -51,6 +51,7 @@ import yaml
 from _arguments import at_least
 
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv
+from stlcbf_gym.core import rungs as core_rungs
 from stlcbf_gym.core import shield as core_shield
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.shield import active_set3
@@ -110,24 +111,24 @@ def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
     for venv in twins:
         venv.reset(seed=0)
     actions = ACTION_SCALE * np.random.default_rng(0).uniform(-1.0, 1.0, (steps, n, 3))
-    compiled = core_shield._plain_rung
+    compiled = core_rungs._plain_rung
 
     def array_code(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u, status, iterations, failed):
         A, lower, upper, scaled, u_max, A_fixed, tight, row_scale, stl = rows
         two_Q, L_inv, diagonal, H, tol, max_iter, start = qp
         k, m = len(sub), A.shape[1]
         Az, lo, hi, f, inside = np.empty((k, m, 3)), np.empty((k, m)), np.empty((k, m)), np.empty((k, 3)), np.zeros(k, bool)
-        formed = core_shield._gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, True,
+        formed = core_rungs._gather_qp_rows(A, lower, upper, sub, scaled, u_max, A_fixed, tight, row_scale, True,
                                              u_ref, two_Q, checked_from, Az, lo, hi, f, inside)
-        u[sub[inside]], status[sub[inside]], failed[inside] = u_ref[sub[inside]], core_shield.REFERENCE_FEASIBLE, False
+        u[sub[inside]], status[sub[inside]], failed[inside] = u_ref[sub[inside]], core_rungs.REFERENCE_FEASIBLE, False
         start[sub[inside]] = -1
         if stl_off:
-            lo[:formed, stl] = -core_shield.NO_BOUND
+            lo[:formed, stl] = -core_rungs.NO_BOUND
         result = active_set3.solve_batch3(H[0], f[:formed], Az[:formed], lo[:formed], hi[:formed], tol=tol,
                                           max_iter=max_iter, start=start[sub[~inside]], compiled=False)
         start[sub[~inside]] = core_shield.next_start(result)
         fail = np.empty(formed, dtype=bool)
-        core_shield._accept(result.x, result.solved, result.status, result.iterations, sub[~inside], u_max, A, lower,
+        core_rungs._accept(result.x, result.solved, result.status, result.iterations, sub[~inside], u_max, A, lower,
                             upper, checked_from, np.zeros(formed), feasibility_tol, u, status, iterations, fail)
         failed[~inside] = fail
 
@@ -135,14 +136,14 @@ def compiled_over_array_code(n: int, steps: int, repeats: int) -> float:
     try:
         for block in range(repeats + 1):
             for (name, rung), venv in zip((("compiled", compiled), ("array", array_code)), twins):
-                core_shield._plain_rung = rung  # the shield looks it up at each call
+                core_rungs._plain_rung = rung  # the rungs look it up at each call
                 tic = time.perf_counter()
                 for k in range(steps):
                     venv.step(actions[k])
                 if block:
                     rates[name].append(n * steps / (time.perf_counter() - tic))
     finally:
-        core_shield._plain_rung = compiled
+        core_rungs._plain_rung = compiled
     return float(np.median(rates["compiled"]) / np.median(rates["array"]))
 
 

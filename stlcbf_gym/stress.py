@@ -56,7 +56,7 @@ from tqdm import tqdm
 from . import CONFIG_DIR
 from .atomic import lock_exclusive
 from .config_files import format_validation_errors
-from .core.shield import BRAKE
+from .core.rungs import BRAKE
 from .envs import StationEnv
 from .envs.vector import StationVectorEnv
 from .evaluation import PerEnvPolicies, run_batched, run_episode as run_recorded_episode

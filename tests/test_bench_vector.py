@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from stlcbf_gym import CONFIG_DIR
-from stlcbf_gym.core import shield as core_shield
+from stlcbf_gym.core import rungs as core_rungs
 from stlcbf_gym.envs.vector import robot_bytes
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_vector.py"
@@ -30,10 +30,10 @@ def bench():
 
 
 def test_the_array_code_twin_replaces_the_compiled_plain_rung_and_is_put_back(bench):
-    compiled = core_shield._plain_rung
+    compiled = core_rungs._plain_rung
     ratio = bench.compiled_over_array_code(16, 3, 1)
     assert np.isfinite(ratio) and ratio > 0.0
-    assert core_shield._plain_rung is compiled
+    assert core_rungs._plain_rung is compiled
 
 
 def test_the_fallback_figure_puts_one_robot_in_a_hundred_on_the_last_rung(bench):

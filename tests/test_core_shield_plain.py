@@ -1,4 +1,4 @@
-"""The batched shield's compiled plain rung (``core.shield._plain_rung``: blocks of
+"""The batched shield's compiled plain rung (``core.rungs._plain_rung``: blocks of
 ``BLOCK`` robots, their rows formed, solved and checked in one pass) against the same
 steps taken one at a time over all its robots: the shield's gather, ``solve_factored3``
 on those QPs from the robots' warm starts, and the acceptance check by its definition
@@ -9,14 +9,14 @@ import numpy as np
 from shield_capture import plain_qps
 
 from stlcbf_gym import CONFIG_DIR
-from stlcbf_gym.core import shield
+from stlcbf_gym.core import rungs
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.shield.active_set import SOLVED
 from stlcbf_gym.shield.active_set3 import factor3, solve_factored3, start_from_active
 
 
 def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
-    rung, seen = shield._plain_rung, {"robots": 0, "reference": 0, "solved": 0, "rejected": 0, "warm": 0}
+    rung, seen = rungs._plain_rung, {"robots": 0, "reference": 0, "solved": 0, "rejected": 0, "warm": 0}
 
     def compare(*args):
         rows, sub, u_ref, checked_from, _, qp, feasibility_tol, u, status, iterations, failed = args
@@ -34,7 +34,7 @@ def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
         before = u.copy()
         rung(*args)
         np.testing.assert_array_equal(u[sub[inside]], u_ref[sub[inside]])
-        assert np.all(status[sub[inside]] == shield.REFERENCE_FEASIBLE) and not failed[inside].any()
+        assert np.all(status[sub[inside]] == rungs.REFERENCE_FEASIBLE) and not failed[inside].any()
         np.testing.assert_array_equal(failed[~inside], ~ok)
         np.testing.assert_array_equal(u[formed[ok]], cand[ok])
         np.testing.assert_array_equal(u[formed[~ok]], before[formed[~ok]])  # a rejected candidate is not written
@@ -48,7 +48,7 @@ def test_the_compiled_plain_rung_takes_the_steps_of_its_definition(monkeypatch):
         seen["solved"] += int(ok.sum())
         seen["rejected"] += int((~ok).sum())
 
-    monkeypatch.setattr(shield, "_plain_rung", compare)
+    monkeypatch.setattr(rungs, "_plain_rung", compare)
     venv = StationVectorEnv(150, CONFIG_DIR / "train_station_random.yaml", shield="adaptive")
     venv.reset(seed=3)
     rng = np.random.default_rng(3)
@@ -66,8 +66,8 @@ def test_an_episode_reset_forgets_its_robots_warm_starts_only():
     for _ in range(5):
         venv.step(np.zeros((6, 3)))
     shield_ = venv.filter
-    kept = shield_._start.copy()
+    kept = shield_.rungs.start.copy()
     assert np.all(kept[:, 0] >= 0)
     shield_.reset(np.array([1, 3]))
-    assert np.all(shield_._start[[1, 3]] == -1)
-    np.testing.assert_array_equal(shield_._start[[0, 2, 4, 5]], kept[[0, 2, 4, 5]])
+    assert np.all(shield_.rungs.start[[1, 3]] == -1)
+    np.testing.assert_array_equal(shield_.rungs.start[[0, 2, 4, 5]], kept[[0, 2, 4, 5]])

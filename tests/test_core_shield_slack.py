@@ -3,7 +3,7 @@ compiled loops, against the definitions written as array expressions (SlackQP's 
 ``l <= A z + S s <= u``, ``s >= 0``)."""
 import numpy as np
 
-from stlcbf_gym.core.shield import _slack_row_violation, _slack_rung, _with_slacks
+from stlcbf_gym.core.rungs import _slack_row_violation, _slack_rung, _with_slacks
 from stlcbf_gym.shield.active_set import SOLVED
 from stlcbf_gym.shield.constraints import NO_BOUND
 
@@ -76,7 +76,7 @@ def test_slack_rungs_from_each_robots_last_set_give_the_answer_from_the_slack_bo
     hard = shield.rows.speed.start
     had_start = np.zeros(n, dtype=bool)
     for _ in range(400):
-        had_start = np.any(shield._slack_start[relaxed] >= 0, axis=1)
+        had_start = np.any(shield.rungs.slack_start[relaxed] >= 0, axis=1)
         report = venv.step(np.zeros((n, 3)))[4]["safety_filter"]
         warm = np.nonzero((report["ladder"] == 2) & ~report["escaping"] & had_start)[0]
         if warm.size >= 3:
@@ -85,10 +85,11 @@ def test_slack_rungs_from_each_robots_last_set_give_the_answer_from_the_slack_bo
     u_ref, iterations = report["u_ref"], report["solver_iterations"][warm]
     for from_sets in (False, True):
         if not from_sets:
-            shield._slack_start[relaxed][warm] = -1
+            shield.rungs.slack_start[relaxed][warm] = -1
         u, status, its = np.zeros((n, 3)), np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.int64)
         failed = np.ones(len(warm), dtype=bool)
-        _slack_rung(shield._rows_args(), warm, np.ascontiguousarray(u_ref), hard, False, shield._slack_args(relaxed),
+        _slack_rung(shield.rungs.rows_args(shield.params.tightening), warm, np.ascontiguousarray(u_ref), hard, False,
+                    shield.rungs.slack_args(relaxed),
                     shield.params.feasibility_tol, u, status, its, failed)
         assert not failed.any()
         np.testing.assert_allclose(u[warm], report["u_safe"][warm], rtol=0, atol=1e-9)
@@ -102,7 +103,7 @@ def test_slack_rungs_from_each_robots_last_set_give_the_answer_from_the_slack_bo
     pos, _, radii = venv.world.obstacles(t)
     some = np.arange(0, n, 50)
     state[some, :2] = pos[some, 0] + 0.5 * radii[some, 0, None] * np.array([1.0, 0.0])  # half way out from a centre
-    shield._slack_start[emergency][:] = -1
+    shield.rungs.slack_start[emergency][:] = -1
     answers = []
     for _ in range(2):
         u, report = shield(state, t, np.zeros((n, 3)), np.zeros_like(venv._activated))

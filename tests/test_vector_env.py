@@ -10,7 +10,7 @@ import functools
 import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import assert_same_pose, exact_scenario, same_rows
+from helpers import exact_scenario, same_rows
 
 import stlcbf_gym  # noqa: F401  (registers the ids)
 from stlcbf_gym import CONFIG_DIR, ShieldWrapper, StationEnv, load_scenario
@@ -36,7 +36,7 @@ def singles(config, n, shield, reward, train_seeds=None):
 
 def step_both(venv, envs, actions):
     """Step the batch and each single env with ``actions``; assert the same ends, rung
-    and input (1e-9 u_max) per sub-env. Returns the batch's info and the singles' steps
+    and input (bit for bit) per sub-env. Returns the batch's info and the singles' steps
     ``(obs, terminated, truncated, info)``."""
     _, _, term_v, trunc_v, info_v = venv.step(actions)
     stepped = []
@@ -45,8 +45,7 @@ def step_both(venv, envs, actions):
         sf = info["safety_filter"]
         assert (term_v[i], trunc_v[i]) == (term, trunc)
         assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
-        np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
-                                   atol=1e-9 * env.unwrapped.robot.u_max)  # rad/s; 4e-9 m/s of rim speed
+        np.testing.assert_array_equal(info_v["safety_filter"]["u_safe"][i], sf["u_safe"])
         stepped.append((o, term, trunc, info))
     return info_v, stepped
 
@@ -75,34 +74,32 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
     policies = [make_policy(policy_name, env, seed + i) if policy_name else None for i, env in enumerate(envs)]
     episodes = 0
     for _ in range(steps):
-        np.testing.assert_allclose(obs_v, np.array(obs_s), rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(obs_v, np.array(obs_s))
         actions = np.array([p(o) if p else np.zeros(3) for p, o in zip(policies, obs_s)], dtype=float)
         obs_v, reward_v, term_v, trunc_v, info_v = venv.step(actions)
         for i, env in enumerate(envs):
             o, r, term, trunc, info = env.step(actions[i])
             base = env.unwrapped
             assert (term_v[i], trunc_v[i]) == (term, trunc)
-            assert reward_v[i] == pytest.approx(r, abs=1e-9)
+            assert reward_v[i] == r
             for key in ("cost", "collision", "speed_violation", "mission_satisfied", "mission_failed"):
                 assert info_v[key][i] == info[key], key
-            assert info_v["clearance"][i] == pytest.approx(info["clearance"], abs=1e-9)
+            assert info_v["clearance"][i] == info["clearance"]
             if shield:
                 sf = info["safety_filter"]
                 assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
                 assert info_v["safety_filter"]["P_c"][i] == sf["P_c"]
-                # rad/s; 1e-9 of u_max is 4e-9 m/s of rim speed
-                np.testing.assert_allclose(info_v["safety_filter"]["u_safe"][i], sf["u_safe"], rtol=0,
-                                           atol=1e-9 * base.robot.u_max)
+                np.testing.assert_array_equal(info_v["safety_filter"]["u_safe"][i], sf["u_safe"])
             if term or trunc:
                 episodes += 1
                 assert info_v["_final_obs"][i]
-                np.testing.assert_allclose(info_v["final_obs"][i], o, rtol=0, atol=1e-5)
+                np.testing.assert_array_equal(info_v["final_obs"][i], o)
                 assert same_rows(info_v["tasks"][i], info["tasks"])
                 o, _ = env.reset()
                 if policies[i] is not None:
                     policies[i].reset(seed + i + 1000 * episodes)
             else:
-                assert_same_pose(venv.state[i], base.state, 1e-9)
+                np.testing.assert_array_equal(venv.state[i], base.state)
             obs_s[i] = o
     if name == "train_station_random.yaml":
         assert episodes >= n  # autoreset was exercised
@@ -124,12 +121,11 @@ def dense_station() -> dict:
 @pytest.mark.filterwarnings("ignore::stlcbf_gym.ScenarioWarning")  # dense_station's people
 def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     """60 obstacles (15 of them people) drawn afresh per episode and deadlines that press,
-    so most steps go to rung 2 (the slack QPs, which the batch starts from each robot's
-    last active set, the single env from the slacks' bounds) and some end on rung 1 (P_c
-    raised and the STL row re-formed alone). Free-running, robots on long
-    rung-2 stretches part by rounding amplified in the loop (two single envs 1e-13 m apart
-    do too), so each step starts the batch from the single envs' poses: then every
-    step's input, rung and pose agree."""
+    so most steps go to rung 2 (the slack QPs, from each robot's last active set) and some
+    end on rung 1 (P_c raised and the STL row re-formed alone), free-running: on long
+    rung-2 stretches the closed loop amplifies any rounding difference (two single envs
+    1e-13 m apart part), so the batch and the single filter must take the same numbers;
+    every step's input, rung, barrier and pose agree bit for bit."""
     n, seed, steps = 6, 7, 250
     config = dense_station()
     config["horizon"] = 30.0
@@ -140,19 +136,17 @@ def test_on_a_dense_station_each_step_solves_the_single_envs_qps():
     policies = [make_policy(("random", "ram", "chase_person")[i % 3], env, seed + i) for i, env in enumerate(envs)]
     rungs = np.zeros(4, dtype=int)
     for _ in range(steps):
-        for i, env in enumerate(envs):
-            venv.state[i] = env.unwrapped.state
         actions = np.array([p(o) for p, o in zip(policies, obs_s)], dtype=float)
         info_v, stepped = step_both(venv, envs, actions)
         for i, (env, (o, term, trunc, info)) in enumerate(zip(envs, stepped)):
             sf = info["safety_filter"]
             assert info_v["safety_filter"]["P_c"][i] == sf["P_c"]  # rung 1's P_c rule
-            assert info_v["safety_filter"]["b"][i] == pytest.approx(sf["b"], rel=1e-9, abs=1e-12)
+            assert info_v["safety_filter"]["b"][i] == sf["b"]
             rungs[sf["ladder"]] += 1
             if term or trunc:
                 o, _ = env.reset()
             else:
-                assert_same_pose(venv.state[i], env.unwrapped.state, 1e-9)
+                np.testing.assert_array_equal(venv.state[i], env.unwrapped.state)
             obs_s[i] = o
     assert rungs[2] > 0.3 * n * steps and rungs[1] > 0.02 * n * steps, rungs  # the slack rungs and rung 1 were exercised
 
@@ -216,8 +210,8 @@ def test_a_reset_mask_restarts_the_masked_sub_envs_and_leaves_the_others_running
         obs_v, _, _, _, info_v = venv.step(actions)
         for i, env in enumerate(envs):
             obs, *_, info = env.step(actions[i])
-            np.testing.assert_allclose(obs_v[i], obs, rtol=0, atol=1e-5)
-            assert_same_pose(venv.state[i], env.unwrapped.state, 1e-9)
+            np.testing.assert_array_equal(obs_v[i], obs)
+            np.testing.assert_array_equal(venv.state[i], env.unwrapped.state)
             assert info_v["safety_filter"]["ladder"][i] == info["safety_filter"]["ladder"]
 
 
@@ -305,7 +299,7 @@ def test_the_shield_on_torch_follows_the_numpy_shield(device):
             report = info["safety_filter"]
             states.append(venv.state.copy())
             rungs.append(report["ladder"].copy())
-            starts.append(venv.filter._start.copy())
+            starts.append(venv.filter.rungs.start.copy())
             plain = (report["ladder"] == 0) & (report["solver_status"] == SOLVED)
             iterations.append(np.where(plain, report["solver_iterations"], -1))
         paths.append(tuple(np.array(v) for v in (states, rungs, starts, iterations)))

@@ -84,6 +84,13 @@ def twist_batch(robot: OmniRobot, theta: np.ndarray, u: np.ndarray) -> np.ndarra
     return _body_to_world(robot.g0, np.asarray(theta, dtype=float), u, np.empty_like(u))
 
 
+def body_twist_batch(robot: OmniRobot, u: np.ndarray) -> np.ndarray:
+    """Body-frame twists ``g0 u`` (N, 3) in m/s, m/s, rad/s of wheel speeds u (N, 3) rad/s
+    (the world twist at heading 0): the one pass both shields read the reference's turn
+    rate and the planar speed from, so that the single filter's numbers are the batch's."""
+    return twist_batch(robot, np.zeros(len(u)), u)
+
+
 def wheel_speeds_batch(robot: OmniRobot, theta: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """Wheel speeds (N, 3) rad/s giving the world twists (N, 3) at headings theta (N,) rad."""
     twist = np.asarray(twist, dtype=float)

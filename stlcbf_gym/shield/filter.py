@@ -23,7 +23,11 @@ Solvers (``params.solver``). ``"osqp"``: OSQP first; whenever it does not delive
 accepted solution (iteration limit, "solved inaccurate", a rejected point), the exact dual
 active-set solver (:mod:`~stlcbf_gym.shield.active_set`) re-solves the same QP, and its
 minimiser or its certificate of infeasibility decides. ``"exact"``: the active-set solver
-alone. Either way a rung is left only when its QP is infeasible (METHOD.md §10).
+alone, in the compiled passes of the batched shield with N = 1
+(:class:`~stlcbf_gym.core.rungs.CompiledRungs`: the same forming, warm starts, solver and
+acceptance check), so that a batch of robots and as many single filters take the same
+numbers at every step, bit for bit. Either way a rung is left only when its QP is
+infeasible (METHOD.md §10).
 
 The ladder, when a rung fails (each reported in ``info["ladder"]``):
 
@@ -79,6 +83,8 @@ import numpy as np
 
 from ..barrier import MODES, STLBarrier
 from ..checks import finite_float, finite_vector
+from ..core.robot import body_twist_batch
+from ..core.rungs import STATUS_NAMES, CompiledRungs, _intervention_and_slack
 from ..core.stall import StallMonitor, reach_goals
 from ..interrupts import interruptible, raise_if_interrupted
 from ..mission import Mission
@@ -88,7 +94,8 @@ from ..scenario import (FilterSpec, Scenario, check_places_in_map, check_reach_t
 from ..stl import Formula, parse
 from ..world import World
 from ..core.user import ROWS as USER_ROWS, UserRows
-from .backend import QPResult, SlackQP
+from .active_set import MAX_ITER, SOLVED
+from .backend import EXACT_STATUS, QPResult, SlackQP
 from .constraints import NO_BOUND, ConstraintSet
 
 #: A reference may ask for at most this many times the wheel bound (``ValueError``
@@ -100,11 +107,13 @@ U_REF_LIMIT = 1e3
 HARD_SLACK_FACTOR = 100.0
 
 
+_ONE = np.zeros(1, dtype=np.int64)  # the one robot's index in the compiled passes
+
+
 @dataclass
 class _Attempt:
     u: np.ndarray | None
     result: QPResult
-    slack: float = 0.0
 
 
 class SafetyFilter:
@@ -220,6 +229,7 @@ class SafetyFilter:
         self.qp = SlackQP(Qz, c.m, solver=solver)
         self.qp_stl_relaxed = SlackQP(Qz, c.m, [stl], solver=solver)
         self.qp_emergency = SlackQP(Qz, c.m, hard, solver=solver)  # solved with the STL row switched off
+        self._rungs = CompiledRungs(self, c.batch) if solver == "exact" else None
 
     def reset(self, world: World | None = None) -> None:
         """Start a new episode (optionally with the env's freshly drawn world)."""
@@ -232,6 +242,8 @@ class SafetyFilter:
         self.barrier.reset()
         for qp in (self.qp, self.qp_stl_relaxed, self.qp_emergency):
             qp.reset()
+        if self._rungs is not None:
+            self._rungs.reset(slice(None))
         self._last_t = -np.inf
         self._last_v_max = None
         self.stall.reset(0)
@@ -278,19 +290,23 @@ class SafetyFilter:
             u_target = u_ref + self.robot.wheel_speeds(theta, (bias[0], bias[1], 0.0))
         escaping = bool(self.stall.escaping[0])
 
-        self._omega_ref = abs(self.robot.twist(0.0, u_ref)[2])
+        self._omega_ref = abs(float(body_twist_batch(self.robot, u_ref[None])[0, 2]))  # as the batch's
         b, _ = self._assemble(p, theta, t, v_max, active)
         ladder, attempt = self._ladder(u_target, p, theta, t, v_max, active, b)
         b, b_tasks = self._last_b
         u = attempt.u
-        v = self.robot.g0[:2] @ u  # the planar twist in the body frame: the same speed
-        speed = math.hypot(v[0], v[1])
+        # the intervention, the STL row's shortfall (m/s) and the planar speed (the body
+        # frame's: the same) by the batch's passes, N = 1
+        norm, slack = np.empty(1), np.empty(1)
+        c = self.cons
+        _intervention_and_slack(u[None], u_ref[None], c.batch.A, c.batch.lower, c.stl, norm, slack)
+        body = body_twist_batch(self.robot, u[None])
+        speed = float(np.hypot(body[:, 0], body[:, 1])[0])
         pos, _, radii = world.obstacles(t)
-        stalled = bool(self.stall.update(np.array([t]), np.array([speed]), np.array([attempt.slack]), self._active,
+        stalled = bool(self.stall.update(np.array([t]), np.array([speed]), slack, self._active,
                                          p[None], pos[None], radii[None])[0])
         solve_time = time.perf_counter() - tic
-        diff = u - u_ref
-        norm = math.sqrt(diff @ diff)
+        norm = float(norm[0])
         t_star, P_c, at_risk = self.barrier.t_star.tolist(), self.barrier.P_c.tolist(), self.barrier.at_risk.tolist()
         info = {
             "u_ref": u_ref, "u_safe": u, "intervened": norm > 1e-9 * (1.0 + self.robot.u_max),
@@ -304,7 +320,7 @@ class SafetyFilter:
             "solver_status": attempt.result.status, "solver_iterations": attempt.result.iterations,
             "solve_time_s": solve_time if self.timing else 0.0,
             "osqp_solve_time_s": attempt.result.solve_time if self.timing else 0.0,
-            "ladder": ladder, "stl_slack": attempt.slack, "stalled": stalled, "escaping": escaping,
+            "ladder": ladder, "stl_slack": float(slack[0]), "stalled": stalled, "escaping": escaping,
         }
         if self.cons.user_rows is not None:
             info["h_user"] = dict(zip(USER_ROWS, self.cons.h_user.tolist()))
@@ -363,12 +379,12 @@ class SafetyFilter:
         if attempt.u is not None:
             return 3, attempt
         status = f"{attempt.result.status}; braking (u = 0)"
-        brake = np.zeros(3)  # its STL slack, as for any applied input, is u's shortfall
-        return 3, _Attempt(brake, QPResult(None, status, attempt.result.iterations, attempt.result.solve_time),
-                           self._stl_shortfall(brake))
+        return 3, _Attempt(np.zeros(3), QPResult(None, status, attempt.result.iterations, attempt.result.solve_time))
 
     def _solve_plain(self, u_ref: np.ndarray) -> _Attempt:
         """The QP without slacks; a reference inside the tightened set is its own minimiser."""
+        if self._rungs is not None:
+            return self._solve_compiled(None, u_ref, 0, stl_off=False)
         if self._strictly_feasible(u_ref):
             return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
         return self._solve(self.qp, u_ref, slice(0, self.cons.m))
@@ -376,8 +392,10 @@ class SafetyFilter:
     def _solve_escape(self, u_ref: np.ndarray, hard: slice) -> _Attempt:
         """Rung 2 while escaping a stall: the plain QP with the STL row off (the hard rows
         kept); a reference inside the tightened hard rows is its own minimiser."""
+        if self._rungs is not None:
+            return self._solve_compiled(None, u_ref, hard.start, stl_off=True)
         if self._strictly_feasible(u_ref, hard):
-            return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0), self._stl_shortfall(u_ref))
+            return _Attempt(u_ref.copy(), QPResult(u_ref, "reference_feasible", 0, 0.0))
         return self._solve(self.qp, u_ref, hard, stl_off=True)
 
     def _strictly_feasible(self, u: np.ndarray, rows: slice = slice(None)) -> bool:
@@ -390,6 +408,8 @@ class SafetyFilter:
         escaping a stall). Should OSQP
         not deliver an accepted solution, the exact solver decides (:meth:`SlackQP.certify`):
         a rung is left only when its QP is infeasible, never for an iteration limit."""
+        if self._rungs is not None:
+            return self._solve_compiled(qp, u_ref, checked.start, stl_off)
         lower, upper = self._l_qp, self._u_qp
         if stl_off:
             lower = lower.copy()
@@ -426,9 +446,29 @@ class SafetyFilter:
         if violation > self.params.feasibility_tol:
             result.status = f"{result.status}; rejected: constraint violated by {violation:.2e}"
             return _Attempt(None, result)
-        return _Attempt(u, result, self._stl_shortfall(u))
+        return _Attempt(u, result)
 
-    def _stl_shortfall(self, u: np.ndarray) -> float:
-        """How far (m/s) u falls short of the STL row's bound (0 when it holds)."""
-        c = self.cons
-        return max(0.0, float(c.lower[c.stl] - c.A[c.stl] @ u))
+    def _solve_compiled(self, qp: SlackQP | None, u_ref: np.ndarray, checked_from: int, stl_off: bool) -> _Attempt:
+        """One rung by the batched shield's compiled pass (``solver="exact"``), from this
+        filter's warm starts: the plain QP (``qp`` None; ``u_ref`` taken where it satisfies
+        the tightened rows from ``checked_from`` on) or a slack QP; ``stl_off`` drops the
+        STL row. A rung whose solve is rejected by the acceptance check says so."""
+        u, status, iterations = np.zeros((1, 3)), np.full(1, MAX_ITER, dtype=np.int8), np.zeros(1, dtype=np.int64)
+        reference = np.ascontiguousarray(u_ref[None], dtype=float)
+        rungs, params = self._rungs, self.params
+        tic = time.perf_counter()
+        try:
+            if qp is None:
+                failed = rungs.plain(_ONE, reference, params, u, status, iterations, checked_from, stl_off)
+            else:
+                failed = rungs.slack(qp, _ONE, reference, params, u, status, iterations, checked_from, stl_off)
+        except Exception as err:  # a solver fault must not crash the control loop
+            raise_if_interrupted(err)
+            return _Attempt(None, QPResult(None, f"solver error: {type(err).__name__}: {err}", 0, 0.0))
+        elapsed = time.perf_counter() - tic
+        code = int(status[0])
+        name = EXACT_STATUS.get(code, STATUS_NAMES[code])
+        if failed.size:
+            rejected = f"{name}; rejected: a checked row violated by more than feasibility_tol" if code == SOLVED else name
+            return _Attempt(None, QPResult(None, rejected, int(iterations[0]), elapsed))
+        return _Attempt(u[0], QPResult(u[0] / self.robot.u_max, name, int(iterations[0]), elapsed))

@@ -6,7 +6,7 @@ u = 0 (found by a probe of the vector env against the single path)."""
 import numpy as np
 
 import stlcbf_gym as sg
-from stlcbf_gym.core.shield import BRAKE
+from stlcbf_gym.core.rungs import BRAKE
 from stlcbf_gym.envs.vector import StationVectorEnv
 from stlcbf_gym.shield.backend import QPResult
 
