@@ -268,8 +268,10 @@ class FilterSpec(_Model):
             below the slowest zone's speed polygon, and small enough that the opposite
             walls' tightened rows can hold together (:func:`check_tightening`).
         feasibility_tol: a solution counts only if no hard constraint is violated by more,
-            (0, 1e-3] (m/s, rad/s for the wheel rows): a larger one would accept inputs
-            that break a speed limit or a barrier by more than rounding.
+            [1e-9, 1e-3] (m/s, rad/s for the wheel rows): a larger one would accept inputs
+            that break a speed limit or a barrier by more than rounding; a smaller one
+            than the exact solver's own tolerance (1e-9) would reject correctly solved
+            points for their rounding.
         slack_weight: weight of the STL slack when the STL constraint is relaxed.
         solver: ``"osqp"`` (OSQP, with the exact active-set solver deciding whenever OSQP
             does not deliver an accepted solution) or ``"exact"`` (the active-set solver alone).
@@ -292,7 +294,7 @@ class FilterSpec(_Model):
     obstacle_margin: NonNegativeFloat = 0.05
     k_wall: PositiveFloat = 2.0
     tightening: NonNegativeFloat = 1e-5
-    feasibility_tol: Annotated[float, Field(gt=0.0, le=1e-3)] = 1e-6
+    feasibility_tol: Annotated[float, Field(ge=1e-9, le=1e-3)] = 1e-6
     slack_weight: PositiveFloat = 100.0
     solver: Literal["osqp", "exact"] = "osqp"
     stall_time: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0

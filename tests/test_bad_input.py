@@ -370,6 +370,7 @@ def test_a_wall_gain_too_small_for_the_tightening_is_refused_and_its_hint_passes
 @pytest.mark.parametrize("path,value,allowed", [
     (("filter", "feasibility_tol"), 1e300, "less than or equal to 0.001"),
     (("filter", "feasibility_tol"), 0.01, "less than or equal to 0.001"),
+    (("filter", "feasibility_tol"), 1e-12, "greater than or equal to 0.000000001"),
     (("filter", "polygon_sides"), 10**7, "less than or equal to 1024"),
 ])
 def test_tolerances_and_sides_beyond_their_range(path, value, allowed):

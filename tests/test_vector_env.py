@@ -45,6 +45,7 @@ def step_both(venv, envs, actions):
         sf = info["safety_filter"]
         assert (term_v[i], trunc_v[i]) == (term, trunc)
         assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
+        assert info_v["safety_filter"]["solver_iterations"][i] == sf["solver_iterations"]
         np.testing.assert_array_equal(info_v["safety_filter"]["u_safe"][i], sf["u_safe"])
         stepped.append((o, term, trunc, info))
     return info_v, stepped
@@ -89,6 +90,7 @@ def test_each_sub_env_follows_its_single_env(name, dt, shield, policy_name):
                 sf = info["safety_filter"]
                 assert info_v["safety_filter"]["ladder"][i] == sf["ladder"]
                 assert info_v["safety_filter"]["P_c"][i] == sf["P_c"]
+                assert info_v["safety_filter"]["solver_iterations"][i] == sf["solver_iterations"]
                 np.testing.assert_array_equal(info_v["safety_filter"]["u_safe"][i], sf["u_safe"])
             if term or trunc:
                 episodes += 1

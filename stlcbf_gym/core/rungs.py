@@ -216,7 +216,7 @@ def _plain_rung(rows, sub, u_ref, checked_from, stl_off, qp, feasibility_tol, u,
             r = block[i]
             if inside[i]:
                 u[r, 0], u[r, 1], u[r, 2] = u_ref[r, 0], u_ref[r, 1], u_ref[r, 2]
-                status[r] = REFERENCE_FEASIBLE
+                status[r], iterations[r] = REFERENCE_FEASIBLE, 0  # an earlier rung's count is not this one's
                 start[r, 0], start[r, 1], start[r, 2] = -1, -1, -1
             else:
                 formed_robots[j] = r

@@ -112,7 +112,7 @@ class BatchShield:
             activated: (N, T) bool, the tasks the mission activated at this sample.
         Returns:
             ``u_safe`` (N, 3) rad/s and the report, arrays with a leading N: ``ladder``,
-            ``solver_status`` (codes of :data:`STATUS_NAMES`), ``solver_iterations``, ``b``
+            ``solver_status`` (codes of :data:`~stlcbf_gym.core.rungs.STATUS_NAMES`), ``solver_iterations``, ``b``
             (m), ``v_max`` (m/s), ``P_c``, ``stl_slack`` (m/s), ``intervention_norm``
             (rad/s), ``intervened``, ``u_ref``, ``u_safe``, ``stalled`` and ``escaping``
             (:mod:`~stlcbf_gym.core.stall`, as the single filter).
@@ -214,7 +214,7 @@ class BatchShield:
         rows = self.rows
         Az, lo, hi, f, inside = self._qp_rows(sub, u_ref, self.template.qp._two_Q, 0)
         u[sub[inside]] = u_ref[sub[inside]]
-        status[sub[inside]] = REFERENCE_FEASIBLE
+        status[sub[inside]], iterations[sub[inside]] = REFERENCE_FEASIBLE, 0
         self.rungs.start[sub[inside]] = -1
         sub = sub[~inside]
         if not sub.size:

@@ -339,8 +339,9 @@ class SafetyFilter:
         return state, t, u_ref
 
     def _assemble(self, p, theta, t, v_max, active) -> tuple[float, np.ndarray]:
-        """Barrier and constraint rows at this state; also the QP's tightened, z-scaled
-        rows and bounds (``_Az``, ``_l_qp``, ``_u_qp``)."""
+        """Barrier and constraint rows at this state; for OSQP also the QP's tightened,
+        z-scaled rows and bounds (``_Az``, ``_l_qp``, ``_u_qp``; the compiled rungs form
+        their own)."""
         c, dt = self.cons, self.dt
         step = v_max * dt
         b, db_dp, db_dt, b_tasks, loss = self.barrier.evaluate_with_loss(active, t, p, step)
@@ -348,10 +349,11 @@ class SafetyFilter:
         if b < np.inf:  # discrete-time margin of the STL row (class docstring), m/s
             margin = (loss + step * self._omega_ref * dt / 2.0) / dt
         c.update(p, theta, b, db_dp, db_dt, v_max, *self.world.obstacles(t), margin, *self.world.user_state())
-        np.multiply(c.A[: c.wheel.start], self.robot.u_max, out=self._Az[: c.wheel.start])
-        tight = self.params.tightening
-        np.multiply(c.lower + tight, self._row_scale, out=self._l_qp)
-        np.multiply(c.upper - tight, self._row_scale, out=self._u_qp)
+        if self._rungs is None:
+            np.multiply(c.A[: c.wheel.start], self.robot.u_max, out=self._Az[: c.wheel.start])
+            tight = self.params.tightening
+            np.multiply(c.lower + tight, self._row_scale, out=self._l_qp)
+            np.multiply(c.upper - tight, self._row_scale, out=self._u_qp)
         self._last_b = (b, b_tasks)
         return b, b_tasks
 

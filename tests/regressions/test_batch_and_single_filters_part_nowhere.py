@@ -5,7 +5,8 @@ amplified that where a layout has a tie that rounding breaks, and an independent
 robot on the straight line to the goal behind an obstacle (left or right round it)
 parted by 1.7 m, with steps on other rungs and another robustness. The single filter now
 climbs the batch's compiled rungs with N = 1: the two take the same numbers, so the whole
-episodes agree bit for bit, on that tie and under random references, in both modes."""
+episodes agree bit for bit, on that tie and under random references, in both modes,
+the solver's iteration counts included."""
 import warnings
 
 import numpy as np
@@ -28,9 +29,10 @@ TIE = {  # an obstacle on the straight line from start to goal, a 5-gon speed se
 }
 
 
-@pytest.mark.parametrize("shield,policy", [("adaptive", None), ("fixed", None), ("adaptive", "random")])
-def test_whole_episodes_agree_bit_for_bit(shield, policy):
-    n, seed = 3, 11
+# the last case has a rung-1 step that takes u_ref: its iterations (0) are not rung 0's
+@pytest.mark.parametrize("shield,policy,n,seed", [("adaptive", None, 3, 11), ("fixed", None, 3, 11),
+                                                  ("adaptive", "random", 3, 11), ("adaptive", "random", 4, 0)])
+def test_whole_episodes_agree_bit_for_bit(shield, policy, n, seed):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScenarioWarning)
         venv = StationVectorEnv(n, TIE, shield=shield)
@@ -49,6 +51,7 @@ def test_whole_episodes_agree_bit_for_bit(shield, policy):
             report = info["safety_filter"]
             np.testing.assert_array_equal(info_v["u_safe"][i], report["u_safe"])
             assert info_v["ladder"][i] == report["ladder"] and info_v["stl_slack"][i] == report["stl_slack"]
+            assert info_v["solver_iterations"][i] == report["solver_iterations"]
             rungs.add(report["ladder"])
             if terminated or truncated:
                 done[i] = True
