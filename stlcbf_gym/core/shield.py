@@ -311,4 +311,3 @@ def _with_task(robots: np.ndarray, active: np.ndarray, tasks: np.ndarray) -> np.
                 keep[i] = True
                 break
     return robots[keep]
-
